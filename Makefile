@@ -1,0 +1,35 @@
+# Two entry points, both self-installing into a git-ignored .venv/ (created or reused):
+#   make demo   the main job (for now: an end-to-end smoke run that trains Unisoma briefly)
+#   make test   the test suite
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test install clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --upgrade pip setuptools wheel
+
+# torch is installed first and pinned to the CPU wheel on disk; torch-scatter and
+# torch-cluster compile against it (their build imports torch, hence
+# --no-build-isolation, which also keeps a build environment from pulling a CUDA torch).
+# pip's wheel cache keeps the compiled wheels, so only the first build on a machine is slow.
+$(STAMP): pyproject.toml | $(PY)
+	$(PIP) install "torch==2.13.0"
+	$(PIP) install --no-build-isolation "torch-scatter==2.1.2" "torch-cluster==1.6.3"
+	$(PIP) install --no-build-isolation -e ".[test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m torch_unisoma smoke
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) build *.egg-info

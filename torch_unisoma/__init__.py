@@ -1,0 +1,21 @@
+r"""torch_unisoma: Unisoma (ICML 2025) and baselines for multi-solid mechanics on PyG ``HeteroData``."""
+from . import compat, data, models, nn, ops, transforms
+from .data import SceneSchema, make_scene, random_scene, validate_scene
+from .models import Unisoma
+
+__version__ = "0.1.0.dev0"
+
+__all__ = [
+    "SceneSchema",
+    "validate_scene",
+    "make_scene",
+    "random_scene",
+    "Unisoma",
+    "compat",
+    "data",
+    "models",
+    "nn",
+    "ops",
+    "transforms",
+    "__version__",
+]

@@ -1,0 +1,25 @@
+r"""Reusable Unisoma layers. They take tensors (and per-scene run sizes), never
+``HeteroData``; :mod:`torch_unisoma.models` assembles them from a schema."""
+from .allocation import AdaptiveAllocation
+from .attention import TokenAttention
+from .contact import ContactModule
+from .decoder import SliceDecoder
+from .deformation import DeformationModule
+from .mlp import FFN
+from .processor import UnisomaProcessor
+from .segment import ObjectPartition, segment_matmul, segment_transpose_matmul
+from .slice import EdgeAugmentedSlice
+
+__all__ = [
+    "FFN",
+    "EdgeAugmentedSlice",
+    "TokenAttention",
+    "ContactModule",
+    "AdaptiveAllocation",
+    "DeformationModule",
+    "SliceDecoder",
+    "UnisomaProcessor",
+    "ObjectPartition",
+    "segment_matmul",
+    "segment_transpose_matmul",
+]

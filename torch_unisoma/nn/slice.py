@@ -1,0 +1,134 @@
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import Tensor, nn
+
+from ..ops import scatter_sum
+from .init import reset_linear, reset_placeholder
+from .segment import segment_transpose_matmul
+
+__all__ = ["EdgeAugmentedSlice"]
+
+TEMPERATURE_MIN, TEMPERATURE_MAX = 0.01, 5.0
+TOKEN_EPS = 1e-5
+
+
+class EdgeAugmentedSlice(nn.Module):
+    r"""Slices the points of one object into :math:`M` physics-aware tokens, from
+    `"Unisoma: A Unified Transformer-based Solver for Multi-Solid Systems"
+    <https://arxiv.org/abs/2506.06021>`_ (Eq. 1), after Transolver's slicing.
+
+    Each point spreads over the slices by a softmax; with mesh edges, each edge
+    does too, from the slice weights of its two ends:
+
+    .. math::
+        w_{i} &= \mathrm{softmax}\big(\mathbf{W}_s(\mathbf{W}_x \mathbf{x}_i + \mathbf{p}) / \tau\big)
+
+        w^e_{pq} &= \mathrm{softmax}\big(\mathbf{W}_{es}\,(w_p + w_q) / \tau_e\big)
+
+        \mathbf{z}_m &= \frac{\sum_i w_{im}\,\mathbf{W}_f \mathbf{x}_i
+            + \gamma \sum_e w^e_{em}\,(\mathbf{W}_e l_e + \mathbf{p}_e)}
+            {\sum_i w_{im} + \gamma \sum_e w^e_{em} + 10^{-5}},
+            \qquad \gamma = N / |E|
+
+    with temperatures clamped to :math:`[0.01, 5]`. Scenes of a batch are sliced
+    separately (per-scene :math:`\gamma`), without padding.
+
+    Computed exactly but cheaply: the linear map :math:`\mathbf{W}_f` is applied
+    to the :math:`M` weighted sums rather than to the :math:`N` points, and the
+    edge branch's width-1 input is summed before it is widened, so no
+    :math:`N \times C` feature or :math:`E \times C` edge tensor is formed.
+
+    Args:
+        hidden_channels (int): token width :math:`C`.
+        num_slices (int): number of slices :math:`M`.
+        use_edges (bool, optional): build the edge branch. Without it the
+            module has no edge parameters and takes no edges. (default: ``False``)
+
+    Shapes:
+        - **input:** ``x`` [N, C] (one object, scene-major), ``sizes`` B ints;
+          with edges ``edge_index`` [2, E] (local), ``edge_attr`` [E, 1],
+          ``edge_scene`` [E], ``edge_sizes`` B ints
+        - **output:** tokens [B, M, C], slice weights [N, M]
+    """
+
+    def __init__(self, hidden_channels: int, num_slices: int, use_edges: bool = False) -> None:
+        super().__init__()
+        self.hidden_channels = hidden_channels
+        self.num_slices = num_slices
+        self.use_edges = use_edges
+        self.lin_x = nn.Linear(hidden_channels, hidden_channels)
+        self.lin_fx = nn.Linear(hidden_channels, hidden_channels)
+        self.lin_slice = nn.Linear(hidden_channels, num_slices)
+        self.temperature = nn.Parameter(torch.empty(num_slices))
+        self.placeholder = nn.Parameter(torch.empty(hidden_channels))
+        if use_edges:
+            self.lin_edge = nn.Linear(1, hidden_channels)
+            self.lin_edge_slice = nn.Linear(num_slices, num_slices)
+            self.temperature_edge = nn.Parameter(torch.empty(num_slices))
+            self.placeholder_edge = nn.Parameter(torch.empty(hidden_channels))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for lin in (self.lin_x, self.lin_fx, self.lin_slice):
+            reset_linear(lin)
+        nn.init.constant_(self.temperature, 0.5)
+        reset_placeholder(self.placeholder)
+        if self.use_edges:
+            reset_linear(self.lin_edge)
+            reset_linear(self.lin_edge_slice)
+            nn.init.constant_(self.temperature_edge, 0.5)
+            reset_placeholder(self.placeholder_edge)
+
+    def slice_weights(self, x: Tensor) -> Tensor:
+        """[N, C] -> [N, M]: each point's softmax over the slices."""
+        logits = self.lin_slice(self.lin_x(x) + self.placeholder)                    # [N, M]
+        return (logits / self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)).softmax(dim=-1)
+
+    def forward(
+        self,
+        x: Tensor,
+        sizes: list[int],
+        edge_index: Optional[Tensor] = None,
+        edge_attr: Optional[Tensor] = None,
+        edge_scene: Optional[Tensor] = None,
+        edge_sizes: Optional[list[int]] = None,
+    ) -> tuple[Tensor, Tensor]:
+        if x.dim() != 2 or x.size(1) != self.hidden_channels:
+            raise ValueError(f"EdgeAugmentedSlice: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
+        w = self.slice_weights(x)                                                      # [N, M]
+        # (1) point slices: Σ_i w_im [x_i, 1], then W_f on the M sums.
+        ones = x.new_ones(x.size(0), 1)
+        sums = segment_transpose_matmul(w, torch.cat([x, ones], dim=1), sizes)          # [B, M, C+1]
+        num = sums[..., :-1] @ self.lin_fx.weight.t() + sums[..., -1:] * self.lin_fx.bias  # [B, M, C]
+        den = sums[..., -1:]                                                            # [B, M, 1]
+
+        if self.use_edges:
+            if edge_index is None or edge_attr is None or edge_scene is None or edge_sizes is None:
+                raise ValueError("EdgeAugmentedSlice: built with use_edges=True, so edges are required")
+            # (2) edge slices, from the weights of both ends.
+            tau_e = self.temperature_edge.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)
+            w_edge = (w[edge_index[0]] + w[edge_index[1]]) / tau_e                     # [E, M]
+            w_edge = self.lin_edge_slice(w_edge).softmax(dim=-1)                        # [E, M]
+            num_scenes = len(sizes)
+            stats = scatter_sum(torch.cat([w_edge * edge_attr, w_edge], dim=1), edge_scene, num_scenes)  # [B, 2M]
+            wl, we = stats[:, : self.num_slices, None], stats[:, self.num_slices:, None]  # [B, M, 1] each
+            # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_e + (Σ_e w_em)(b_e + p_e)
+            edge_num = wl * self.lin_edge.weight[:, 0] + we * (self.lin_edge.bias + self.placeholder_edge)  # [B, M, C]
+            n_points = torch.tensor(sizes, dtype=x.dtype, device=x.device)
+            n_edges = torch.tensor(edge_sizes, dtype=x.dtype, device=x.device)
+            gamma = torch.where(n_edges > 0, n_points / n_edges.clamp(min=1), torch.zeros_like(n_points))
+            gamma = gamma[:, None, None]                                                # [B, 1, 1]
+            num = num + gamma * edge_num
+            den = den + gamma * we
+
+        # (3) tokens
+        return num / (den + TOKEN_EPS), w
+
+    def __repr__(self) -> str:
+        return (
+            f"{self.__class__.__name__}({self.hidden_channels}, num_slices={self.num_slices}, "
+            f"use_edges={self.use_edges})"
+        )

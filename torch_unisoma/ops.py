@@ -1,0 +1,125 @@
+r"""The one door to the compiled graph extensions.
+
+``torch_scatter`` and ``torch_cluster`` are used when they import; otherwise (many
+GPU images lack them) every op falls back to pure torch. The two paths compute the
+same thing, and the tests check that they agree. Set the environment variable
+``TORCH_UNISOMA_PURE_TORCH=1``, or use :func:`use_pure_torch`, to force the
+fallback.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Iterator, Optional
+
+import torch
+from torch import Tensor
+
+try:  # pragma: no cover - depends on the machine
+    import torch_scatter as _torch_scatter
+except (ImportError, OSError):  # OSError: a wheel built against another torch
+    _torch_scatter = None
+
+try:  # pragma: no cover - depends on the machine
+    import torch_cluster as _torch_cluster
+except (ImportError, OSError):
+    _torch_cluster = None
+
+__all__ = [
+    "HAS_TORCH_SCATTER",
+    "HAS_TORCH_CLUSTER",
+    "use_pure_torch",
+    "pure_torch_enabled",
+    "scatter_sum",
+    "knn_graph",
+]
+
+HAS_TORCH_SCATTER: bool = _torch_scatter is not None
+HAS_TORCH_CLUSTER: bool = _torch_cluster is not None
+
+_force_pure = os.environ.get("TORCH_UNISOMA_PURE_TORCH", "") not in ("", "0")
+
+# Elements of one distance block in the kNN fallback (64 Mi floats = 256 MB in fp32).
+_KNN_BLOCK_ELEMENTS = 1 << 26
+
+
+def pure_torch_enabled() -> bool:
+    """Whether the pure-torch fallbacks are forced on."""
+    return _force_pure
+
+
+@contextlib.contextmanager
+def use_pure_torch(enabled: bool = True) -> Iterator[None]:
+    """Context manager forcing (or un-forcing) the pure-torch fallbacks."""
+    global _force_pure
+    previous, _force_pure = _force_pure, enabled
+    try:
+        yield
+    finally:
+        _force_pure = previous
+
+
+def _scatter_ext() -> bool:
+    return HAS_TORCH_SCATTER and not _force_pure
+
+
+def _cluster_ext() -> bool:
+    return HAS_TORCH_CLUSTER and not _force_pure
+
+
+def scatter_sum(src: Tensor, index: Tensor, dim_size: int) -> Tensor:
+    r"""Sums rows of ``src`` [E, ...] into ``dim_size`` rows by ``index`` [E]."""
+    if _scatter_ext():
+        return _torch_scatter.scatter(src, index, dim=0, dim_size=dim_size, reduce="sum")
+    out = src.new_zeros((dim_size,) + tuple(src.shape[1:]))
+    return out.index_add_(0, index, src)
+
+
+def _segment_sizes(batch: Optional[Tensor], num_nodes: int) -> list[int]:
+    if batch is None:
+        return [num_nodes]
+    if batch.numel() and bool((batch[1:] < batch[:-1]).any()):
+        raise ValueError("knn_graph: 'batch' must be sorted (non-decreasing)")
+    return torch.bincount(batch).tolist() if batch.numel() else []
+
+
+def _knn_pure(x: Tensor, k: int, batch: Optional[Tensor], loop: bool) -> Tensor:
+    sources, targets = [], []
+    start = 0
+    for size in _segment_sizes(batch, x.size(0)):
+        if size == 0:
+            continue
+        points = x[start:start + size]
+        kk = min(k, size if loop else size - 1)
+        if kk > 0:
+            rows = max(1, _KNN_BLOCK_ELEMENTS // size)
+            for first in range(0, size, rows):
+                block = points[first:first + rows]                      # [R, D]
+                dist = torch.cdist(block, points)                       # [R, n]
+                if not loop:
+                    centre = torch.arange(first, first + block.size(0), device=x.device)
+                    dist[torch.arange(block.size(0), device=x.device), centre] = float("inf")
+                nbr = dist.topk(kk, dim=1, largest=False).indices       # [R, kk]
+                centre = torch.arange(first, first + block.size(0), device=x.device)
+                sources.append(nbr.reshape(-1) + start)
+                targets.append(centre.repeat_interleave(kk) + start)
+        start += size
+    if not sources:
+        return torch.empty(2, 0, dtype=torch.long, device=x.device)
+    return torch.stack([torch.cat(sources), torch.cat(targets)])
+
+
+def knn_graph(x: Tensor, k: int, batch: Optional[Tensor] = None, loop: bool = False) -> Tensor:
+    r"""The ``k`` nearest neighbours of every point within its ``batch`` segment.
+
+    Same convention as :func:`torch_cluster.knn_graph` (``flow='source_to_target'``):
+    row 0 holds the neighbour, row 1 the centre. ``batch`` must be sorted.
+    A segment with ``n <= k`` points yields ``n - 1`` neighbours per point.
+
+    Shapes:
+        - **input:** ``x`` [N, D], ``batch`` [N]
+        - **output:** ``edge_index`` [2, E]
+    """
+    if _cluster_ext():
+        return _torch_cluster.knn_graph(x, k, batch=batch, loop=loop, flow="source_to_target")
+    return _knn_pure(x, k, batch, loop)

@@ -1,0 +1,82 @@
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch_geometric.data import HeteroData
+from torch_geometric.transforms import BaseTransform
+
+from ..ops import knn_graph
+
+__all__ = ["ObjectKNNGraph"]
+
+
+class ObjectKNNGraph(BaseTransform):
+    r"""Builds the mesh edges of each deformable object from its point positions:
+    the ``k`` nearest neighbours of every point among the points of the *same*
+    object (``object_id`` serves as ``batch`` of
+    :func:`torch_cluster.knn_graph`), without self loops. ``edge_attr`` is the
+    edge length :math:`\|\mathbf{p}_j - \mathbf{p}_i\|` [E, 1].
+
+    Points of an object need not be contiguous. An object with ``k`` points or
+    fewer gets all its ordered pairs and a warning. Batches of scenes are
+    handled scene by scene (edges never join two scenes).
+
+    Args:
+        k (int, optional): number of neighbours. (default: ``3``, the paper's)
+        node_type (str, optional): the node type to connect. (default: ``'deformable'``)
+        relation (str, optional): the edge relation name. (default: ``'mesh'``)
+    """
+
+    def __init__(self, k: int = 3, node_type: str = "deformable", relation: str = "mesh") -> None:
+        if k < 1:
+            raise ValueError(f"ObjectKNNGraph: k must be >= 1, got {k}")
+        self.k = k
+        self.node_type = node_type
+        self.relation = relation
+
+    def forward(self, data: HeteroData) -> HeteroData:
+        store = data[self.node_type]
+        for field in ("pos", "object_id"):
+            if field not in store:
+                raise ValueError(f"ObjectKNNGraph: data[{self.node_type!r}].{field} is missing")
+        pos, object_id = store.pos, store.object_id
+        batch = getattr(store, "batch", None)
+        # One group per (scene, object); kNN needs each group contiguous.
+        num_objects = int(object_id.max()) + 1 if object_id.numel() else 0
+        group = object_id if batch is None else batch * num_objects + object_id
+        order = torch.argsort(group, stable=True)
+        sorted_group = group[order]
+        sizes = torch.bincount(sorted_group, minlength=max(num_objects, 1))
+        small = sizes <= self.k
+
+        edges = []
+        big_points = ~small[sorted_group]
+        if bool(big_points.any()):
+            keep = big_points.nonzero().view(-1)
+            local = knn_graph(pos[order[keep]], self.k, batch=sorted_group[keep], loop=False)
+            edges.append(order[keep[local]])
+        for g in small.nonzero().view(-1).tolist():
+            n = int(sizes[g])
+            if n == 0:
+                continue
+            members = order[sorted_group == g]
+            obj = g % num_objects if num_objects else g
+            warnings.warn(
+                f"ObjectKNNGraph: {self.node_type} object {obj} has {n} point(s), not more than "
+                f"k={self.k}; connecting all its pairs instead",
+                stacklevel=2,
+            )
+            src, dst = torch.meshgrid(members, members, indexing="ij")
+            off_diagonal = src != dst
+            edges.append(torch.stack([src[off_diagonal], dst[off_diagonal]]))
+        edge_index = (
+            torch.cat(edges, dim=1) if edges else torch.empty(2, 0, dtype=torch.long, device=pos.device)
+        )
+        edge_type = (self.node_type, self.relation, self.node_type)
+        data[edge_type].edge_index = edge_index
+        data[edge_type].edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
+        return data
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}(k={self.k}, node_type={self.node_type!r})"
