@@ -1,0 +1,109 @@
+import pytest
+import torch
+
+from torch_unisoma.nn import (AdaptiveAllocation, EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder,
+                              TokenAttention, segment_matmul, segment_transpose_matmul)
+
+g = torch.Generator().manual_seed(0)
+
+
+@pytest.mark.parametrize("sizes", [[17], [9, 9, 9], [5, 0, 12, 3]], ids=["one", "equal", "unequal"])
+def test_segment_products_equal_the_per_scene_products(sizes):
+    w, x = torch.rand(sum(sizes), 4, generator=g), torch.randn(sum(sizes), 6, generator=g)
+    tokens = torch.randn(len(sizes), 4, 6, generator=g)
+    expected_t = torch.stack([a.t() @ b for a, b in zip(w.split(sizes), x.split(sizes))])
+    torch.testing.assert_close(segment_transpose_matmul(w, x, sizes), expected_t)
+    expected = torch.cat([a @ t for a, t in zip(w.split(sizes), tokens)])
+    torch.testing.assert_close(segment_matmul(w, tokens, sizes), expected)
+
+
+def test_partition_splits_by_object_then_scene_and_merges_back():
+    object_id = torch.tensor([1, 0, 1, 0, 0, 1, 1])
+    batch = torch.tensor([0, 0, 0, 1, 1, 1, 1])
+    part = ObjectPartition(object_id, batch, num_objects=2, num_scenes=2)
+    assert part.sizes == [[1, 2], [2, 2]]
+    values = torch.arange(7.0)[:, None]
+    parts = part.split(values)
+    assert parts[0].view(-1).tolist() == [1, 3, 4] and parts[1].view(-1).tolist() == [0, 2, 5, 6]
+    torch.testing.assert_close(part.merge(parts), values)
+    assert part.local_index().tolist() == [0, 0, 1, 1, 2, 2, 3]
+
+
+def naive_slice(m: EdgeAugmentedSlice, x, edge_index=None, edge_attr=None):
+    """The authors' formulation for one scene, with the N x M x C intermediate."""
+    fx = m.lin_fx(x)
+    w = (m.lin_slice(m.lin_x(x) + m.placeholder) / m.temperature.clamp(0.01, 5)).softmax(-1)
+    num = torch.einsum("nm,nc->mc", w, fx)
+    den = w.sum(0)[:, None]
+    if edge_index is not None:
+        fe = m.lin_edge(edge_attr) + m.placeholder_edge
+        we = m.lin_edge_slice((w[edge_index[0]] + w[edge_index[1]]) / m.temperature_edge.clamp(0.01, 5)).softmax(-1)
+        gamma = x.size(0) / edge_index.size(1)
+        num = num + gamma * torch.einsum("em,ec->mc", we, fe)
+        den = den + gamma * we.sum(0)[:, None]
+    return num / (den + 1e-5), w
+
+
+@pytest.mark.parametrize("use_edges", [False, True])
+def test_slice_equals_the_direct_formula(use_edges):
+    torch.manual_seed(0)
+    m = EdgeAugmentedSlice(8, 5, use_edges=use_edges)
+    with torch.no_grad():
+        m.temperature.uniform_(0.2, 2)
+        if use_edges:
+            m.lin_edge.weight.normal_()
+    sizes = [12, 7]
+    x = torch.randn(sum(sizes), 8, generator=g)
+    edges = [torch.randint(0, n, (2, 3 * n), generator=g) for n in sizes]
+    lengths = [torch.rand(3 * n, 1, generator=g) for n in sizes]
+    kwargs = {}
+    if use_edges:
+        # indices local to the object: the second scene's points follow the first's
+        kwargs = dict(edge_index=torch.cat([edges[0], edges[1] + sizes[0]], 1), edge_attr=torch.cat(lengths),
+                      edge_scene=torch.cat([torch.full((3 * n,), b) for b, n in enumerate(sizes)]),
+                      edge_sizes=[3 * n for n in sizes])
+    tokens, w = m(x, sizes, **kwargs)
+    for b, (xb, start) in enumerate(zip(x.split(sizes), (0, sizes[0]))):
+        expected, wb = naive_slice(m, xb, edges[b] if use_edges else None, lengths[b] if use_edges else None)
+        torch.testing.assert_close(tokens[b], expected, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(w[start:start + sizes[b]], wb)
+
+
+def test_slice_weights_are_a_distribution_at_both_temperature_clamps():
+    m = EdgeAugmentedSlice(8, 4)
+    x = 50 * torch.randn(30, 8, generator=g)
+    for t in (1e-6, 1e6):
+        with torch.no_grad():
+            m.temperature.fill_(t)
+        tokens, w = m(x, [30])
+        assert torch.isfinite(tokens).all()
+        torch.testing.assert_close(w.sum(-1), torch.ones(30))
+
+
+def test_attention_uses_the_full_width_scale():
+    torch.manual_seed(0)
+    m = TokenAttention(8, heads=2)
+    z = torch.randn(3, 5, 8, generator=g)
+    q, k, v = m.lin_q(m.norm_q(z)), m.lin_k(m.norm_k(z)), m.lin_v(m.norm_v(z))
+    heads = [(q[..., h * 4:(h + 1) * 4] @ k[..., h * 4:(h + 1) * 4].transpose(1, 2) / 8 ** 0.5).softmax(-1)
+             @ v[..., h * 4:(h + 1) * 4] for h in range(2)]
+    torch.testing.assert_close(m(z), z + m.lin_out(torch.cat(heads, -1)), atol=1e-6, rtol=1e-5)
+
+
+def test_allocation_of_identical_interactions_returns_that_interaction():
+    m = AdaptiveAllocation(8, refine=False)
+    s = torch.randn(2, 4, 8, generator=g)
+    torch.testing.assert_close(m([s, s, s]), s)
+
+
+def test_decoder_and_ffn_shapes_and_repr():
+    dec = SliceDecoder(8, 5, mlp_ratio=2)
+    out = dec(torch.randn(2, 4, 8), torch.rand(10, 4).softmax(-1), torch.randn(10, 8), [6, 4])
+    assert out.shape == (10, 5)
+    assert repr(FFN(3, 6, 8)) == "FFN(3, 6, 8)"
+    assert "num_slices=4" in repr(EdgeAugmentedSlice(8, 4))
+
+
+def test_attention_rejects_heads_that_do_not_divide_width():
+    with pytest.raises(ValueError, match="divide"):
+        TokenAttention(10, heads=3)

@@ -1,0 +1,85 @@
+import pytest
+import torch
+
+from helpers import IN_CHANNELS, STAMP, scene
+from torch_unisoma import Unisoma, ops
+from torch_unisoma.transforms import ObjectKNNGraph
+
+needs_scatter = pytest.mark.skipif(not ops.HAS_TORCH_SCATTER, reason="torch_scatter not installed")
+needs_cluster = pytest.mark.skipif(not ops.HAS_TORCH_CLUSTER, reason="torch_cluster not installed")
+
+
+def edge_set(edge_index):
+    return sorted(map(tuple, edge_index.t().tolist()))
+
+
+def test_use_pure_torch_is_scoped():
+    before = ops.pure_torch_enabled()
+    with ops.use_pure_torch():
+        assert ops.pure_torch_enabled()
+    assert ops.pure_torch_enabled() == before
+
+
+@needs_scatter
+def test_scatter_sum_extension_equals_fallback():
+    g = torch.Generator().manual_seed(0)
+    src = torch.randn(500, 7, generator=g)
+    index = torch.randint(0, 13, (500,), generator=g)
+    ext = ops.scatter_sum(src, index, 15)
+    with ops.use_pure_torch():
+        pure = ops.scatter_sum(src, index, 15)
+    torch.testing.assert_close(ext, pure)
+    assert torch.all(pure[13:] == 0)
+
+
+def test_knn_fallback_finds_the_nearest_neighbours():
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(60, 3, generator=g)
+    batch = torch.tensor([0] * 25 + [1] * 35)
+    with ops.use_pure_torch():
+        edge_index = ops.knn_graph(x, 4, batch=batch)
+    assert edge_index.size(1) == 60 * 4
+    src, dst = edge_index
+    assert torch.all(batch[src] == batch[dst]) and torch.all(src != dst)
+    for centre in (0, 30, 59):
+        members = (batch == batch[centre]).nonzero().view(-1)
+        dist = (x[members] - x[centre]).norm(dim=1)
+        dist[members == centre] = float("inf")
+        expected = set(members[dist.topk(4, largest=False).indices].tolist())
+        assert set(src[dst == centre].tolist()) == expected
+
+
+def test_knn_fallback_blocks_give_the_same_graph(monkeypatch):
+    x = torch.randn(300, 3, generator=torch.Generator().manual_seed(2))
+    with ops.use_pure_torch():
+        whole = ops.knn_graph(x, 3)
+        monkeypatch.setattr(ops, "_KNN_BLOCK_ELEMENTS", 300 * 7)  # blocks of 7 rows
+        blocked = ops.knn_graph(x, 3)
+    assert edge_set(whole) == edge_set(blocked)
+
+
+@needs_cluster
+def test_knn_extension_equals_fallback():
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(400, 3, generator=g)
+    batch = torch.sort(torch.randint(0, 5, (400,), generator=g)).values
+    ext = ops.knn_graph(x, 3, batch=batch)
+    with ops.use_pure_torch():
+        pure = ops.knn_graph(x, 3, batch=batch)
+    assert edge_set(ext) == edge_set(pure)
+
+
+@needs_scatter
+@needs_cluster
+def test_model_output_extension_equals_fallback():
+    torch.manual_seed(0)
+    model = Unisoma(STAMP, IN_CHANNELS, out_channels=3, hidden_channels=16, num_slices=4, heads=2).eval()
+    raw = scene(STAMP, seed=7)
+    ext_data = ObjectKNNGraph(3)(raw.clone())
+    ext = model(ext_data)
+    with ops.use_pure_torch():
+        pure_data = ObjectKNNGraph(3)(raw.clone())
+        pure = model(pure_data)
+    key = ("deformable", "mesh", "deformable")
+    assert edge_set(ext_data[key].edge_index) == edge_set(pure_data[key].edge_index)
+    torch.testing.assert_close(ext, pure, atol=1e-6, rtol=1e-5)
