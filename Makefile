@@ -29,7 +29,7 @@ demo: $(STAMP)
 	$(PY) -m torch_unisoma smoke
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	TORCH_UNISOMA_REQUIRE_EXTENSIONS=1 $(PY) -m pytest -q
 
 clean:
 	rm -rf $(VENV) build *.egg-info

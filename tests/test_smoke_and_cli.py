@@ -1,0 +1,25 @@
+import os
+
+import pytest
+
+from torch_unisoma import ops
+from torch_unisoma.cli import main
+from torch_unisoma.smoke import smoke_run
+
+
+def test_smoke_run_loss_falls():
+    losses = smoke_run(steps=40, num_scenes=8, log=None)
+    assert len(losses) == 40
+    assert sum(losses[-5:]) / 5 < 0.5 * sum(losses[:5]) / 5
+
+
+def test_info_command_reports_the_ops_path(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "torch_scatter" in out and "torch_cluster" in out
+
+
+@pytest.mark.skipif(os.environ.get("TORCH_UNISOMA_REQUIRE_EXTENSIONS") != "1",
+                    reason="only where the extensions are meant to be installed (CI)")
+def test_compiled_extensions_are_in_use():
+    assert ops.HAS_TORCH_SCATTER and ops.HAS_TORCH_CLUSTER
