@@ -69,6 +69,9 @@ class ObjectPartition:
         self.batch = batch if batch is not None else torch.zeros_like(object_id)
         key = object_id * num_scenes + self.batch
         self.perm = torch.argsort(key, stable=True)
+        # rank[i]: where point i sits in the sorted order (inverse of perm)
+        self.rank = torch.empty_like(self.perm)
+        self.rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
         counts = torch.bincount(key, minlength=num_objects * num_scenes)
         self.sizes: list[list[int]] = counts.view(num_objects, num_scenes).tolist()
         self.object_sizes = [sum(s) for s in self.sizes]
@@ -79,18 +82,12 @@ class ObjectPartition:
 
     def merge(self, parts: list[Tensor]) -> Tensor:
         """Inverse of :meth:`split`: per-object rows back into data order."""
-        stacked = torch.cat(parts)
-        out = stacked.new_empty(stacked.shape)
-        out[self.perm] = stacked
-        return out
+        return torch.cat(parts).index_select(0, self.rank)
 
     def local_index(self) -> Tensor:
         """[N] position of every point within its object's run (in :meth:`split` order)."""
-        n = self.perm.numel()
-        rank = torch.empty_like(self.perm)
-        rank[self.perm] = torch.arange(n, device=self.perm.device)
         offsets = torch.tensor([0] + self.object_sizes[:-1], device=self.perm.device).cumsum(0)
-        return rank - offsets[self.object_id]
+        return self.rank - offsets[self.object_id]
 
     def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor, Tensor, list[int]]]:
         r"""The edges of each object, in that object's local numbering.

@@ -36,10 +36,12 @@ class EdgeAugmentedSlice(nn.Module):
     with temperatures clamped to :math:`[0.01, 5]`. Scenes of a batch are sliced
     separately (per-scene :math:`\gamma`), without padding.
 
-    Computed exactly but cheaply: the linear map :math:`\mathbf{W}_f` is applied
-    to the :math:`M` weighted sums rather than to the :math:`N` points, and the
-    edge branch's width-1 input is summed before it is widened, so no
-    :math:`N \times C` feature or :math:`E \times C` edge tensor is formed.
+    Computed exactly but cheaply (the parameters keep the authors' layout): the
+    linear map :math:`\mathbf{W}_f` is applied to the :math:`M` weighted sums
+    rather than to the :math:`N` points; :math:`\mathbf{W}_s \mathbf{W}_x` is
+    folded into one :math:`C \to M` map at run time; and the edge branch's
+    width-1 input is summed before it is widened, so no :math:`N \times C`
+    feature or :math:`E \times C` edge tensor is formed.
 
     Args:
         hidden_channels (int): token width :math:`C`.
@@ -84,7 +86,10 @@ class EdgeAugmentedSlice(nn.Module):
 
     def slice_weights(self, x: Tensor) -> Tensor:
         """[N, C] -> [N, M]: each point's softmax over the slices."""
-        logits = self.lin_slice(self.lin_x(x) + self.placeholder)                    # [N, M]
+        # W_s (W_x x + b_x + p) + b_s folded into one C -> M map: saves an N x C x C product.
+        weight = self.lin_slice.weight @ self.lin_x.weight                             # [M, C]
+        bias = self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias  # [M]
+        logits = torch.addmm(bias, x, weight.t())                                      # [N, M]
         return (logits / self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)).softmax(dim=-1)
 
     def forward(
@@ -110,7 +115,8 @@ class EdgeAugmentedSlice(nn.Module):
                 raise ValueError("EdgeAugmentedSlice: built with use_edges=True, so edges are required")
             # (2) edge slices, from the weights of both ends.
             tau_e = self.temperature_edge.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)
-            w_edge = (w[edge_index[0]] + w[edge_index[1]]) / tau_e                     # [E, M]
+            # index_select rather than w[idx]: its backward is a fast index_add_
+            w_edge = (w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])) / tau_e  # [E, M]
             w_edge = self.lin_edge_slice(w_edge).softmax(dim=-1)                        # [E, M]
             num_scenes = len(sizes)
             stats = scatter_sum(torch.cat([w_edge * edge_attr, w_edge], dim=1), edge_scene, num_scenes)  # [B, 2M]

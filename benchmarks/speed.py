@@ -1,0 +1,228 @@
+r"""Training-step speed and memory of Unisoma on the paper-sized scenes.
+
+One training step = forward + relative-L2 loss + backward + Adam step, batch 1,
+the paper's hyper-parameters (C=128, M=32, H=8, L=2, r=4, k=3). Reported per scene
+and precision: ms per step (median), GFLOP per step (torch's FlopCounterMode),
+the ratio to this machine's matmul floor (FLOPs / measured matmul peak), and the
+peak memory of a step (CPU: peak RSS above the RSS once model, data and optimizer
+exist, in a fresh process; CUDA: max allocated above what is allocated between steps).
+
+    python benchmarks/speed.py                       # ours, fp32 and bf16, all scenes
+    python benchmarks/speed.py --reference PATH      # also the authors' code, from a local clone
+    python benchmarks/speed.py --scenes plate grasp --device cuda --json out.json
+
+The authors' code (github.com/therontau0054/Unisoma) is never vendored here; give
+the path of your own copy (it needs `einops`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+# points per object, as in the paper's datasets
+SCENES = {
+    "plate": dict(deformable=[1100], rigid=[171], loads=1, out=4, contacts=[[0, 1]]),
+    "grasp": dict(deformable=[1066], rigid=[160, 160], loads=2, out=3, contacts=[[0, 1], [0, 2]]),
+    "bilateral": dict(deformable=[6000, 4000], rigid=[1857, 1857], loads=2, out=5,
+                      contacts=[[0, 1], [0, 2], [0, 3], [1, 2], [1, 3]]),
+    "extruding": dict(deformable=[1600, 1200, 1000], rigid=[250] * 4, loads=4, out=3,
+                      contacts=[[0, 1], [1, 2], [0, 3], [0, 4], [0, 5], [0, 6]]),
+    "unilateral": dict(deformable=[24000, 16000], rigid=[553] * 17, loads=16, out=5,
+                       contacts=[[0, i] for i in range(1, 19)]),
+}
+PAPER = dict(emb_dim=128, slice_num=32, use_edge=True, load_dim=6, rigid_dim=3, input_deformable_dim=3,
+             processor_num=2, attention_heads_num=8, mlp_ratio=4, dropout=0.0, bias=False, act="gelu")
+
+
+def reference_kwargs(scene: str) -> dict:
+    s = SCENES[scene]
+    return dict(PAPER, output_deformable_dim=s["out"], load_num=s["loads"], rigid_num=len(s["rigid"]),
+                deformable_num=len(s["deformable"]), contact_id=s["contacts"])
+
+
+def make_inputs(scene: str, device: str, seed: int = 0):
+    """Per-object tensors: deformable points, rigid points, loads (on the first rigids), targets, kNN edges."""
+    from torch_unisoma.ops import knn_graph
+
+    s = SCENES[scene]
+    g = torch.Generator().manual_seed(seed)
+    deformable = [torch.rand(n, 3, generator=g) for n in s["deformable"]]
+    rigid = [torch.rand(n, 3, generator=g) + 1.0 for n in s["rigid"]]
+    loads = [torch.cat([rigid[j], torch.randn(1, 3, generator=g).expand_as(rigid[j])], 1) for j in range(s["loads"])]
+    targets = [torch.randn(n, s["out"], generator=g) for n in s["deformable"]]
+    edges = []
+    for pts in deformable:
+        ei = knn_graph(pts, 3)                                   # [2, E]: neighbour, centre
+        edges.append((ei, (pts[ei[0]] - pts[ei[1]]).norm(dim=1, keepdim=True)))
+    move = lambda ts: [t.to(device) for t in ts]
+    return move(deformable), move(rigid), move(loads), move(targets), [(e.to(device), a.to(device)) for e, a in edges]
+
+
+def relative_l2(pred, target):
+    return (pred - target).norm() / target.norm()
+
+
+def build_ours(scene: str, device: str):
+    from torch_geometric.data import HeteroData
+
+    from torch_unisoma.compat import unisoma_from_reference_kwargs
+    from torch_unisoma.data import MESH_EDGE
+
+    model = unisoma_from_reference_kwargs(reference_kwargs(scene)).to(device)
+    deformable, rigid, loads, targets, edges = make_inputs(scene, device)
+    data = HeteroData()
+    oid = lambda ts: torch.cat([torch.full((t.size(0),), i, dtype=torch.long, device=device) for i, t in enumerate(ts)])
+    data["deformable"].x = data["deformable"].pos = torch.cat(deformable)
+    data["deformable"].object_id = oid(deformable)
+    data["rigid"].x = data["rigid"].pos = torch.cat(rigid)
+    data["rigid"].object_id = oid(rigid)
+    data["load"].x, data["load"].object_id = torch.cat(loads), oid(loads)
+    offsets = torch.tensor([0] + [t.size(0) for t in deformable[:-1]]).cumsum(0).tolist()
+    data[MESH_EDGE].edge_index = torch.cat([e + o for (e, _), o in zip(edges, offsets)], 1)
+    data[MESH_EDGE].edge_attr = torch.cat([a for _, a in edges])
+    sizes = [t.size(0) for t in deformable]
+
+    def loss_fn():
+        out = model(data).split(sizes)
+        return sum(relative_l2(o, t) for o, t in zip(out, targets))
+
+    return model, loss_fn
+
+
+def build_reference(scene: str, device: str, path: str):
+    sys.path.insert(0, path)
+    from model.unisoma import Unisoma as ReferenceUnisoma  # the user's local copy of the authors' code
+
+    model = ReferenceUnisoma(**reference_kwargs(scene)).to(device)
+    deformable, rigid, loads, targets, edges = make_inputs(scene, device)
+    b = lambda ts: [t.unsqueeze(0) for t in ts]
+    ref_edges = [(a.unsqueeze(0), e.t().unsqueeze(0)) for e, a in edges]   # ([1, E, 1], [1, E, 2])
+
+    def loss_fn():
+        out = model(b(loads), b(rigid), b(deformable), ref_edges)
+        return sum(relative_l2(o[0], t) for o, t in zip(out, targets))
+
+    return model, loss_fn
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def measure(impl: str, scene: str, precision: str, device: str, reps: int, reference: str | None) -> dict:
+    """Runs in a fresh process, so that peak RSS belongs to this configuration alone."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    torch.manual_seed(0)
+    model, loss_fn = build_ours(scene, device) if impl == "ours" else build_reference(scene, device, reference)
+    # ours: the fused Adam kernel our trainer uses; theirs: the plain Adam of their scripts
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl == "ours")
+    autocast = torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+    def step():
+        with autocast:
+            loss = loss_fn()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    base_rss = rss_bytes()  # model, data and optimizer built; nothing of a step yet
+    with FlopCounterMode(display=False) as counter:
+        with autocast:
+            loss = loss_fn()
+        loss.backward()
+    flops = counter.get_total_flops()
+    optimizer.zero_grad(set_to_none=True)
+    step()
+    sync()
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+        base_cuda = torch.cuda.memory_allocated()
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        step()
+        sync()
+        times.append(time.perf_counter() - start)
+    peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    result = dict(impl=impl, scene=scene, precision=precision, device=device,
+                  points=sum(SCENES[scene]["deformable"]) + sum(SCENES[scene]["rigid"]),
+                  ms=1e3 * statistics.median(times), gflop=flops / 1e9,
+                  params=sum(p.numel() for p in model.parameters()))
+    result["peak_mem_mib"] = (
+        (torch.cuda.max_memory_allocated() - base_cuda) / 2**20 if device == "cuda" else (peak_rss - base_rss) / 2**20
+    )
+    return result
+
+
+def matmul_peak(device: str, dtype: torch.dtype, n: int = 2048) -> float:
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
+    for _ in range(2):
+        a @ b
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    sync()
+    reps, start = 10, time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    sync()
+    return 2 * n**3 * reps / (time.perf_counter() - start) / 1e9   # GFLOP/s
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
+    parser.add_argument("--json", help="write the results here")
+    parser.add_argument("--single", nargs=3, metavar=("IMPL", "SCENE", "PRECISION"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args.single:
+        impl, scene, precision = args.single
+        print(json.dumps(measure(impl, scene, precision, args.device, args.reps, args.reference)))
+        return
+
+    peaks = {p: matmul_peak(args.device, torch.float32 if p == "fp32" else torch.bfloat16) for p in args.precisions}
+    impls = ["ours"] + (["reference"] if args.reference else [])
+    rows = []
+    for scene in args.scenes:
+        for precision in args.precisions:
+            for impl in impls:
+                cmd = [sys.executable, __file__, "--single", impl, scene, precision, "--device", args.device,
+                       "--reps", str(args.reps)] + (["--reference", args.reference] if args.reference else [])
+                done = subprocess.run(cmd, capture_output=True, text=True)
+                if done.returncode:
+                    print(f"{impl} {scene} {precision} failed:\n{done.stderr[-2000:]}", file=sys.stderr)
+                    continue
+                row = json.loads(done.stdout.strip().splitlines()[-1])
+                row["floor_ms"] = 1e3 * row["gflop"] / peaks[precision]
+                row["x_floor"] = row["ms"] / row["floor_ms"]
+                rows.append(row)
+                print(f"{scene:10s} {precision:4s} {impl:9s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
+                      f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
+    machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
+                   torch=torch.__version__, device=args.device,
+                   gpu=torch.cuda.get_device_name(0) if args.device == "cuda" else None,
+                   matmul_peak_gflops=peaks)
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(machine=machine, rows=rows), indent=2))
+    print(json.dumps(machine))
+
+
+if __name__ == "__main__":
+    main()
