@@ -23,3 +23,14 @@ def test_info_command_reports_the_ops_path(capsys):
                     reason="only where the extensions are meant to be installed (CI)")
 def test_compiled_extensions_are_in_use():
     assert ops.HAS_TORCH_SCATTER and ops.HAS_TORCH_CLUSTER
+
+
+def test_random_scenes_example_runs(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "examples" / "random_scenes.py"
+    done = subprocess.run([sys.executable, str(script), "--steps", "3"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "step   1" in done.stdout
