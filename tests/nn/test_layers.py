@@ -107,3 +107,28 @@ def test_decoder_and_ffn_shapes_and_repr():
 def test_attention_rejects_heads_that_do_not_divide_width():
     with pytest.raises(ValueError, match="divide"):
         TokenAttention(10, heads=3)
+
+
+@pytest.mark.parametrize("shape", [(7, 5), (2, 3, 5)])
+def test_ffn_memory_saving_backward_equals_autograd(shape):
+    torch.manual_seed(0)
+    ffn = FFN(5, 11, 4).double()
+    x = torch.randn(*shape, dtype=torch.float64, requires_grad=True)
+    out = ffn(x)                                   # custom backward (grad enabled, no autocast)
+    plain = ffn.lin2(torch.nn.functional.gelu(ffn.lin1(x)))
+    torch.testing.assert_close(out, plain)
+    grad = torch.randn_like(out)
+    got = torch.autograd.grad(out, [x] + list(ffn.parameters()), grad)
+    expected = torch.autograd.grad(plain, [x] + list(ffn.parameters()), grad)
+    for a, b in zip(got, expected):
+        torch.testing.assert_close(a, b)
+
+
+def test_ffn_under_autocast_takes_the_plain_path():
+    ffn = FFN(8, 16, 8)
+    x = torch.randn(4, 8, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = ffn(x)
+    assert out.dtype == torch.bfloat16
+    out.float().sum().backward()
+    assert ffn.lin1.weight.grad is not None and ffn.lin1.weight.grad.dtype == torch.float32
