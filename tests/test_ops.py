@@ -25,7 +25,8 @@ def test_scatter_sum_extension_equals_fallback():
     g = torch.Generator().manual_seed(0)
     src = torch.randn(500, 7, generator=g)
     index = torch.randint(0, 13, (500,), generator=g)
-    ext = ops.scatter_sum(src, index, 15)
+    with ops.use_pure_torch(False):
+        ext = ops.scatter_sum(src, index, 15)
     with ops.use_pure_torch():
         pure = ops.scatter_sum(src, index, 15)
     torch.testing.assert_close(ext, pure)
@@ -63,7 +64,8 @@ def test_knn_extension_equals_fallback():
     g = torch.Generator().manual_seed(3)
     x = torch.randn(400, 3, generator=g)
     batch = torch.sort(torch.randint(0, 5, (400,), generator=g)).values
-    ext = ops.knn_graph(x, 3, batch=batch)
+    with ops.use_pure_torch(False):
+        ext = ops.knn_graph(x, 3, batch=batch)
     with ops.use_pure_torch():
         pure = ops.knn_graph(x, 3, batch=batch)
     assert edge_set(ext) == edge_set(pure)
@@ -75,8 +77,9 @@ def test_model_output_extension_equals_fallback():
     torch.manual_seed(0)
     model = Unisoma(STAMP, IN_CHANNELS, out_channels=3, hidden_channels=16, num_slices=4, heads=2).eval()
     raw = scene(STAMP, seed=7)
-    ext_data = ObjectKNNGraph(3)(raw.clone())
-    ext = model(ext_data)
+    with ops.use_pure_torch(False):
+        ext_data = ObjectKNNGraph(3)(raw.clone())
+        ext = model(ext_data)
     with ops.use_pure_torch():
         pure_data = ObjectKNNGraph(3)(raw.clone())
         pure = model(pure_data)
