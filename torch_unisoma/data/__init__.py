@@ -1,6 +1,6 @@
 r"""The scene contract: :class:`SceneSchema`, :func:`validate_scene`, scene builders."""
 from .scene import make_scene, random_scene
 from .schema import SceneSchema
-from .validate import MESH_EDGE, NODE_TYPES, validate_scene
+from .validate import MESH_EDGE, validate_scene
 
-__all__ = ["SceneSchema", "validate_scene", "make_scene", "random_scene", "MESH_EDGE", "NODE_TYPES"]
+__all__ = ["SceneSchema", "validate_scene", "make_scene", "random_scene", "MESH_EDGE"]

@@ -13,10 +13,9 @@ from torch_geometric.data import HeteroData
 
 from .schema import SceneSchema
 
-__all__ = ["validate_scene", "MESH_EDGE", "NODE_TYPES"]
+__all__ = ["validate_scene", "MESH_EDGE"]
 
 MESH_EDGE = ("deformable", "mesh", "deformable")
-NODE_TYPES = ("deformable", "rigid", "load")
 
 # Which fields each node type carries, and which names its object_id indexes.
 _FIELDS = {"deformable": ("x", "pos", "object_id"), "rigid": ("x", "pos", "object_id"), "load": ("x", "object_id")}
