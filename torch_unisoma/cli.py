@@ -27,10 +27,9 @@ def _info(_: argparse.Namespace) -> int:
 
 
 def _smoke(args: argparse.Namespace) -> int:
-    from .smoke import smoke_run
+    from .smoke import loss_fell, smoke_run
 
-    losses = smoke_run(steps=args.steps, seed=args.seed)
-    return 0 if sum(losses[-5:]) < sum(losses[:5]) else 1
+    return 0 if loss_fell(smoke_run(steps=args.steps, seed=args.seed)) else 1
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

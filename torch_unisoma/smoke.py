@@ -11,7 +11,7 @@ from .data import SceneSchema, random_scene, validate_scene
 from .models import Unisoma
 from .transforms import ObjectKNNGraph
 
-__all__ = ["smoke_run"]
+__all__ = ["smoke_run", "loss_fell"]
 
 SMOKE_SCHEMA = SceneSchema(deformable=["plate"], rigid=["indenter"], loads=["indenter"],
                            contacts=[("plate", "indenter")])
@@ -19,6 +19,17 @@ SMOKE_SCHEMA = SceneSchema(deformable=["plate"], rigid=["indenter"], loads=["ind
 
 def _relative_l2(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pred - target).norm() / target.norm().clamp_min(1e-12)
+
+
+def _window_means(losses: list[float], window: int = 5) -> tuple[float, float]:
+    n = min(window, len(losses))
+    return sum(losses[:n]) / n, sum(losses[-n:]) / n
+
+
+def loss_fell(losses: list[float]) -> bool:
+    """Whether the mean of the last 5 losses is below the mean of the first 5."""
+    first, last = _window_means(losses)
+    return last < first
 
 
 def smoke_run(steps: int = 60, num_scenes: int = 16, batch_size: int = 4, seed: int = 0,
@@ -54,7 +65,7 @@ def smoke_run(steps: int = 60, num_scenes: int = 16, batch_size: int = 4, seed: 
             if step >= steps:
                 break
     if log:
-        first, last = sum(losses[:5]) / min(5, len(losses)), sum(losses[-5:]) / min(5, len(losses))
-        verdict = "fell" if last < first else "did NOT fall"
+        first, last = _window_means(losses)
+        verdict = "fell" if loss_fell(losses) else "did NOT fall"
         log(f"loss {verdict}: {first:.4f} (first 5 steps) -> {last:.4f} (last 5 steps)")
     return losses
