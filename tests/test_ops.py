@@ -86,3 +86,38 @@ def test_model_output_extension_equals_fallback():
     key = ("deformable", "mesh", "deformable")
     assert edge_set(ext_data[key].edge_index) == edge_set(pure_data[key].edge_index)
     torch.testing.assert_close(ext, pure, atol=1e-6, rtol=1e-5)
+
+
+def radius_pairs(x, y, r, bx, by, cap):
+    return sorted(map(tuple, ops.radius(x, y, r, bx, by, cap).t().tolist()))
+
+
+def test_radius_fallback_finds_exactly_the_close_pairs():
+    g = torch.Generator().manual_seed(3)
+    x, y = torch.rand(80, 3, generator=g), torch.rand(30, 3, generator=g)
+    bx = torch.tensor([0] * 50 + [1] * 30)
+    by = torch.tensor([0] * 10 + [1] * 20)
+    with ops.use_pure_torch():
+        pairs = radius_pairs(x, y, 0.3, bx, by, 1000)
+    expected = [(i, j) for i in range(30) for j in range(80)
+                if bx[j] == by[i] and float((x[j] - y[i]).norm()) < 0.3]
+    assert pairs == expected
+    with ops.use_pure_torch():  # the cap keeps the first neighbours in index order
+        capped = ops.radius(x, y, 0.3, bx, by, 2)
+    assert torch.bincount(capped[0], minlength=30).max() <= 2
+
+
+@needs_cluster
+def test_radius_extension_equals_fallback():
+    g = torch.Generator().manual_seed(4)
+    x, y = torch.rand(200, 3, generator=g), torch.rand(70, 3, generator=g)
+    bx = torch.sort(torch.randint(0, 3, (200,), generator=g)).values
+    by = torch.sort(torch.randint(0, 3, (70,), generator=g)).values
+    with ops.use_pure_torch(False):
+        ext = radius_pairs(x, y, 0.25, bx, by, 500)
+        capped = ops.radius(x, y, 0.25, bx, by, 3)
+    with ops.use_pure_torch():
+        pure = radius_pairs(x, y, 0.25, bx, by, 500)
+    assert ext == pure
+    # which neighbours a binding cap keeps differs by path (kd-tree order); the cap holds on both
+    assert torch.bincount(capped[0], minlength=70).max() <= 3

@@ -1,7 +1,7 @@
 r"""torch_unisoma: Unisoma (ICML 2025) and baselines for multi-solid mechanics on PyG ``HeteroData``."""
 from . import compat, data, models, nn, ops, transforms
 from .data import SceneSchema, make_scene, random_scene, validate_scene
-from .models import Unisoma
+from .models import GraphSAGE, MeshGraphNet, Unisoma
 
 __version__ = "0.1.0.dev0"
 
@@ -11,6 +11,8 @@ __all__ = [
     "make_scene",
     "random_scene",
     "Unisoma",
+    "MeshGraphNet",
+    "GraphSAGE",
     "compat",
     "data",
     "models",

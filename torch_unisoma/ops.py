@@ -32,6 +32,7 @@ __all__ = [
     "pure_torch_enabled",
     "scatter_sum",
     "knn_graph",
+    "radius",
 ]
 
 HAS_TORCH_SCATTER: bool = _torch_scatter is not None
@@ -123,3 +124,44 @@ def knn_graph(x: Tensor, k: int, batch: Optional[Tensor] = None, loop: bool = Fa
     if _cluster_ext():
         return _torch_cluster.knn_graph(x, k, batch=batch, loop=loop, flow="source_to_target")
     return _knn_pure(x, k, batch, loop)
+
+
+def _radius_pure(x: Tensor, y: Tensor, r: float, batch_x: Optional[Tensor], batch_y: Optional[Tensor],
+                 max_num_neighbors: int) -> Tensor:
+    if batch_x is None:
+        batch_x = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
+    if batch_y is None:
+        batch_y = torch.zeros(y.size(0), dtype=torch.long, device=y.device)
+    rows, cols = [], []
+    block = max(1, _KNN_BLOCK_ELEMENTS // max(1, x.size(0)))
+    for first in range(0, y.size(0), block):
+        query = y[first:first + block]                                            # [R, D]
+        near = torch.cdist(query, x) < r                                          # [R, N_x]
+        near &= batch_y[first:first + block, None] == batch_x[None, :]
+        near &= near.cumsum(dim=1) <= max_num_neighbors
+        row, col = near.nonzero(as_tuple=True)
+        rows.append(row + first)
+        cols.append(col)
+    if not rows:
+        return torch.empty(2, 0, dtype=torch.long, device=x.device)
+    return torch.stack([torch.cat(rows), torch.cat(cols)])
+
+
+def radius(x: Tensor, y: Tensor, r: float, batch_x: Optional[Tensor] = None, batch_y: Optional[Tensor] = None,
+           max_num_neighbors: int = 32) -> Tensor:
+    r"""For every point of ``y``, the points of ``x`` closer than ``r`` (strictly) in
+    the same ``batch`` segment, at most ``max_num_neighbors`` of them, as
+    :func:`torch_cluster.radius`: row 0 indexes ``y``, row 1 ``x``. ``batch_x`` and
+    ``batch_y`` must be sorted. When more than ``max_num_neighbors`` points lie
+    within ``r``, which ones are kept differs between paths (the fallback keeps
+    the first in index order, the extension follows its kd-tree).
+
+    Shapes:
+        - **input:** ``x`` [N_x, D], ``y`` [N_y, D], ``batch_x`` [N_x], ``batch_y`` [N_y]
+        - **output:** ``edge_index`` [2, E]
+    """
+    if x.size(0) == 0 or y.size(0) == 0:
+        return torch.empty(2, 0, dtype=torch.long, device=x.device)
+    if _cluster_ext():
+        return _torch_cluster.radius(x, y, r, batch_x, batch_y, max_num_neighbors=max_num_neighbors)
+    return _radius_pure(x, y, r, batch_x, batch_y, max_num_neighbors)

@@ -9,6 +9,7 @@ from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..nn import EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder, UnisomaProcessor
 from ..nn.init import reset_linear
+from .inputs import check_node_inputs, needed_node_types
 
 __all__ = ["Unisoma"]
 
@@ -78,10 +79,7 @@ class Unisoma(nn.Module):
             schema = SceneSchema.from_dict(schema)
         self.schema = schema
         self.rigid_used = schema.rigid_in_contact
-        needed = ["deformable"] + (["rigid"] if self.rigid_used else []) + (["load"] if schema.num_loads else [])
-        for key in needed:
-            if key not in in_channels:
-                raise ValueError(f"Unisoma: in_channels needs a width for {key!r} (got {dict(in_channels)})")
+        needed = needed_node_types(schema, in_channels, "Unisoma", rigid_needed=bool(self.rigid_used))
         self.in_channels = {key: int(in_channels[key]) for key in needed}
         self.out_channels = out_channels
         self.hidden_channels = hidden_channels
@@ -133,18 +131,7 @@ class Unisoma(nn.Module):
 
     # -- checks that cost nothing (no device synchronisation) --------------------
     def _check_input(self, data: HeteroData) -> None:
-        if not isinstance(data, HeteroData):
-            raise TypeError(f"Unisoma.forward: expected a HeteroData scene, got {type(data).__name__}")
-        for node_type, width in self.in_channels.items():
-            if node_type not in data.node_types or "x" not in data[node_type]:
-                raise ValueError(f"Unisoma.forward: data[{node_type!r}].x is missing (expected shape [N, {width}])")
-            x = data[node_type].x
-            if x.dim() != 2 or x.size(1) != width:
-                raise ValueError(
-                    f"Unisoma.forward: data[{node_type!r}].x must have shape [N, {width}], got {list(x.shape)}"
-                )
-            if "object_id" not in data[node_type]:
-                raise ValueError(f"Unisoma.forward: data[{node_type!r}].object_id is missing (expected shape [N])")
+        check_node_inputs(data, self.in_channels, "Unisoma", need_pos=False)
         if self.use_edges and (MESH_EDGE not in data.edge_types or "edge_attr" not in data[MESH_EDGE]):
             raise ValueError(
                 f"Unisoma.forward: built with use_edges=True but data[{MESH_EDGE!r}] has no edge_index/edge_attr; "

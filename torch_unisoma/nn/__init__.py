@@ -5,6 +5,7 @@ from .attention import TokenAttention
 from .contact import ContactModule
 from .decoder import SliceDecoder
 from .deformation import DeformationModule
+from .interaction import EdgeInteraction, NormedMLP
 from .mlp import FFN
 from .processor import UnisomaProcessor
 from .segment import ObjectPartition, segment_matmul, segment_transpose_matmul
@@ -19,6 +20,8 @@ __all__ = [
     "DeformationModule",
     "SliceDecoder",
     "UnisomaProcessor",
+    "NormedMLP",
+    "EdgeInteraction",
     "ObjectPartition",
     "segment_matmul",
     "segment_transpose_matmul",

@@ -1,4 +1,4 @@
 r"""PyG transforms for multi-solid scenes."""
-from .knn import ObjectKNNGraph
+from .knn import ObjectKNNGraph, object_knn_graph
 
-__all__ = ["ObjectKNNGraph"]
+__all__ = ["ObjectKNNGraph", "object_knn_graph"]

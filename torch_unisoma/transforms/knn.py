@@ -1,14 +1,56 @@
 from __future__ import annotations
 
 import warnings
+from typing import Optional
 
 import torch
+from torch import Tensor
 from torch_geometric.data import HeteroData
 from torch_geometric.transforms import BaseTransform
 
 from ..ops import knn_graph
 
-__all__ = ["ObjectKNNGraph"]
+__all__ = ["ObjectKNNGraph", "object_knn_graph"]
+
+
+def object_knn_graph(pos: Tensor, object_id: Tensor, batch: Optional[Tensor], k: int,
+                     node_type: str = "deformable") -> Tensor:
+    r"""Edges [2, E] joining every point to its ``k`` nearest neighbours among the
+    points of the same object and scene (row 0 the neighbour, row 1 the centre).
+    An object with ``k`` points or fewer gets all its ordered pairs and a warning
+    naming ``node_type`` and the object.
+    """
+    # One group per (scene, object); kNN needs each group contiguous.
+    num_objects = int(object_id.max()) + 1 if object_id.numel() else 0
+    group = object_id if batch is None else batch * num_objects + object_id
+    order = torch.argsort(group, stable=True)
+    sorted_group = group[order]
+    sizes = torch.bincount(sorted_group, minlength=max(num_objects, 1))
+    small = sizes <= k
+
+    edges = []
+    big_points = ~small[sorted_group]
+    if bool(big_points.any()):
+        keep = big_points.nonzero().view(-1)
+        local = knn_graph(pos[order[keep]], k, batch=sorted_group[keep], loop=False)
+        edges.append(order[keep[local]])
+    for g in small.nonzero().view(-1).tolist():
+        n = int(sizes[g])
+        if n == 0:
+            continue
+        members = order[sorted_group == g]
+        obj = g % num_objects if num_objects else g
+        warnings.warn(
+            f"ObjectKNNGraph: {node_type} object {obj} has {n} point(s), not more than "
+            f"k={k}; connecting all its pairs instead",
+            stacklevel=3,
+        )
+        src, dst = torch.meshgrid(members, members, indexing="ij")
+        off_diagonal = src != dst
+        edges.append(torch.stack([src[off_diagonal], dst[off_diagonal]]))
+    return (
+        torch.cat(edges, dim=1) if edges else torch.empty(2, 0, dtype=torch.long, device=pos.device)
+    )
 
 
 class ObjectKNNGraph(BaseTransform):
@@ -41,38 +83,7 @@ class ObjectKNNGraph(BaseTransform):
             if field not in store:
                 raise ValueError(f"ObjectKNNGraph: data[{self.node_type!r}].{field} is missing")
         pos, object_id = store.pos, store.object_id
-        batch = getattr(store, "batch", None)
-        # One group per (scene, object); kNN needs each group contiguous.
-        num_objects = int(object_id.max()) + 1 if object_id.numel() else 0
-        group = object_id if batch is None else batch * num_objects + object_id
-        order = torch.argsort(group, stable=True)
-        sorted_group = group[order]
-        sizes = torch.bincount(sorted_group, minlength=max(num_objects, 1))
-        small = sizes <= self.k
-
-        edges = []
-        big_points = ~small[sorted_group]
-        if bool(big_points.any()):
-            keep = big_points.nonzero().view(-1)
-            local = knn_graph(pos[order[keep]], self.k, batch=sorted_group[keep], loop=False)
-            edges.append(order[keep[local]])
-        for g in small.nonzero().view(-1).tolist():
-            n = int(sizes[g])
-            if n == 0:
-                continue
-            members = order[sorted_group == g]
-            obj = g % num_objects if num_objects else g
-            warnings.warn(
-                f"ObjectKNNGraph: {self.node_type} object {obj} has {n} point(s), not more than "
-                f"k={self.k}; connecting all its pairs instead",
-                stacklevel=2,
-            )
-            src, dst = torch.meshgrid(members, members, indexing="ij")
-            off_diagonal = src != dst
-            edges.append(torch.stack([src[off_diagonal], dst[off_diagonal]]))
-        edge_index = (
-            torch.cat(edges, dim=1) if edges else torch.empty(2, 0, dtype=torch.long, device=pos.device)
-        )
+        edge_index = object_knn_graph(pos, object_id, getattr(store, "batch", None), self.k, self.node_type)
         edge_type = (self.node_type, self.relation, self.node_type)
         data[edge_type].edge_index = edge_index
         data[edge_type].edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)

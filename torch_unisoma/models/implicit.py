@@ -1,0 +1,143 @@
+r"""Implicit modelling: every point of every object in one graph, as the graph
+baselines of the paper see a multi-solid scene.
+
+Node order is deformable points (in ``data['deformable']`` order), then rigid
+points, then load points, so a model's output is its first ``N_d`` rows.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import torch
+from torch import Tensor
+from torch_geometric.data import HeteroData
+
+from ..data.schema import SceneSchema
+from ..data.validate import MESH_EDGE
+from ..ops import radius, scatter_sum
+from ..transforms.knn import object_knn_graph
+
+__all__ = ["ImplicitGraph", "build_implicit_graph", "implicit_node_channels"]
+
+
+class ImplicitGraph(NamedTuple):
+    x: Tensor            # [N, W + K] padded features and object one-hot
+    pos: Tensor          # [N, 3]
+    mesh_index: Tensor   # [2, E_mesh] within objects
+    world_index: Tensor  # [2, E_world] between different solids
+    num_deformable: int  # outputs are rows [0, num_deformable)
+
+
+def _node_types(schema: SceneSchema) -> list[tuple[str, int]]:
+    """(node type, object offset in the one-hot) for each node type the schema has."""
+    types = [("deformable", 0)]
+    if schema.num_rigid:
+        types.append(("rigid", schema.num_deformable))
+    if schema.num_loads:
+        types.append(("load", schema.num_deformable + schema.num_rigid))
+    return types
+
+
+def implicit_node_channels(schema: SceneSchema, in_channels: dict[str, int]) -> int:
+    """Width of a node of the implicit graph: the widest input plus one slot per object."""
+    width = max(in_channels[node_type] for node_type, _ in _node_types(schema))
+    return width + schema.num_deformable + schema.num_rigid + schema.num_loads
+
+
+def _solid_of_load(schema: SceneSchema) -> Tensor:
+    index = {name: i for i, name in enumerate(schema.solids)}
+    return torch.tensor([index[name] for name in schema.loads], dtype=torch.long)
+
+
+def _world_radius(pos: Tensor, mesh_index: Tensor, scene: Tensor, num_scenes: int, factor: float) -> Tensor:
+    """Per scene: ``factor`` × the mean length of its deformable mesh edges [B]."""
+    if mesh_index.size(1) == 0:
+        return pos.new_zeros(num_scenes)
+    length = (pos[mesh_index[0]] - pos[mesh_index[1]]).norm(dim=-1)
+    edge_scene = scene[mesh_index[1]]
+    total = scatter_sum(length, edge_scene, num_scenes)
+    count = scatter_sum(torch.ones_like(length), edge_scene, num_scenes)
+    return factor * total / count.clamp(min=1)
+
+
+def _world_edges(pos: Tensor, solid: Tensor, scene: Tensor, num_deformable_nodes: int, num_deformable: int,
+                 r: Tensor, max_num_neighbors: int) -> Tensor:
+    """Edges sender → receiver between points of different solids closer than ``r[scene]``.
+
+    Every deformable point receives from the nearby points of other solids; a
+    rigid or load point also receives from the deformable points near it.
+    """
+    edges = []
+    r_max = float(r.max()) if r.numel() else 0.0
+    if r_max <= 0:
+        return torch.empty(2, 0, dtype=torch.long, device=pos.device)
+    for d in range(num_deformable):
+        queries = (solid[:num_deformable_nodes] == d).nonzero().view(-1)
+        candidates = (solid != d).nonzero().view(-1)
+        if queries.numel() == 0 or candidates.numel() == 0:
+            continue
+        # torch_cluster wants both sides sorted by scene.
+        queries = queries[torch.argsort(scene[queries], stable=True)]
+        candidates = candidates[torch.argsort(scene[candidates], stable=True)]
+        pair = radius(pos[candidates], pos[queries], r_max, scene[candidates], scene[queries], max_num_neighbors)
+        receiver, sender = queries[pair[0]], candidates[pair[1]]
+        close = (pos[receiver] - pos[sender]).norm(dim=-1) < r[scene[receiver]]
+        receiver, sender = receiver[close], sender[close]
+        edges.append(torch.stack([sender, receiver]))
+        # Deformable-deformable pairs are found again from the other side.
+        tool = sender >= num_deformable_nodes
+        edges.append(torch.stack([receiver[tool], sender[tool]]))
+    if not edges:
+        return torch.empty(2, 0, dtype=torch.long, device=pos.device)
+    return torch.cat(edges, dim=1)
+
+
+def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dict[str, int], k: int = 3,
+                         world_radius: Optional[float] = None, world_radius_factor: float = 2.0,
+                         max_world_neighbors: int = 64) -> ImplicitGraph:
+    r"""Merges a scene (or batch) of ``schema`` into one graph.
+
+    Node features are each node type's ``x`` zero-padded to one width, then a
+    one-hot of the object (deformables, rigids, loads in schema order). Load
+    points sit at the first three columns of their features. Mesh edges are the
+    deformable kNN edges of the scene (built with ``k`` if absent) and kNN edges
+    within each rigid and load object. World edges join points of different
+    solids (a load counts as its solid) closer than ``world_radius``, or, when it
+    is ``None``, ``world_radius_factor`` times each scene's mean deformable mesh
+    edge length, which keeps the graph the same when a scene is rescaled.
+    """
+    num_scenes = int(getattr(data, "num_graphs", None) or 1)
+    num_objects = schema.num_deformable + schema.num_rigid + schema.num_loads
+    width = implicit_node_channels(schema, in_channels) - num_objects
+    device = data["deformable"].x.device
+    xs, poss, scenes, solids, mesh = [], [], [], [], []
+    offset = 0
+    load_solid = _solid_of_load(schema).to(device)
+    for node_type, first_object in _node_types(schema):
+        store = data[node_type]
+        x, object_id = store.x, store.object_id
+        n = x.size(0)
+        batch = getattr(store, "batch", None)
+        scene = batch if batch is not None else torch.zeros(n, dtype=torch.long, device=device)
+        pos = x[:, :3] if node_type == "load" else store.pos
+        one_hot = torch.nn.functional.one_hot(object_id + first_object, num_objects).to(x.dtype)
+        xs.append(torch.cat([torch.nn.functional.pad(x, (0, width - x.size(1))), one_hot], dim=1))
+        poss.append(pos)
+        scenes.append(scene)
+        solids.append(load_solid[object_id] if node_type == "load" else object_id + first_object)
+        if node_type == "deformable" and MESH_EDGE in data.edge_types:
+            edge_index = data[MESH_EDGE].edge_index
+        else:
+            edge_index = object_knn_graph(pos, object_id, batch, k, node_type)
+        mesh.append(edge_index + offset)
+        offset += n
+    pos, scene, solid = torch.cat(poss), torch.cat(scenes), torch.cat(solids)
+    mesh_index = torch.cat(mesh, dim=1)
+    num_deformable_nodes = data["deformable"].x.size(0)
+    if world_radius is None:
+        r = _world_radius(pos, mesh[0], scene, num_scenes, world_radius_factor)
+    else:
+        r = pos.new_full((num_scenes,), float(world_radius))
+    world_index = _world_edges(pos, solid, scene, num_deformable_nodes, schema.num_deformable, r,
+                               max_world_neighbors)
+    return ImplicitGraph(torch.cat(xs), pos, mesh_index, world_index, num_deformable_nodes)

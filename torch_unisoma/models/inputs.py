@@ -1,0 +1,39 @@
+r"""Input checks shared by the models; they never synchronise with the device."""
+from __future__ import annotations
+
+from typing import Mapping
+
+from torch_geometric.data import HeteroData
+
+from ..data.schema import SceneSchema
+
+__all__ = ["needed_node_types", "check_node_inputs"]
+
+
+def needed_node_types(schema: SceneSchema, in_channels: Mapping[str, int], model: str,
+                      rigid_needed: bool = True) -> list[str]:
+    """The node types a model of ``schema`` reads; raises when ``in_channels`` lacks one."""
+    needed = ["deformable"]
+    if schema.num_rigid and rigid_needed:
+        needed.append("rigid")
+    if schema.num_loads:
+        needed.append("load")
+    for key in needed:
+        if key not in in_channels:
+            raise ValueError(f"{model}: in_channels needs a width for {key!r} (got {dict(in_channels)})")
+    return needed
+
+
+def check_node_inputs(data: HeteroData, in_channels: Mapping[str, int], model: str, need_pos: bool = True) -> None:
+    if not isinstance(data, HeteroData):
+        raise TypeError(f"{model}.forward: expected a HeteroData scene, got {type(data).__name__}")
+    for node_type, width in in_channels.items():
+        if node_type not in data.node_types or "x" not in data[node_type]:
+            raise ValueError(f"{model}.forward: data[{node_type!r}].x is missing (expected shape [N, {width}])")
+        x = data[node_type].x
+        if x.dim() != 2 or x.size(1) != width:
+            raise ValueError(f"{model}.forward: data[{node_type!r}].x must have shape [N, {width}], got {list(x.shape)}")
+        if "object_id" not in data[node_type]:
+            raise ValueError(f"{model}.forward: data[{node_type!r}].object_id is missing (expected shape [N])")
+        if need_pos and node_type != "load" and "pos" not in data[node_type]:
+            raise ValueError(f"{model}.forward: data[{node_type!r}].pos is missing (expected shape [N, 3])")
