@@ -1,4 +1,4 @@
-r"""Training-step speed and memory of Unisoma on the paper-sized scenes.
+r"""Training-step speed and memory of Unisoma (and the graph baselines) on the paper-sized scenes.
 
 One training step = forward + relative-L2 loss + backward + Adam step, batch 1,
 the paper's hyper-parameters (C=128, M=32, H=8, L=2, r=4, k=3). Reported per scene
@@ -9,6 +9,7 @@ exist, in a fresh process; CUDA: max allocated above what is allocated between s
 
     python benchmarks/speed.py                       # ours, fp32 and bf16, all scenes
     python benchmarks/speed.py --reference PATH      # also the authors' code, from a local clone
+    python benchmarks/speed.py --impls ours meshgraphnet graphsage --precisions fp32
     python benchmarks/speed.py --scenes plate grasp --device cuda --json out.json
 
 The authors' code (github.com/therontau0054/Unisoma) is never vendored here; give
@@ -56,8 +57,12 @@ def make_inputs(scene: str, device: str, seed: int = 0):
 
     s = SCENES[scene]
     g = torch.Generator().manual_seed(seed)
-    deformable = [torch.rand(n, 3, generator=g) for n in s["deformable"]]
-    rigid = [torch.rand(n, 3, generator=g) + 1.0 for n in s["rigid"]]
+    # deformables stacked in unit layers, rigid plates resting on top: solids touch
+    # along interfaces, as in the datasets (what the baselines' world edges see)
+    deformable = [torch.rand(n, 3, generator=g) + torch.tensor([0.0, 0.0, i]) for i, n in enumerate(s["deformable"])]
+    top = float(len(s["deformable"]))
+    rigid = [torch.rand(n, 3, generator=g) * torch.tensor([1.0, 1.0, 0.1]) + torch.tensor([0.0, 0.0, top])
+             for n in s["rigid"]]
     loads = [torch.cat([rigid[j], torch.randn(1, 3, generator=g).expand_as(rigid[j])], 1) for j in range(s["loads"])]
     targets = [torch.randn(n, s["out"], generator=g) for n in s["deformable"]]
     edges = []
@@ -72,13 +77,11 @@ def relative_l2(pred, target):
     return (pred - target).norm() / target.norm()
 
 
-def build_ours(scene: str, device: str):
+def scene_data(scene: str, device: str):
     from torch_geometric.data import HeteroData
 
-    from torch_unisoma.compat import unisoma_from_reference_kwargs
     from torch_unisoma.data import MESH_EDGE
 
-    model = unisoma_from_reference_kwargs(reference_kwargs(scene)).to(device)
     deformable, rigid, loads, targets, edges = make_inputs(scene, device)
     data = HeteroData()
     oid = lambda ts: torch.cat([torch.full((t.size(0),), i, dtype=torch.long, device=device) for i, t in enumerate(ts)])
@@ -90,7 +93,22 @@ def build_ours(scene: str, device: str):
     offsets = torch.tensor([0] + [t.size(0) for t in deformable[:-1]]).cumsum(0).tolist()
     data[MESH_EDGE].edge_index = torch.cat([e + o for (e, _), o in zip(edges, offsets)], 1)
     data[MESH_EDGE].edge_attr = torch.cat([a for _, a in edges])
-    sizes = [t.size(0) for t in deformable]
+    return data, targets
+
+
+def build_ours(scene: str, device: str, impl: str = "ours"):
+    from torch_unisoma.compat import schema_from_reference_kwargs, unisoma_from_reference_kwargs
+    from torch_unisoma.models import MODELS
+
+    kwargs = reference_kwargs(scene)
+    if impl == "ours":
+        model = unisoma_from_reference_kwargs(kwargs)
+    else:  # a baseline with its paper settings on the same scene
+        in_channels = {"deformable": 3, "rigid": 3, "load": 6}
+        model = MODELS[impl](schema_from_reference_kwargs(kwargs), in_channels, kwargs["output_deformable_dim"])
+    model = model.to(device)
+    data, targets = scene_data(scene, device)
+    sizes = [t.size(0) for t in targets]
 
     def loss_fn():
         out = model(data).split(sizes)
@@ -125,9 +143,9 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
-    model, loss_fn = build_ours(scene, device) if impl == "ours" else build_reference(scene, device, reference)
+    model, loss_fn = build_reference(scene, device, reference) if impl == "reference" else build_ours(scene, device, impl)
     # ours: the fused Adam kernel our trainer uses; theirs: the plain Adam of their scripts
-    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl == "ours")
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference")
     autocast = torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def step():
@@ -187,6 +205,8 @@ def main() -> None:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--impls", nargs="+", default=["ours"], choices=["ours", "meshgraphnet", "graphsage"],
+                        help="ours = Unisoma; the baselines run on the same scenes")
     parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--single", nargs=3, metavar=("IMPL", "SCENE", "PRECISION"), help=argparse.SUPPRESS)
@@ -198,7 +218,7 @@ def main() -> None:
         return
 
     peaks = {p: matmul_peak(args.device, torch.float32 if p == "fp32" else torch.bfloat16) for p in args.precisions}
-    impls = ["ours"] + (["reference"] if args.reference else [])
+    impls = list(args.impls) + (["reference"] if args.reference else [])
     rows = []
     for scene in args.scenes:
         for precision in args.precisions:
@@ -213,7 +233,7 @@ def main() -> None:
                 row["floor_ms"] = 1e3 * row["gflop"] / peaks[precision]
                 row["x_floor"] = row["ms"] / row["floor_ms"]
                 rows.append(row)
-                print(f"{scene:10s} {precision:4s} {impl:9s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
+                print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
                       f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
     machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
                    torch=torch.__version__, device=args.device,

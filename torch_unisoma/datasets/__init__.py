@@ -1,0 +1,29 @@
+r"""Datasets of multi-solid scenes in the scene contract, each with its ``.schema``."""
+from .base import SceneDataset
+from .paper import (BilateralStamping, CavityExtruding, CavityGrasping, DeformingPlate, PaperDataset, RiceGrip,
+                    TissueManipulation, UnilateralStamping)
+from .scenes import Quantity
+
+PAPER_DATASETS = {
+    "deforming_plate": DeformingPlate,
+    "cavity_grasping": CavityGrasping,
+    "tissue_manipulation": TissueManipulation,
+    "rice_grip": RiceGrip,
+    "bilateral_stamping": BilateralStamping,
+    "unilateral_stamping": UnilateralStamping,
+    "cavity_extruding": CavityExtruding,
+}
+
+__all__ = [
+    "SceneDataset",
+    "PaperDataset",
+    "Quantity",
+    "DeformingPlate",
+    "CavityGrasping",
+    "TissueManipulation",
+    "RiceGrip",
+    "BilateralStamping",
+    "UnilateralStamping",
+    "CavityExtruding",
+    "PAPER_DATASETS",
+]
