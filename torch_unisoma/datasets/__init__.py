@@ -3,6 +3,7 @@ from .base import SceneDataset
 from .paper import (BilateralStamping, CavityExtruding, CavityGrasping, DeformingPlate, PaperDataset, RiceGrip,
                     TissueManipulation, UnilateralStamping)
 from .scenes import Quantity
+from .simulated import SimulatedScenes
 
 PAPER_DATASETS = {
     "deforming_plate": DeformingPlate,
@@ -25,5 +26,6 @@ __all__ = [
     "BilateralStamping",
     "UnilateralStamping",
     "CavityExtruding",
+    "SimulatedScenes",
     "PAPER_DATASETS",
 ]

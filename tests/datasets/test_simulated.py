@@ -1,0 +1,123 @@
+r"""The built-in MuJoCo scenes: physics sanity (properties, not fixed numbers),
+determinism, resumable generation, the OOD split."""
+import os
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from torch_unisoma import validate_scene  # noqa: E402
+from torch_unisoma.datasets import SimulatedScenes  # noqa: E402
+from torch_unisoma.datasets.simulation import SceneSpec, Solid, Tool, run_scene  # noqa: E402
+from torch_unisoma.datasets.simulation.families import FAMILIES, profile  # noqa: E402
+from torch_unisoma.datasets.simulation.mesh import tube_mesh  # noqa: E402
+from torch_unisoma.datasets.simulation.mujoco_run import SKIN  # noqa: E402
+
+FAST = dict(steps=40, frames=5, progress=False, workers=1)
+
+
+def plate(young, poisson=0.3, **kwargs):
+    points, tets = tube_mesh((0.012, 0.012), 0.008, 0.004)
+    bottom = np.nonzero(points[:, 2] < 1e-9)[0]
+    return Solid("plate", points, tets, young, poisson, pinned=bottom, **kwargs)
+
+
+def test_stiffer_material_deflects_less_under_the_same_force():
+    deflection = []
+    for young in (1e5, 2e5, 1e6):
+        solid = plate(young)
+        top = solid.points[:, 2] > 0.008 - 1e-9
+        forces = np.zeros_like(solid.points)
+        forces[top, 2] = -0.02
+        solid.forces = forces
+        out = run_scene(SceneSpec([solid], [], steps=120, frames=3))
+        z = out["solids"]["plate"]["pos"][-1][top, 2]
+        deflection.append(0.008 - z.mean())
+    assert deflection[0] > deflection[1] > deflection[2] > 0
+    # linear elasticity: deflection ~ 1/E
+    assert deflection[0] / deflection[2] == pytest.approx(10, rel=0.3)
+
+
+@pytest.mark.parametrize("scene", ["press", "grasp", "stamp", "layers"])
+def test_no_solid_point_inside_a_tool_beyond_the_contact_skin(scene):
+    family = FAMILIES[scene]
+    spec, _ = family.build(np.random.default_rng(1), 0.004, family.profile, 60, 7, None)
+    out = run_scene(spec)
+    moved = False
+    for solid in spec.solids:
+        pos = out["solids"][solid.name]["pos"]
+        assert np.isfinite(pos).all()
+        moved |= bool(np.abs(pos[-1] - pos[0]).max() > 1e-4 or np.abs(pos[3] - pos[0]).max() > 1e-4)
+        for tool in spec.tools:
+            centres = out["tools"][tool.name]
+            inner = np.asarray(tool.half) - SKIN
+            inside = np.all(np.abs(pos - centres[:, None, :]) < inner, axis=-1)
+            assert not inside.any(), f"{solid.name} points inside {tool.name} beyond the skin"
+    assert moved, "the tools never touched the solids"
+
+
+def test_plastic_keeps_a_dent_after_release_and_elastic_springs_back():
+    dents = {}
+    for name, yield_strain in (("elastic", None), ("plastic", 0.003)):
+        solid = plate(1e8, yield_strain=yield_strain)
+        top = solid.points[:, 2] > 0.008 - 1e-9
+        half = (0.005, 0.005, 0.002)
+        start = [0.0, 0.0, 0.008 + half[2] + 2 * SKIN + 5e-4]
+        path = np.asarray(start)[None] + np.array([0, 0, -1.0])[None] * 0.0035 * profile("press_release", 150)[:, None]
+        out = run_scene(SceneSpec([solid], [Tool("tool", half, path)], steps=150, frames=4))
+        solid_out = out["solids"]["plate"]
+        dents[name] = 0.008 - solid_out["pos"][-1][top, 2].min()
+        dents[name + "_peeq"] = solid_out["peeq"][-1].max()
+    assert dents["plastic"] > 5 * dents["elastic"]
+    assert dents["plastic"] > 5e-4
+    assert dents["elastic_peeq"] == 0 and dents["plastic_peeq"] > 0
+
+
+def test_the_same_seed_gives_the_same_data_and_items_follow_the_contract(tmp_path):
+    a = SimulatedScenes(str(tmp_path / "a"), "stamp", num_samples=2, seed=3, **FAST)
+    b = SimulatedScenes(str(tmp_path / "b"), "stamp", num_samples=2, seed=3, **FAST)
+    c = SimulatedScenes(str(tmp_path / "c"), "stamp", num_samples=2, seed=4, **FAST)
+    assert torch.equal(a[1]["deformable"].y, b[1]["deformable"].y)
+    assert not torch.equal(a[1]["deformable"].y, c[1]["deformable"].y)
+    d = a[0]
+    validate_scene(d, a.schema, a.in_channels, a.out_channels, require_edges=True)
+    assert a.out_channels == 5 and [q.name for q in a.quantities] == ["displacement", "stress", "peeq"]
+    # long-time target: the frame where the dies are furthest from their start
+    assert a.target_frame(a.samples[0]) == 3
+
+
+def test_rollout_items_and_trajectories(tmp_path):
+    ds = SimulatedScenes(str(tmp_path), "layers", task="rollout", num_samples=2, **FAST)
+    assert len(ds) == 2 * 4 and ds.schema.num_contacts == 6
+    item = ds[5]
+    assert int(item.trajectory) == 1 and int(item.frame) == 1
+    torch.testing.assert_close(item["deformable"].x + item["deformable"].y, ds[6]["deformable"].x)
+    assert len(ds.trajectory(0)) == 4
+
+
+def test_generation_resumes_without_redoing_finished_samples(tmp_path):
+    ds = SimulatedScenes(str(tmp_path), "grasp", num_samples=3, **FAST)
+    paths = ds.sample_paths
+    kept = os.stat(paths[0]).st_mtime_ns
+    os.remove(paths[2])                                   # as if interrupted before the last sample
+    with open(paths[2] + ".tmp123", "wb") as f:           # a half-written file left behind
+        f.write(b"partial")
+    again = SimulatedScenes(str(tmp_path), "grasp", num_samples=3, **FAST)
+    assert os.stat(paths[0]).st_mtime_ns == kept
+    assert torch.equal(again[2]["deformable"].y, ds[2]["deformable"].y)
+
+
+def test_ood_split_separates_materials(tmp_path):
+    train = SimulatedScenes(str(tmp_path), "press", split="train", num_samples=4, ood=True, **FAST)
+    test = SimulatedScenes(str(tmp_path), "press", split="test", num_samples=4, ood=True, **FAST)
+    e_train = [s["materials"]["plate"]["young"] for s in train.samples]
+    e_test = [s["materials"]["plate"]["young"] for s in test.samples]
+    threshold = np.exp(np.log(1e5) + 0.7 * (np.log(1e6) - np.log(1e5)))
+    assert max(e_train) <= threshold <= min(e_test)
+
+
+def test_unknown_scene_is_named(tmp_path):
+    with pytest.raises(ValueError, match="scene must be one of"):
+        SimulatedScenes(str(tmp_path), "squash")

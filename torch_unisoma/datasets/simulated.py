@@ -1,0 +1,181 @@
+r"""Built-in multi-solid scenes simulated with MuJoCo: runs with no download.
+
+Samples are generated on first use into ``root`` (one file per sample, written
+atomically, so an interrupted generation resumes where it stopped), on all
+cores, with a progress bar; the same seed gives the same data. Needs the
+``sim`` extra (``pip install torch_unisoma[sim]``, pinning ``mujoco==4.0.1``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import os.path as osp
+from concurrent.futures import ProcessPoolExecutor
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from .base import SceneDataset
+from .scenes import Quantity
+from .simulation.families import FAMILIES, tool_points
+from .simulation.mujoco_run import run_scene  # imports MuJoCo on the first run only
+
+__all__ = ["SimulatedScenes", "simulate_sample"]
+
+_SPLIT_INDEX = {"train": 0, "eval": 1, "test": 2}
+_OOD_PARTS = {"train": (0.0, 0.7), "eval": (0.0, 0.7), "test": (0.7, 1.0)}
+
+
+def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, steps: int, frames: int,
+                    ood: bool) -> dict:
+    """Simulates sample ``index`` of ``split``; returns it as a dataset sample (tensors) plus its materials."""
+    family = FAMILIES[scene]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, _SPLIT_INDEX[split], index]))
+    spec, materials = family.build(rng, cell, family.profile, steps, frames, _OOD_PARTS[split] if ood else None)
+    out = run_scene(spec)
+    tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+    deformable, extra = [], []
+    for name in family.schema.deformable:
+        solid = out["solids"][name]
+        deformable.append(tensor(solid["pos"]))
+        if family.extra:
+            extra.append(tensor(np.stack([solid[q] for q in family.extra], axis=-1)))
+    tools = {t.name: t for t in spec.tools}
+    rigid = []
+    for name in family.schema.rigid:
+        shape = tool_points(tools[name], cell)                                  # [M, 3] about the centre
+        rigid.append(tensor(out["tools"][name][:, None, :] + shape[None]))      # [F, M, 3]
+    return {"deformable": deformable, "rigid": rigid, "loads": [rigid[family.schema.rigid.index(n)]
+                                                                 for n in family.schema.loads],
+            "extra": extra or None, "materials": materials,
+            "tets": [torch.from_numpy(out["solids"][n]["tets"].astype(np.int64)) for n in family.schema.deformable]}
+
+
+def _write_atomic(obj, path: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _generate_one(args) -> str:
+    path, kwargs = args
+    _write_atomic(simulate_sample(**kwargs), path)
+    return path
+
+
+class SimulatedScenes(SceneDataset):
+    r"""Scenes of one built-in family (``'press'``, ``'grasp'``, ``'stamp'``,
+    ``'layers'``; see :mod:`torch_unisoma.datasets.simulation.families` for the
+    geometry, material and tool ranges), generated with MuJoCo on first use.
+
+    Targets are the displacement and, where the family has them, the von Mises
+    stress (Pa) and the equivalent plastic strain per point. Long-time items
+    go from frame 0 to the frame of largest load (the tools furthest from their
+    start); rollout items are the transitions between recorded frames.
+
+    Args:
+        root (str): cache folder (one subfolder per configuration).
+        scene (str, optional): the family. (default: ``'press'``)
+        split (str, optional): ``'train'``, ``'eval'`` or ``'test'``. (default: ``'train'``)
+        task (str, optional): ``'longtime'`` or ``'rollout'``; ``None`` takes the
+            family's first. (default: ``None``)
+        num_samples (int, optional): samples in this split. (default: ``64``)
+        seed (int, optional): the same seed gives the same data. (default: ``0``)
+        ood (bool, optional): split by material, as the paper's OOD experiment: the
+            first deformable's modulus (the inner layer's for ``layers``) is drawn from
+            the lower 70 % of its log range for train/eval and the upper 30 % for test.
+            (default: ``False``)
+        cell (float, optional): mesh spacing in m. (default: ``0.004``)
+        steps (int, optional): simulation steps of 10 ms. (default: ``100``)
+        frames (int, optional): recorded frames. (default: ``11``)
+        k (int, optional): kNN neighbours of the mesh edges. (default: ``3``)
+        workers (int, optional): processes; ``None`` uses every core. (default: ``None``)
+        progress (bool, optional): show a progress bar. (default: ``True``)
+        transform (callable, optional): applied to every item.
+    """
+
+    def __init__(self, root: str, scene: str = "press", split: str = "train", task: Optional[str] = None,
+                 num_samples: int = 64, seed: int = 0, ood: bool = False, cell: float = 0.004, steps: int = 100,
+                 frames: int = 11, k: Optional[int] = 3, workers: Optional[int] = None, progress: bool = True,
+                 transform: Optional[Callable] = None) -> None:
+        if scene not in FAMILIES:
+            raise ValueError(f"SimulatedScenes: scene must be one of {sorted(FAMILIES)}, got {scene!r}")
+        if num_samples < 1:
+            raise ValueError(f"SimulatedScenes: num_samples must be >= 1, got {num_samples}")
+        family = FAMILIES[scene]
+        self.family = family
+        self.schema = family.schema
+        self.tasks = family.tasks
+        self.quantities = (Quantity("displacement", (0, 1, 2)),) + tuple(
+            Quantity(q, (3 + i,)) for i, q in enumerate(family.extra))
+        self.scene, self.seed, self.ood = scene, seed, ood
+        self.num_samples, self.cell, self.steps, self.frames = num_samples, cell, steps, frames
+        self.workers, self.progress = workers, progress
+        super().__init__(root, split, task or family.tasks[0], k, transform)
+        self.samples = [torch.load(p, weights_only=True) for p in self.sample_paths]
+        self._index()
+
+    @property
+    def config_name(self) -> str:
+        return (f"{self.scene}_seed{self.seed}_cell{self.cell:g}_steps{self.steps}_frames{self.frames}"
+                + ("_ood" if self.ood else ""))
+
+    @property
+    def processed_dir(self) -> str:
+        return osp.join(self.root, self.config_name)
+
+    @property
+    def raw_file_names(self) -> list[str]:
+        return []
+
+    @property
+    def processed_file_names(self) -> list[str]:
+        return [osp.basename(p) for p in self.sample_paths]
+
+    @property
+    def sample_paths(self) -> list[str]:
+        return [osp.join(self.processed_dir, f"{self.split}_{i:05d}.pt") for i in range(self.num_samples)]
+
+    def download(self) -> None:
+        pass
+
+    def process(self) -> None:
+        os.makedirs(self.processed_dir, exist_ok=True)
+        with open(osp.join(self.processed_dir, "config.json"), "w") as f:
+            json.dump({"scene": self.scene, "seed": self.seed, "ood": self.ood, "cell": self.cell,
+                       "steps": self.steps, "frames": self.frames}, f, indent=1)
+        todo = [(p, dict(scene=self.scene, seed=self.seed, split=self.split, index=i, cell=self.cell,
+                         steps=self.steps, frames=self.frames, ood=self.ood))
+                for i, p in enumerate(self.sample_paths) if not osp.exists(p)]
+        if not todo:
+            return
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"simulating {self.scene} ({self.split})", disable=not self.progress,
+                   unit="sample")
+        workers = self.workers or os.cpu_count() or 1
+        if workers == 1 or len(todo) == 1:
+            for item in todo:
+                _generate_one(item)
+                bar.update()
+        else:
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+                for _ in pool.map(_generate_one, todo):
+                    bar.update()
+        bar.close()
+
+    def _process(self) -> None:
+        # PyG's version also writes pre_transform files and prints; generation resumes per sample instead.
+        if all(osp.exists(p) for p in self.sample_paths):
+            return
+        self.process()
+
+    def target_frame(self, sample: dict) -> int:
+        rigid = sample["rigid"][0]
+        distance = (rigid - rigid[:1]).norm(dim=-1).mean(dim=-1)           # [F]
+        return int(torch.argmax(distance))
+
+    def __repr__(self) -> str:
+        return (f"SimulatedScenes(scene={self.scene!r}, split={self.split!r}, task={self.task!r}, "
+                f"{self.num_samples} samples, {len(self)} items)")
