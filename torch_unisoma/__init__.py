@@ -1,5 +1,5 @@
 r"""torch_unisoma: Unisoma (ICML 2025) and baselines for multi-solid mechanics on PyG ``HeteroData``."""
-from . import compat, data, models, nn, ops, transforms
+from . import compat, data, datasets, io, models, nn, ops, transforms
 from .data import SceneSchema, make_scene, random_scene, validate_scene
 from .models import GraphSAGE, MeshGraphNet, Unisoma
 
@@ -15,6 +15,8 @@ __all__ = [
     "GraphSAGE",
     "compat",
     "data",
+    "datasets",
+    "io",
     "models",
     "nn",
     "ops",
