@@ -1,5 +1,5 @@
 r"""torch_unisoma: Unisoma (ICML 2025) and baselines for multi-solid mechanics on PyG ``HeteroData``."""
-from . import compat, data, datasets, io, models, nn, ops, transforms
+from . import compat, data, datasets, io, models, nn, ops, training, transforms
 from .data import SceneSchema, make_scene, random_scene, validate_scene
 from .models import GraphSAGE, MeshGraphNet, Unisoma
 
@@ -20,6 +20,7 @@ __all__ = [
     "models",
     "nn",
     "ops",
+    "training",
     "transforms",
     "__version__",
 ]

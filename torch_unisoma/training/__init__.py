@@ -1,0 +1,29 @@
+r"""Normalisation, losses, metrics, the trainer, rollout and checkpoints."""
+from .checkpoint import load_checkpoint, predictor_from_checkpoint, save_checkpoint
+from .evaluate import evaluate, evaluate_rollout
+from .losses import mse_loss, relative_l2_loss, scene_metrics
+from .normalize import SceneNormalizer
+from .predictor import Predictor, TrivialPredictor
+from .rollout import rollout, rollout_rmse
+from .setup import build_predictor
+from .trainer import NonFiniteLossError, TrainConfig, Trainer
+
+__all__ = [
+    "SceneNormalizer",
+    "Predictor",
+    "TrivialPredictor",
+    "build_predictor",
+    "relative_l2_loss",
+    "mse_loss",
+    "scene_metrics",
+    "evaluate",
+    "evaluate_rollout",
+    "rollout",
+    "rollout_rmse",
+    "TrainConfig",
+    "Trainer",
+    "NonFiniteLossError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "predictor_from_checkpoint",
+]

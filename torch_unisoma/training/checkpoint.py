@@ -1,0 +1,65 @@
+r"""Checkpoints that rebuild themselves: model class, constructor kwargs (with the
+schema), normaliser, optimizer and progress in one file, written atomically."""
+from __future__ import annotations
+
+import os
+from typing import Any, Optional
+
+import torch
+
+from ..data.schema import SceneSchema
+from ..models import MODELS
+from .normalize import SceneNormalizer
+from .predictor import Predictor
+
+__all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "CHECKPOINT_FORMAT"]
+
+CHECKPOINT_FORMAT = 1
+
+
+def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.optim.Optimizer] = None,
+                    **progress: Any) -> str:
+    """Writes ``path`` through a temporary file and a rename, so that a crash never leaves half a file."""
+    model = predictor.model
+    name = next(key for key, cls in MODELS.items() if type(model) is cls)
+    norm = predictor.normalizer
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "model": name,
+        "config": model.config(),
+        "normalizer": {"in_channels": norm.in_channels, "out_channels": norm.out_channels, "eps": norm.eps},
+        "state_dict": predictor.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "progress": progress,
+    }
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str, map_location: str = "cpu") -> dict:
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint {path!r} does not exist")
+    payload = torch.load(path, map_location=map_location, weights_only=False)
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path!r} is not a torch_unisoma checkpoint (format {CHECKPOINT_FORMAT})")
+    return payload
+
+
+def predictor_from_checkpoint(path: str, map_location: str = "cpu",
+                              schema: Optional[SceneSchema] = None) -> tuple[Predictor, dict]:
+    r"""Rebuilds the predictor saved in ``path``. With ``schema``, a checkpoint of
+    another schema raises a ``ValueError`` naming both."""
+    payload = load_checkpoint(path, map_location)
+    config = dict(payload["config"])
+    saved = SceneSchema.from_dict(config.pop("schema"))
+    if schema is not None and saved != schema:
+        raise ValueError(f"checkpoint {path!r} is for {saved!r}, but the data has {schema!r}")
+    model = MODELS[payload["model"]](saved, **config)
+    normalizer = SceneNormalizer(saved, **payload["normalizer"])
+    predictor = Predictor(model, normalizer)
+    predictor.load_state_dict(payload["state_dict"])
+    return predictor.to(map_location), payload

@@ -1,0 +1,76 @@
+r"""Test metrics in physical units: relative L2 per solid and quantity (long-time)
+and RMSE along rollouts."""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import torch
+from torch_geometric.loader import DataLoader
+
+from .losses import scene_metrics
+from .rollout import rollout, rollout_rmse
+
+__all__ = ["evaluate", "evaluate_rollout", "metric_name"]
+
+
+def metric_name(quantity: str) -> str:
+    """Displacement is reported as geometry: relative L2 of absolute positions."""
+    return "geometry" if quantity == "displacement" else quantity
+
+
+@torch.no_grad()
+def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_items: Optional[int] = None) -> dict:
+    r"""``{"metrics": {solid: {quantity: mean relative L2}}, "error": mean over
+    solids and quantities, "per_scene": [B, O, Q], "infer_ms": per scene}``.
+
+    A quantity whose targets are all zero for a solid (the PEEQ of an elastic
+    insert) has no relative error and is left out of that solid's metrics."""
+    if hasattr(predictor, "eval"):
+        predictor.eval()
+    items = range(len(dataset)) if max_items is None else range(min(max_items, len(dataset)))
+    loader = DataLoader(dataset.index_select(list(items)), batch_size=batch_size, shuffle=False)
+    rows, seconds, count = [], 0.0, 0
+    num_q = len(dataset.quantities)
+    present = torch.zeros(dataset.schema.num_deformable, num_q, dtype=torch.bool)
+    for data in loader:
+        data = data.to(device)
+        start = time.perf_counter()
+        pred = predictor.predict(data)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        seconds += time.perf_counter() - start
+        store = data["deformable"]
+        rows.append(scene_metrics(pred, store.y, store.pos, store.object_id, getattr(store, "batch", None),
+                                  dataset.schema.deformable, dataset.quantities).cpu())
+        count += data.num_graphs
+        for i, q in enumerate(dataset.quantities):
+            nonzero = store.y[:, list(q.columns)].abs().amax(dim=1) > 0
+            present[:, i] |= torch.bincount(store.object_id[nonzero].cpu(), minlength=len(present)) > 0
+    per_scene = torch.cat(rows).double()                                   # [B, O, Q]
+    mean = per_scene.mean(dim=0)
+    metrics = {solid: {metric_name(q.name): float(mean[o, i]) for i, q in enumerate(dataset.quantities)
+                       if present[o, i]}
+               for o, solid in enumerate(dataset.schema.deformable)}
+    values = [v for m in metrics.values() for v in m.values()]
+    return {"metrics": metrics, "error": sum(values) / len(values), "per_scene": per_scene,
+            "infer_ms": 1e3 * seconds / max(count, 1)}
+
+
+@torch.no_grad()
+def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: Optional[int] = None) -> dict:
+    r"""``{"rmse_all": mean over trajectories of the mean per-frame RMSE,
+    "rmse_per_step": [T] averaged over trajectories, "finite": bool}``; a
+    rollout that explodes is reported (``finite`` false, RMSE inf), not hidden."""
+    if hasattr(predictor, "eval"):
+        predictor.eval()
+    n = dataset.num_trajectories if max_trajectories is None else min(max_trajectories, dataset.num_trajectories)
+    curves = []
+    for i in range(n):
+        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.knn, device)
+        curves.append(rollout_rmse(predicted, truth).cpu().double())
+    length = min(len(c) for c in curves)
+    stacked = torch.stack([c[:length] for c in curves])
+    stacked = torch.where(torch.isfinite(stacked), stacked, torch.full_like(stacked, float("inf")))
+    return {"rmse_all": float(stacked.mean(dim=1).mean()), "rmse_per_step": stacked.mean(dim=0).tolist(),
+            "finite": bool(torch.isfinite(stacked).all())}

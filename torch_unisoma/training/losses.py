@@ -1,0 +1,66 @@
+r"""Losses and metrics per solid and per quantity, for scenes and batches of scenes."""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+from torch import Tensor
+
+from ..ops import scatter_sum
+
+__all__ = ["group_index", "relative_l2_per_group", "relative_l2_loss", "mse_loss", "scene_metrics",
+           "absolute_targets"]
+
+
+def group_index(object_id: Tensor, batch: Optional[Tensor], num_objects: int) -> tuple[Tensor, int]:
+    """One group per (scene, solid): index [N] and the number of groups."""
+    if batch is None:
+        return object_id, num_objects
+    num_scenes = int(batch.max()) + 1 if batch.numel() else 1
+    return batch * num_objects + object_id, num_scenes * num_objects
+
+
+def relative_l2_per_group(pred: Tensor, target: Tensor, group: Tensor, num_groups: int, quantities,
+                          eps: float = 1e-12) -> Tensor:
+    r""":math:`\|p - t\|_2 / \|t\|_2` per group and quantity [G, Q] (summed over the
+    quantity's columns and the group's points); computed in float32 or wider."""
+    pred, target = pred.float() if pred.dtype in (torch.float16, torch.bfloat16) else pred, target.to(pred.dtype)
+    columns = []
+    for q in quantities:
+        cols = list(q.columns)
+        diff = (pred[:, cols] - target[:, cols]).square().sum(dim=1)
+        norm = target[:, cols].square().sum(dim=1)
+        num = scatter_sum(diff, group, num_groups)
+        den = scatter_sum(norm, group, num_groups)
+        columns.append(num.sqrt() / (den.sqrt() + eps))
+    return torch.stack(columns, dim=1)
+
+
+def relative_l2_loss(pred: Tensor, target: Tensor, object_id: Tensor, batch: Optional[Tensor], num_objects: int,
+                     quantities) -> Tensor:
+    r"""The paper's long-time loss: relative L2 per quantity per solid, averaged over
+    the scenes of the batch and summed over solids and quantities with equal weights."""
+    group, num_groups = group_index(object_id, batch, num_objects)
+    per_group = relative_l2_per_group(pred, target, group, num_groups, quantities)      # [B * O, Q]
+    num_scenes = num_groups // num_objects
+    return per_group.view(num_scenes, num_objects, -1).mean(dim=0).sum()
+
+
+def mse_loss(pred: Tensor, target: Tensor) -> Tensor:
+    return (pred.float() - target.float()).square().mean()
+
+
+def absolute_targets(values: Tensor, pos: Tensor) -> Tensor:
+    """Displacements (columns 0-2) turned into absolute positions; other columns kept."""
+    return torch.cat([values[:, :3] + pos, values[:, 3:]], dim=1)
+
+
+def scene_metrics(pred: Tensor, target: Tensor, pos: Tensor, object_id: Tensor, batch: Optional[Tensor],
+                  solids: Sequence[str], quantities) -> Tensor:
+    r"""Relative L2 per scene, solid and quantity [B, O, Q] in physical units, with
+    geometry measured on absolute positions (input position + displacement), as
+    the paper reports it."""
+    group, num_groups = group_index(object_id, batch, len(solids))
+    per_group = relative_l2_per_group(absolute_targets(pred, pos), absolute_targets(target, pos), group,
+                                      num_groups, quantities)
+    return per_group.view(num_groups // len(solids), len(solids), -1)

@@ -1,0 +1,137 @@
+r"""Normalisation as in the paper: mean and standard deviation per object and per
+channel of the inputs, the mesh edge lengths and the targets, accumulated over
+the training split. Statistics are buffers, so they move with ``.to()`` and are
+saved in the ``state_dict``."""
+from __future__ import annotations
+
+import copy
+from typing import Callable, Iterable, Mapping, Optional
+
+import torch
+from torch import Tensor, nn
+from torch_geometric.data import HeteroData
+
+from ..data.schema import SceneSchema
+from ..data.validate import MESH_EDGE
+
+__all__ = ["SceneNormalizer"]
+
+
+class SceneNormalizer(nn.Module):
+    r"""Per-object, per-channel standardisation of a scene:
+
+    .. math::
+        \hat{x}_{o,c} = (x_{o,c} - \mu_{o,c}) / \sigma_{o,c}
+
+    A channel that never varies in the training split (a static tool's zero
+    motion) has :math:`\sigma` set to 1, so it maps to 0 instead of dividing by
+    zero. Statistics are accumulated in float64.
+
+    Args:
+        schema (SceneSchema): the scenes' objects.
+        in_channels (dict[str, int]): input widths per node type.
+        out_channels (int): target width.
+        eps (float, optional): relative floor of :math:`\sigma` against the
+            channel's scale; below it :math:`\sigma = 1`. (default: ``1e-7``)
+    """
+
+    def __init__(self, schema: SceneSchema, in_channels: Mapping[str, int], out_channels: int,
+                 eps: float = 1e-7) -> None:
+        super().__init__()
+        self.schema = schema
+        self.eps = eps
+        self.node_types = [t for t, n in (("deformable", schema.num_deformable), ("rigid", schema.num_rigid),
+                                          ("load", schema.num_loads)) if n and t in in_channels]
+        self.in_channels = {t: int(in_channels[t]) for t in self.node_types}
+        self.out_channels = out_channels
+        for t in self.node_types:
+            self._stat(t, self._num_objects(t), self.in_channels[t])
+        self._stat("edge", schema.num_deformable, 1)
+        self._stat("target", schema.num_deformable, out_channels)
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def _num_objects(self, node_type: str) -> int:
+        return {"deformable": self.schema.num_deformable, "rigid": self.schema.num_rigid,
+                "load": self.schema.num_loads}[node_type]
+
+    def _stat(self, name: str, objects: int, channels: int) -> None:
+        self.register_buffer(f"{name}_mean", torch.zeros(objects, channels))
+        self.register_buffer(f"{name}_std", torch.ones(objects, channels))
+
+    # -- fitting --------------------------------------------------------------------
+    @torch.no_grad()
+    def fit(self, scenes: Iterable[HeteroData],
+            reduce: Optional[Callable[[Tensor], Tensor]] = None) -> "SceneNormalizer":
+        r"""Accumulates the statistics over ``scenes``. ``reduce`` sums a tensor
+        across processes (distributed training), so that every rank ends with
+        the statistics of the whole split."""
+        sums: dict[str, list[Tensor]] = {}
+
+        def add(name: str, values: Tensor, object_id: Tensor, objects: int) -> None:
+            values = values.double()
+            s = torch.zeros(objects, values.size(1), dtype=torch.float64, device=values.device)
+            q = torch.zeros_like(s)
+            n = torch.zeros(objects, 1, dtype=torch.float64, device=values.device)
+            s.index_add_(0, object_id, values)
+            q.index_add_(0, object_id, values * values)
+            n.index_add_(0, object_id, torch.ones_like(values[:, :1]))
+            if name in sums:
+                for acc, new in zip(sums[name], (s, q, n)):
+                    acc += new
+            else:
+                sums[name] = [s, q, n]
+
+        for data in scenes:
+            for t in self.node_types:
+                add(t, data[t].x, data[t].object_id, self._num_objects(t))
+            d = data["deformable"]
+            if MESH_EDGE in data.edge_types and "edge_attr" in data[MESH_EDGE]:
+                edges = data[MESH_EDGE]
+                add("edge", edges.edge_attr, d.object_id[edges.edge_index[1]], self.schema.num_deformable)
+            if "y" in d:
+                add("target", d.y, d.object_id, self.schema.num_deformable)
+        if not sums:
+            raise ValueError("SceneNormalizer.fit: no scenes to fit")
+        for name, (s, q, n) in sums.items():
+            if reduce is not None:
+                s, q, n = reduce(s), reduce(q), reduce(n)
+            mean = s / n.clamp(min=1)
+            var = (q / n.clamp(min=1) - mean * mean).clamp(min=0)
+            std = var.sqrt()
+            scale = mean.abs().amax(dim=0, keepdim=True).clamp(min=1e-30)
+            std = torch.where(std > self.eps * scale, std, torch.ones_like(std))
+            getattr(self, f"{name}_mean").copy_(mean)
+            getattr(self, f"{name}_std").copy_(std)
+        self.fitted.fill_(True)
+        return self
+
+    # -- applying --------------------------------------------------------------------
+    def _standardise(self, name: str, values: Tensor, object_id: Tensor, inverse: bool = False) -> Tensor:
+        mean = getattr(self, f"{name}_mean").to(values.dtype)[object_id]
+        std = getattr(self, f"{name}_std").to(values.dtype)[object_id]
+        return values * std + mean if inverse else (values - mean) / std
+
+    def inputs(self, data: HeteroData) -> HeteroData:
+        """A shallow copy of ``data`` with normalised ``x`` and mesh ``edge_attr`` (``pos`` is kept)."""
+        out = copy.copy(data)      # new stores, same tensors; a Batch stays a Batch
+        for t in self.node_types:
+            out[t].x = self._standardise(t, data[t].x, data[t].object_id)
+        if MESH_EDGE in data.edge_types and "edge_attr" in data[MESH_EDGE]:
+            edges = data[MESH_EDGE]
+            out[MESH_EDGE].edge_attr = self._standardise("edge", edges.edge_attr, data["deformable"].object_id[edges.edge_index[1]])
+        return out
+
+    def targets(self, y: Tensor, object_id: Tensor) -> Tensor:
+        return self._standardise("target", y, object_id)
+
+    def outputs(self, out: Tensor, object_id: Tensor) -> Tensor:
+        """Model outputs (normalised) back to physical units."""
+        return self._standardise("target", out, object_id, inverse=True)
+
+    @property
+    def mean_edge_length(self) -> Tensor:
+        return self.edge_mean.mean()
+
+    def extra_repr(self) -> str:
+        return f"node_types={self.node_types}, out_channels={self.out_channels}, fitted={bool(self.fitted)}"
+

@@ -1,0 +1,29 @@
+r"""Building a predictor for a dataset: the model from its name, the normaliser
+fitted on the training split."""
+from __future__ import annotations
+
+from typing import Any, Mapping, Optional
+
+import torch
+
+from ..models import MODELS
+from .normalize import SceneNormalizer
+from .predictor import Predictor
+
+__all__ = ["build_predictor"]
+
+
+def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, Any]] = None, seed: int = 0,
+                    reduce=None) -> Predictor:
+    r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``) for the schema and
+    widths of ``train_set``, initialised from ``seed``, with a
+    :class:`SceneNormalizer` fitted on every item of ``train_set``."""
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
+    torch.manual_seed(seed)
+    net = MODELS[model](train_set.schema, train_set.in_channels, train_set.out_channels, **dict(model_kwargs or {}))
+    normalizer = SceneNormalizer(train_set.schema, train_set.in_channels, train_set.out_channels)
+    normalizer.fit((train_set[i] for i in range(len(train_set))), reduce=reduce)
+    predictor = Predictor(net, normalizer)
+    predictor.sync_scales()
+    return predictor

@@ -1,0 +1,230 @@
+r"""The training loop for any of the three models: Adam(W) with the paper's
+schedule, optional clipping and bf16 autocast, evaluation every ``eval_every``
+epochs, best and last checkpoints, resume, and a wall-clock budget."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Optional
+
+import torch
+from torch_geometric.loader import DataLoader
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .evaluate import evaluate, evaluate_rollout
+from .losses import mse_loss, relative_l2_loss
+from .predictor import Predictor
+
+__all__ = ["TrainConfig", "Trainer", "NonFiniteLossError"]
+
+
+class NonFiniteLossError(FloatingPointError):
+    """The loss became NaN or Inf; the message names epoch, batch and scenes."""
+
+
+@dataclass
+class TrainConfig:
+    r"""Training settings (the paper's by default).
+
+    Args:
+        epochs (int): passes over the training split. (default: ``100``)
+        batch_size (int): scenes per step. (default: ``1``, the paper's)
+        lr (float): peak learning rate; cosine-annealed to ``lr * min_lr_ratio``. (default: ``3e-4``)
+        min_lr_ratio (float): (default: ``0.1``)
+        weight_decay (float): AdamW's decoupled decay; 0 is Adam. (default: ``0``)
+        clip (float, optional): gradient-norm clip. (default: ``None``)
+        bf16 (bool): bf16 autocast for forward and loss. (default: ``False``)
+        noise_std (float): rollout training noise on the input positions, in
+            normalised units. (default: ``1e-3``)
+        seed (int): data order, noise and initialisation. (default: ``0``)
+        eval_every (int): epochs between evaluations. (default: ``1``)
+        eval_items (int, optional): evaluate on at most this many items. (default: ``None``)
+        budget (float, optional): wall-clock seconds of training; the schedule
+            then follows the elapsed fraction of the budget. (default: ``None``)
+        device (str): (default: ``'cpu'``)
+        progress (bool): show a progress bar. (default: ``True``)
+    """
+
+    epochs: int = 100
+    batch_size: int = 1
+    lr: float = 3e-4
+    min_lr_ratio: float = 0.1
+    weight_decay: float = 0.0
+    clip: Optional[float] = None
+    bf16: bool = False
+    noise_std: float = 1e-3
+    seed: int = 0
+    eval_every: int = 1
+    eval_items: Optional[int] = None
+    budget: Optional[float] = None
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass
+class TrainState:
+    epoch: int = 0                 # epochs finished
+    step: int = 0
+    seconds: float = 0.0           # training time so far (evaluation excluded)
+    best: float = math.inf
+    curve: list = field(default_factory=list)       # [[seconds, eval error], ...]
+    history: list = field(default_factory=list)     # per epoch: mean train loss
+
+
+class Trainer:
+    r"""Trains ``predictor`` (a model and its fitted normaliser) on ``train_set``.
+
+    ``task='longtime'`` minimises the relative L2 per quantity per solid summed
+    with equal weights; ``task='rollout'`` the MSE of the normalised next-step
+    displacement, with Gaussian noise on the input positions (the target is
+    corrected so that it still reaches the true next positions).
+
+    Checkpoints ``last.pt`` (every epoch) and ``best.pt`` (best evaluation
+    error) go to ``out_dir``. :meth:`resume` continues from ``last.pt`` to the
+    same result as an uninterrupted run (epoch-based runs; a wall-clock budget
+    depends on the machine's speed).
+    """
+
+    def __init__(self, predictor: Predictor, train_set, eval_set=None, config: TrainConfig = TrainConfig(),
+                 out_dir: Optional[str] = None, log: Optional[Callable[[str], None]] = None) -> None:
+        self.predictor = predictor.to(config.device)
+        self.train_set, self.eval_set = train_set, eval_set
+        self.config = config
+        self.task = train_set.task
+        self.quantities = train_set.quantities
+        self.schema = train_set.schema
+        self.out_dir = out_dir
+        self.log = log or (lambda message: None)
+        self.state = TrainState()
+        params = [p for p in predictor.parameters() if p.requires_grad]
+        fused = config.device.startswith("cuda") or config.device == "cpu"
+        self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, fused=fused)
+        self.steps_per_epoch = math.ceil(len(train_set) / config.batch_size)
+
+    # -- schedule -------------------------------------------------------------------
+    def progress(self) -> float:
+        """Fraction of the run done, by steps or, with a budget, by training time."""
+        total = self.config.epochs * self.steps_per_epoch
+        fraction = self.state.step / max(total, 1)
+        if self.config.budget:
+            fraction = max(fraction, self.state.seconds / self.config.budget)
+        return min(1.0, fraction)
+
+    def lr(self) -> float:
+        c = self.config
+        low = c.lr * c.min_lr_ratio
+        return low + (c.lr - low) * 0.5 * (1 + math.cos(math.pi * self.progress()))
+
+    # -- one step --------------------------------------------------------------------
+    def _loss(self, data, generator: torch.Generator):
+        norm = self.predictor.normalizer
+        store = data["deformable"]
+        target = norm.targets(store.y, store.object_id)
+        if self.task == "rollout" and self.config.noise_std > 0:
+            noise = torch.randn(store.x.size(0), 3, generator=generator).to(store.x.device) * self.config.noise_std
+            physical = noise * norm.deformable_std[store.object_id, :3]
+            data = data.clone()
+            data["deformable"].x = torch.cat([store.x[:, :3] + physical, store.x[:, 3:]], dim=1)
+            data["deformable"].pos = store.pos + physical
+            y = store.y.clone()
+            y[:, :3] = y[:, :3] - physical
+            target = norm.targets(y, store.object_id)
+        with torch.autocast(device_type=self.config.device.split(":")[0], dtype=torch.bfloat16,
+                            enabled=self.config.bf16):
+            out = self.predictor(data)
+        if self.task == "rollout":
+            return mse_loss(out, target)
+        return relative_l2_loss(out, target, store.object_id, getattr(store, "batch", None),
+                                self.schema.num_deformable, self.quantities)
+
+    def _scenes(self, data) -> str:
+        if "trajectory" in data:
+            pairs = zip(data.trajectory.view(-1).tolist(), data.frame.view(-1).tolist())
+            return ", ".join(f"trajectory {t} frame {f}" for t, f in pairs)
+        return "unknown scenes"
+
+    # -- the loop --------------------------------------------------------------------
+    def train(self) -> TrainState:
+        from tqdm.auto import tqdm
+
+        c = self.config
+        device = c.device
+        while self.state.epoch < c.epochs and not self._out_of_budget():
+            epoch = self.state.epoch
+            self.predictor.train()
+            order = torch.Generator().manual_seed(c.seed * 100_003 + epoch)
+            noise = torch.Generator().manual_seed(c.seed * 100_019 + epoch)
+            loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=order)
+            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{c.epochs}", disable=not c.progress, leave=False,
+                       unit="step")
+            losses = []
+            for b, data in enumerate(bar):
+                if self._out_of_budget():
+                    break
+                start = time.perf_counter()
+                data = data.to(device)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = self.lr()
+                loss = self._loss(data, noise)
+                if not torch.isfinite(loss):
+                    raise NonFiniteLossError(
+                        f"loss became {float(loss)} at epoch {epoch + 1}, batch {b} ({self._scenes(data)}); "
+                        f"the last good checkpoint is {self._path('last.pt') or 'not written (no out_dir)'}")
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if c.clip:
+                    torch.nn.utils.clip_grad_norm_(self.predictor.parameters(), c.clip)
+                self.optimizer.step()
+                if device.startswith("cuda"):
+                    torch.cuda.synchronize()
+                self.state.seconds += time.perf_counter() - start
+                self.state.step += 1
+                losses.append(float(loss.detach()))
+                bar.set_postfix(loss=f"{losses[-1]:.4g}", lr=f"{self.lr():.2e}")
+            bar.close()
+            self.state.epoch += 1
+            self.state.history.append(sum(losses) / max(len(losses), 1))
+            last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
+            if self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
+                error = self.evaluate_error()
+                self.state.curve.append([self.state.seconds, error])
+                self.log(f"epoch {self.state.epoch}: train loss {self.state.history[-1]:.4g}, "
+                         f"eval error {error:.4g}, {self.state.seconds:.0f} s")
+                if error < self.state.best:
+                    self.state.best = error
+                    self._save("best.pt")
+            self._save("last.pt")
+        return self.state
+
+    def _out_of_budget(self) -> bool:
+        return bool(self.config.budget) and self.state.seconds >= self.config.budget
+
+    def evaluate_error(self) -> float:
+        if self.task == "rollout":
+            result = evaluate_rollout(self.predictor, self.eval_set, self.config.device,
+                                      max_trajectories=self.config.eval_items)
+            return result["rmse_all"]
+        return evaluate(self.predictor, self.eval_set, self.config.device, max_items=self.config.eval_items)["error"]
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def _path(self, name: str) -> Optional[str]:
+        return os.path.join(self.out_dir, name) if self.out_dir else None
+
+    def _save(self, name: str) -> None:
+        path = self._path(name)
+        if path is None:
+            return
+        save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
+                        config=asdict(self.config), task=self.task)
+
+    def resume(self, path: Optional[str] = None) -> "Trainer":
+        """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
+        path = path or self._path("last.pt")
+        payload = load_checkpoint(path, map_location=self.config.device)
+        self.predictor.load_state_dict(payload["state_dict"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.state = TrainState(**payload["progress"]["state"])
+        self.log(f"resumed from {path} at epoch {self.state.epoch}")
+        return self
