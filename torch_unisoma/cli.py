@@ -32,6 +32,112 @@ def _smoke(args: argparse.Namespace) -> int:
     return 0 if loss_fell(smoke_run(steps=args.steps, seed=args.seed)) else 1
 
 
+def _config(args: argparse.Namespace) -> dict:
+    from .config import load_config
+
+    overrides = list(args.set or [])
+    for flag, key in (("model", "model.name"), ("epochs", "train.epochs"), ("budget", "train.budget"),
+                      ("batch_size", "train.batch_size"), ("lr", "train.lr"), ("device", "train.device"),
+                      ("out", "out"), ("seed", "train.seed")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides.append(f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
+    return load_config(args.config, overrides)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .experiment import run_training
+
+    result = run_training(_config(args), resume=args.resume)
+    _print_metrics(result)
+    return 0
+
+
+def _print_metrics(result: dict) -> None:
+    for solid, metrics in result["metrics"].items():
+        values = ", ".join(f"{q} {v:.4g}" for q, v in metrics.items())
+        trivial = result.get("trivial", {}).get("metrics", {}).get(solid, {})
+        base = ", ".join(f"{q} {v:.4g}" for q, v in trivial.items())
+        print(f"{solid}: {values}" + (f"   (trivial: {base})" if base else ""))
+    if "rollout" in result:
+        print(f"rollout RMSE-all {result['rollout']['rmse_all']:.4g}"
+              f" (trivial {result['trivial']['rollout']['rmse_all']:.4g})")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from .experiment import run_evaluation
+
+    config = _config(args)
+    result = run_evaluation(config, args.checkpoint, split=args.split)
+    _print_metrics(result)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from .experiment import make_dataset
+    from .training import evaluate_rollout, predictor_from_checkpoint
+
+    config = _config(args)
+    config["data"]["task"] = "rollout"
+    dataset = make_dataset(config, args.split, task="rollout")
+    device = config["train"]["device"]
+    predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, schema=dataset.schema)
+    result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories)
+    print(f"RMSE-all {result['rmse_all']:.4g} over {args.trajectories or dataset.num_trajectories} trajectories"
+          + ("" if result["finite"] else "  (the rollout left finite numbers: it exploded)"))
+    print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
+    return 0 if result["finite"] else 1
+
+
+def _report(args: argparse.Namespace) -> int:
+    import json
+    import os
+
+    from .experiment import machine_info
+    from .report import write_report
+
+    results = []
+    for run in args.runs:
+        path = os.path.join(run, "result.json")
+        if not os.path.isfile(path):
+            raise SystemExit(f"report: {path} does not exist (train the run first)")
+        with open(path) as f:
+            results.append(json.load(f))
+    write_report(results, args.out, args.dataset or ", ".join(args.runs), machine_info(args.device))
+    print(f"report written to {os.path.join(args.out, 'report.md')}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .experiment import DEMO_OVERRIDES, run_demo
+
+    overrides = list(DEMO_OVERRIDES) + [f"out={args.out!r}"] + list(args.set or [])
+    if args.device:
+        overrides.append(f"train.device={args.device!r}")
+    config = load_config(args.config, overrides)
+    run_demo(config["out"], args.budget, config)
+    return 0
+
+
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="a TOML or YAML run configuration (see torch_unisoma.config)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. train.epochs=5")
+    p.add_argument("--model", help="unisoma, meshgraphnet or graphsage")
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--budget", type=float, help="seconds of training")
+    p.add_argument("--batch-size", dest="batch_size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device")
+    p.add_argument("--out", help="run folder")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="torch_unisoma", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -41,8 +147,45 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.set_defaults(run=_smoke)
     p = sub.add_parser("info", help="versions, and whether the compiled extensions are in use")
     p.set_defaults(run=_info)
+    p = sub.add_parser("train", help="train a model; --resume continues an interrupted run")
+    _add_config_flags(p)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt when it exists")
+    p.set_defaults(run=_train)
+    p = sub.add_parser("evaluate", help="test metrics of a checkpoint")
+    _add_config_flags(p)
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--split", default="test", choices=["train", "eval", "test"])
+    p.add_argument("--json", help="also write the metrics here")
+    p.set_defaults(run=_evaluate)
+    p = sub.add_parser("rollout", help="autoregressive rollout of a checkpoint from frame 0")
+    _add_config_flags(p)
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--split", default="test", choices=["train", "eval", "test"])
+    p.add_argument("--trajectories", type=int)
+    p.set_defaults(run=_rollout)
+    p = sub.add_parser("report", help="a report (md, json, plots) from trained run folders")
+    p.add_argument("runs", nargs="+", help="run folders holding result.json")
+    p.add_argument("--out", default="report")
+    p.add_argument("--dataset")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(run=_report)
+    p = sub.add_parser("demo", help="the main job: simulate scenes, train the three models, write the report")
+    p.add_argument("--budget", type=float, default=200.0, help="seconds of training per model (default 200)")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--config", help="a configuration to start from (the demo's data settings still apply)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.add_argument("--device")
+    p.set_defaults(run=_demo)
     args = parser.parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except (ValueError, FileNotFoundError) as error:
+        from .config import ConfigError
+
+        if isinstance(error, (ConfigError, FileNotFoundError)):
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -151,16 +151,19 @@ class Trainer:
 
         c = self.config
         device = c.device
+        # one bar for the run: steps when epoch-bound, seconds of training under a budget
+        total = c.budget if c.budget else c.epochs * self.steps_per_epoch
+        bar = tqdm(total=total, initial=min(total, self.state.seconds if c.budget else self.state.step),
+                   desc="training", unit="s" if c.budget else "step", disable=None if c.progress else True,
+                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
         while self.state.epoch < c.epochs and not self._out_of_budget():
             epoch = self.state.epoch
             self.predictor.train()
             order = torch.Generator().manual_seed(c.seed * 100_003 + epoch)
             noise = torch.Generator().manual_seed(c.seed * 100_019 + epoch)
             loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=order)
-            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{c.epochs}", disable=not c.progress, leave=False,
-                       unit="step")
             losses = []
-            for b, data in enumerate(bar):
+            for b, data in enumerate(loader):
                 if self._out_of_budget():
                     break
                 start = time.perf_counter()
@@ -179,11 +182,12 @@ class Trainer:
                 self.optimizer.step()
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
-                self.state.seconds += time.perf_counter() - start
+                seconds = time.perf_counter() - start
+                self.state.seconds += seconds
                 self.state.step += 1
                 losses.append(float(loss.detach()))
-                bar.set_postfix(loss=f"{losses[-1]:.4g}", lr=f"{self.lr():.2e}")
-            bar.close()
+                bar.update(min(seconds, max(0.0, total - bar.n)) if c.budget else 1)
+                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}", refresh=False)
             self.state.epoch += 1
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
@@ -196,6 +200,7 @@ class Trainer:
                     self.state.best = error
                     self._save("best.pt")
             self._save("last.pt")
+        bar.close()
         return self.state
 
     def _out_of_budget(self) -> bool:

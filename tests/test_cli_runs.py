@@ -1,0 +1,61 @@
+r"""The command line end to end on tiny simulated data: train, evaluate, rollout, report, demo."""
+import json
+import os
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from torch_unisoma.cli import main  # noqa: E402
+
+TINY = ["--set", "data.num_train=4", "--set", "data.num_eval=2", "--set", "data.num_test=2",
+        "--set", "data.frames=5", "--set", "train.progress=false"]
+
+
+def config_file(tmp_path, scene="press", task="longtime"):
+    path = tmp_path / "run.toml"
+    path.write_text(f'out = "{tmp_path / "run"}"\n[data]\nscene = "{scene}"\ntask = "{task}"\n'
+                    f'root = "{tmp_path / "data"}"\n[model]\nname = "unisoma"\nhidden_channels = 16\n'
+                    'num_slices = 4\nheads = 2\n[train]\nepochs = 2\nbatch_size = 2\n')
+    return str(path)
+
+
+def test_train_evaluate_and_report(tmp_path, capsys):
+    config = config_file(tmp_path)
+    assert main(["train", "--config", config] + TINY) == 0
+    run = tmp_path / "run"
+    result = json.loads((run / "result.json").read_text())
+    assert result["model"] == "unisoma" and result["epochs"] == 2 and "plate" in result["metrics"]
+    assert main(["evaluate", "--config", config, "--checkpoint", str(run / "best.pt"), "--json",
+                 str(tmp_path / "m.json")] + TINY) == 0
+    assert "plate: geometry" in capsys.readouterr().out
+    assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert [m["model"] for m in report["models"]] == ["unisoma", "trivial"]
+    assert set(report["models"][0]) >= {"model", "params", "train_seconds", "step_ms", "infer_ms", "metrics",
+                                        "curve"}
+    assert os.path.getsize(tmp_path / "report" / "error_vs_time.png") > 1000
+
+
+def test_rollout_command(tmp_path, capsys):
+    config = config_file(tmp_path, "grasp", "rollout")
+    assert main(["train", "--config", config] + TINY) == 0
+    assert main(["rollout", "--config", config, "--checkpoint", str(tmp_path / "run" / "best.pt")] + TINY) == 0
+    assert "RMSE-all" in capsys.readouterr().out
+
+
+def test_a_config_error_is_reported_with_its_key(tmp_path, capsys):
+    assert main(["train", "--config", config_file(tmp_path), "--set", "train.epoch=2"]) == 2
+    assert "unknown key 'train.epoch'" in capsys.readouterr().err
+
+
+def test_demo_writes_the_whole_report(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--budget", "1", "--out", str(out), "--set", f"data.root={tmp_path / 'data'}",
+                 "--set", "data.num_train=4", "--set", "data.num_eval=2", "--set", "data.num_test=3",
+                 "--set", "data.frames=5", "--set", "train.progress=false"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert [m["model"] for m in report["models"]] == ["unisoma", "meshgraphnet", "graphsage", "trivial"]
+    for name in ("report.md", "error_vs_time.png", "error_map.png", "vtu/unisoma/test000_plate.vtu",
+                 "vtu/graphsage/test002.vtm"):
+        assert (out / name).exists(), name

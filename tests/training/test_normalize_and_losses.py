@@ -1,0 +1,62 @@
+import torch
+from torch_geometric.data import Batch
+
+from helpers import IN_CHANNELS, STAMP, scene
+from torch_unisoma.datasets import Quantity
+from torch_unisoma.training import SceneNormalizer, relative_l2_loss
+
+QUANTITIES = (Quantity("displacement", (0, 1, 2)),)
+
+
+def test_statistics_are_per_object_and_channel_and_live_in_the_state_dict():
+    scenes = [scene(STAMP, seed=s) for s in range(4)]
+    norm = SceneNormalizer(STAMP, IN_CHANNELS, 3).fit(scenes)
+    for o in range(2):
+        x = torch.cat([s["deformable"].x[s["deformable"].object_id == o] for s in scenes]).double()
+        torch.testing.assert_close(norm.deformable_mean[o], x.mean(0).float())
+        torch.testing.assert_close(norm.deformable_std[o], x.std(0, unbiased=False).float())
+        y = torch.cat([s["deformable"].y[s["deformable"].object_id == o] for s in scenes]).double()
+        torch.testing.assert_close(norm.target_mean[o], y.mean(0).float())
+    assert {"deformable_mean", "load_std", "edge_mean", "target_std", "fitted"} <= set(norm.state_dict())
+    # the same numbers whether the scenes come one by one or as one batch
+    batched = SceneNormalizer(STAMP, IN_CHANNELS, 3).fit([Batch.from_data_list(scenes)])
+    torch.testing.assert_close(batched.target_std, norm.target_std)
+
+
+def test_normalised_inputs_have_zero_mean_unit_std_and_targets_round_trip():
+    scenes = [scene(STAMP, seed=s) for s in range(3)]
+    norm = SceneNormalizer(STAMP, IN_CHANNELS, 3).fit(scenes)
+    batch = Batch.from_data_list(scenes)
+    out = norm.inputs(batch)
+    assert out.num_graphs == 3 and out["deformable"].x is not batch["deformable"].x
+    for o in range(2):
+        x = out["deformable"].x[batch["deformable"].object_id == o]
+        torch.testing.assert_close(x.mean(0), torch.zeros(3), atol=1e-5, rtol=0)
+    y, oid = batch["deformable"].y, batch["deformable"].object_id
+    torch.testing.assert_close(norm.outputs(norm.targets(y, oid), oid), y, atol=1e-6, rtol=1e-5)
+
+
+def test_a_channel_that_never_varies_maps_to_zero_not_nan():
+    scenes = [scene(STAMP, seed=s) for s in range(2)]
+    for s in scenes:
+        s["load"].x[:, 3:] = 0.0                 # static tools: zero motion everywhere
+    norm = SceneNormalizer(STAMP, IN_CHANNELS, 3).fit(scenes)
+    assert torch.all(norm.load_std[:, 3:] == 1)
+    x = norm.inputs(scenes[0])["load"].x
+    assert torch.isfinite(x).all() and torch.all(x[:, 3:] == 0)
+
+
+def test_relative_l2_of_a_batch_is_the_mean_over_its_scenes():
+    scenes = [scene(STAMP, seed=s, num_points=[20 + s, 9]) for s in range(3)]
+    preds = [torch.randn_like(s["deformable"].y) for s in scenes]
+    alone = [relative_l2_loss(p, s["deformable"].y, s["deformable"].object_id, None, 2, QUANTITIES)
+             for p, s in zip(preds, scenes)]
+    batch = Batch.from_data_list(scenes)
+    together = relative_l2_loss(torch.cat(preds), batch["deformable"].y, batch["deformable"].object_id,
+                                batch["deformable"].batch, 2, QUANTITIES)
+    torch.testing.assert_close(together, torch.stack(alone).mean())
+    # by hand for one scene: sum over solids of ||p - t|| / ||t||
+    s, p = scenes[0], preds[0]
+    by_hand = sum((p[m] - s["deformable"].y[m]).norm() / s["deformable"].y[m].norm()
+                  for m in (s["deformable"].object_id == o for o in range(2)))
+    torch.testing.assert_close(alone[0], by_hand)

@@ -1,0 +1,111 @@
+import os
+
+import pytest
+import torch
+
+from torch_unisoma import Unisoma
+from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, TrivialPredictor, build_predictor,
+                                    evaluate, evaluate_rollout, predictor_from_checkpoint)
+
+SMALL = dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2)
+CONFIG = dict(batch_size=2, progress=False, seed=1)
+
+
+def small(train, model="unisoma"):
+    kwargs = SMALL if model == "unisoma" else dict(hidden_channels=16, num_layers=2)
+    return build_predictor(model, train, kwargs, seed=0)
+
+
+def weights(predictor):
+    return {k: v.clone() for k, v in predictor.state_dict().items()}
+
+
+def test_resume_reaches_the_same_weights_as_an_uninterrupted_run(press, tmp_path):
+    train, evaluation = press
+    straight = small(train)
+    Trainer(straight, train, evaluation, TrainConfig(epochs=4, **CONFIG), out_dir=str(tmp_path / "a")).train()
+
+    def interrupt(message):
+        if message.startswith("epoch 3:"):
+            raise KeyboardInterrupt   # Ctrl-C during the third epoch's evaluation
+
+    first = small(train)
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(first, train, evaluation, TrainConfig(epochs=4, **CONFIG), out_dir=str(tmp_path / "b"),
+                log=interrupt).train()
+    assert torch.load(tmp_path / "b" / "last.pt", weights_only=False)["progress"]["state"]["epoch"] == 2
+    resumed = small(train)        # a fresh process starts from fresh weights
+    trainer = Trainer(resumed, train, evaluation, TrainConfig(epochs=4, **CONFIG), out_dir=str(tmp_path / "b"))
+    state = trainer.resume().train()
+    assert state.epoch == 4 and len(state.curve) == 4
+    for key, value in weights(straight).items():
+        torch.testing.assert_close(resumed.state_dict()[key], value, rtol=0, atol=0, msg=key)
+
+
+def test_checkpoint_rebuilds_itself_and_refuses_another_schema(press, tmp_path):
+    train, evaluation = press
+    predictor = small(train, "meshgraphnet")
+    Trainer(predictor, train, evaluation, TrainConfig(epochs=1, **CONFIG), out_dir=str(tmp_path)).train()
+    rebuilt, payload = predictor_from_checkpoint(str(tmp_path / "best.pt"))
+    assert payload["model"] == "meshgraphnet" and payload["progress"]["state"]["epoch"] == 1
+    data = evaluation[0]
+    torch.testing.assert_close(rebuilt.predict(data), predictor.predict(data))
+    assert torch.equal(rebuilt.model.length_scale, predictor.model.length_scale)
+    from helpers import STAMP
+    with pytest.raises(ValueError, match="checkpoint .* is for SceneSchema\\(deformable=\\['plate'\\]"):
+        predictor_from_checkpoint(str(tmp_path / "best.pt"), schema=STAMP)
+
+
+def test_a_nan_loss_stops_the_run_naming_epoch_batch_and_scene_and_keeps_the_last_checkpoint(press, tmp_path):
+    train, evaluation = press
+    predictor = small(train)
+    Trainer(predictor, train, evaluation, TrainConfig(epochs=1, **CONFIG), out_dir=str(tmp_path)).train()
+    good = torch.load(tmp_path / "last.pt", weights_only=False)["state_dict"]
+    with torch.no_grad():
+        predictor.model.decoders[0].head.lin2.weight.fill_(float("nan"))
+    trainer = Trainer(predictor, train, evaluation, TrainConfig(epochs=3, **CONFIG), out_dir=str(tmp_path))
+    trainer.state.epoch = 1
+    with pytest.raises(NonFiniteLossError, match=r"loss became nan at epoch 2, batch 0 \(trajectory \d+ frame 0"):
+        trainer.train()
+    kept = torch.load(tmp_path / "last.pt", weights_only=False)["state_dict"]
+    for key, value in good.items():
+        assert torch.equal(kept[key], value)
+
+
+@pytest.mark.parametrize("model", ["unisoma", "meshgraphnet", "graphsage"])
+def test_training_lowers_the_training_loss(press, model):
+    train, evaluation = press
+    predictor = small(train, model)
+    state = Trainer(predictor, train, evaluation, TrainConfig(epochs=8, lr=3e-3, **CONFIG)).train()
+    assert state.history[-1] < state.history[0]
+    result = evaluate(predictor, evaluation)
+    assert set(result["metrics"]["plate"]) == {"geometry", "stress"} and result["infer_ms"] > 0
+
+
+def test_trivial_predictor_is_no_motion_and_mean_stress(press):
+    train, _ = press
+    predictor = small(train)
+    out = TrivialPredictor(predictor.normalizer).predict(train[0])
+    assert torch.all(out[:, :3] == 0)
+    torch.testing.assert_close(out[:, 3], predictor.normalizer.target_mean[0, 3].expand(out.size(0)))
+
+
+def test_a_wall_clock_budget_stops_training(press):
+    train, evaluation = press
+    state = Trainer(small(train), train, evaluation, TrainConfig(epochs=10**6, budget=0.5, **CONFIG)).train()
+    assert 0.5 <= state.seconds < 5
+
+
+def test_rollout_training_and_evaluation(grasp_rollout):
+    train, evaluation = grasp_rollout
+    predictor = small(train)
+    state = Trainer(predictor, train, evaluation, TrainConfig(epochs=2, **CONFIG)).train()
+    assert len(state.curve) == 2
+    result = evaluate_rollout(predictor, evaluation)
+    assert result["finite"] and len(result["rmse_per_step"]) == 4
+    trivial = evaluate_rollout(TrivialPredictor(predictor.normalizer), evaluation)
+    # doing nothing: the error of each step is the true displacement so far
+    trajectory = evaluation.trajectory(0)
+    final = trajectory[-1]["deformable"].pos + trajectory[-1]["deformable"].y[:, :3]
+    assert trivial["rmse_per_step"][-1] > 0
+    assert torch.isfinite(final).all()

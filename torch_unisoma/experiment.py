@@ -1,0 +1,148 @@
+r"""A run from a configuration: datasets, predictor, training, evaluation — what
+the command line calls. Each function takes the validated config dict of
+:mod:`torch_unisoma.config`."""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import platform
+import time
+from typing import Callable, Optional, Sequence
+
+import torch
+
+from .config import dumps, train_config
+from .datasets import PAPER_DATASETS, SimulatedScenes
+from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
+                       predictor_from_checkpoint)
+
+__all__ = ["make_dataset", "run_training", "run_evaluation", "run_demo", "machine_info"]
+
+
+def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
+    data = config["data"]
+    task = task or data["task"]
+    if data["source"] == "simulated":
+        count = {"train": data["num_train"], "eval": data["num_eval"], "test": data["num_test"]}[split]
+        kwargs = {"frames": data["frames"]} if data["frames"] else {}
+        return SimulatedScenes(data["root"], data["scene"], split=split, task=task, num_samples=count,
+                               seed=data["seed"], ood=data["ood"], k=data["k"], progress=progress, **kwargs)
+    if data["scene"] not in PAPER_DATASETS:
+        raise ValueError(f"config: 'data.scene' must be one of {sorted(PAPER_DATASETS)} for source 'paper', "
+                         f"got {data['scene']!r}")
+    return PAPER_DATASETS[data["scene"]](data["root"], split=split, task=task, k=data["k"], frames=data["frames"])
+
+
+def machine_info(device: str) -> dict:
+    return {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
+            "torch": torch.__version__, "device": device,
+            "gpu": torch.cuda.get_device_name(0) if device.startswith("cuda") else None}
+
+
+def _model_kwargs(config: dict) -> dict:
+    return {k: v for k, v in config["model"].items() if k != "name"}
+
+
+def run_training(config: dict, resume: bool = False, log: Callable[[str], None] = print) -> dict:
+    r"""Trains the configured model; writes ``out/{config.json,last.pt,best.pt,result.json}``
+    and returns the result (see :func:`run_evaluation`)."""
+    out = config["out"]
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        f.write(dumps(config))
+    train_set = make_dataset(config, "train")
+    eval_set = make_dataset(config, "eval")
+    settings = train_config(config)
+    predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
+    trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log)
+    if resume and os.path.exists(os.path.join(out, "last.pt")):
+        trainer.resume()
+    state = trainer.train()
+    result = {
+        "model": config["model"]["name"],
+        "params": sum(p.numel() for p in predictor.model.parameters()),
+        "train_seconds": state.seconds,
+        "steps": state.step,
+        "epochs": state.epoch,
+        "step_ms": 1e3 * state.seconds / max(state.step, 1),
+        "curve": state.curve,
+    }
+    result.update(run_evaluation(config, os.path.join(out, "best.pt")))
+    with open(os.path.join(out, "result.json"), "w") as f:
+        json.dump(result, f, indent=2)
+    return result
+
+
+def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
+    r"""Test metrics of a checkpoint: ``{"metrics": {solid: {quantity: rel. L2}},
+    "infer_ms", "error", "trivial": {...}}`` plus ``"rollout"`` for rollout runs."""
+    device = config["train"]["device"]
+    test_set = make_dataset(config, split)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=test_set.schema)
+    if test_set.task == "rollout":
+        # one-step metrics on the transitions, and the autoregressive rollout
+        result = evaluate(predictor, test_set, device)
+        rollout = evaluate_rollout(predictor, test_set, device)
+        trivial_rollout = evaluate_rollout(TrivialPredictor(predictor.normalizer), test_set, device)
+    else:
+        result = evaluate(predictor, test_set, device)
+        rollout = trivial_rollout = None
+    trivial = evaluate(TrivialPredictor(predictor.normalizer), test_set, device)
+    out = {"metrics": result["metrics"], "error": result["error"], "infer_ms": result["infer_ms"],
+           "trivial": {"metrics": trivial["metrics"], "error": trivial["error"]}, "split": split,
+           "evaluated_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+    if rollout is not None:
+        out["rollout"] = rollout
+        out["trivial"]["rollout"] = trivial_rollout
+    return out
+
+
+DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage")
+
+
+def run_demo(out: str = "runs/demo", budget: float = 200.0, config: Optional[dict] = None,
+             models: Sequence[str] = DEMO_MODELS, num_maps: int = 3, log: Callable[[str], None] = print) -> dict:
+    r"""The main job on the built-in default: generate (or reuse) the simulated
+    scenes, train each model under the same wall-clock ``budget`` (seconds of
+    training), evaluate on the test split, and write the report, error maps and
+    VTU files of a few test predictions into ``out``. An interrupted demo picks
+    up where it stopped (finished samples and checkpoints are kept)."""
+    from .config import load_config
+    from .io import export_scene
+    from .report import plot_error_maps, write_report
+
+    base = copy.deepcopy(config) if config is not None else load_config(overrides=DEMO_OVERRIDES)
+    for split in ("train", "eval", "test"):
+        make_dataset(base, split)                      # generation happens once, before any timing
+    results = []
+    for name in models:
+        cfg = copy.deepcopy(base)
+        cfg["model"] = {"name": name}
+        cfg["out"] = os.path.join(out, name)
+        cfg["train"]["budget"] = float(budget)
+        cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
+        log(f"== {name}: training for {budget:.0f} s")
+        results.append(run_training(cfg, resume=True, log=log))
+    test_set = make_dataset(base, "test", progress=False)
+    device = base["train"]["device"]
+    dataset_name = f"{base['data']['source']} {base['data']['scene']} ({test_set.task})"
+    report = write_report(results, out, dataset_name, machine_info(device))
+    scenes = [test_set[i] for i in range(min(num_maps, len(test_set)))]
+    predictions = {}
+    for name in models:
+        predictor, _ = predictor_from_checkpoint(os.path.join(out, name, "best.pt"), map_location=device)
+        predictions[name] = [predictor.predict(s.to(device)).cpu() for s in scenes]
+        for i, s in enumerate(scenes):
+            tets = test_set.samples[int(s.trajectory)].get("tets") if hasattr(test_set, "samples") else None
+            export_scene(s.cpu(), test_set.schema, os.path.join(out, "vtu", name), predictions[name][i],
+                         test_set.quantities, stem=f"test{i:03d}", tets=tets)
+    plot_error_maps(scenes, predictions, test_set.schema, os.path.join(out, "error_map.png"))
+    log(f"report written to {os.path.join(out, 'report.md')}")
+    return report
+
+
+# The demo's data and settings: small press scenes, batches of 4, evaluation every 2 epochs.
+DEMO_OVERRIDES = ("data.source=simulated", "data.scene=press", "data.task=longtime", "data.num_train=256",
+                  "data.num_eval=16", "data.num_test=32", "train.batch_size=4", "train.eval_every=2",
+                  "out=runs/demo")
