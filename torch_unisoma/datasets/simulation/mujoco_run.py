@@ -7,6 +7,7 @@ the slow tool paths stay quasi-static.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -78,12 +79,31 @@ def scene_xml(spec: SceneSpec) -> str:
             f'<flag refsafe="disable"/></option><worldbody>{"".join(bodies)}</worldbody></mujoco>')
 
 
+_SEEN_WARNINGS: set = set()
+
+
+def _route_warnings(mujoco) -> None:
+    """MuJoCo's warnings go to Python's ``warnings`` once per kind, not to MUJOCO_LOG.TXT in the cwd.
+
+    Its "ill-conditioned flex stiffness" warning at start-up is expected with stiff
+    solids and did not make results non-finite (simulation notes); tests check finiteness.
+    """
+    def warn(message: str) -> None:
+        kind = message.split(":")[0][:60]
+        if kind not in _SEEN_WARNINGS:
+            _SEEN_WARNINGS.add(kind)
+            warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=2)
+
+    mujoco.set_mju_user_warning(warn)
+
+
 def run_scene(spec: SceneSpec) -> dict:
     r"""Simulates ``spec``; returns per solid its positions ``[F, N, 3]``, von Mises
     stress and equivalent plastic strain ``[F, N]``, and per tool its centre
     ``[F, 3]``, at ``spec.frames`` evenly spaced steps (frame 0 at rest)."""
     import mujoco
 
+    _route_warnings(mujoco)
     model = mujoco.MjModel.from_xml_string(scene_xml(spec))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)      # positions of the rest state for frame 0

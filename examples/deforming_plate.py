@@ -1,0 +1,21 @@
+r"""Deforming Plate (paper): long-time prediction of displacement and stress, the paper's settings.
+
+    python examples/deforming_plate.py --root PATH_TO_PICKLES
+    python examples/deforming_plate.py --root PATH --smoke     # check the setup in seconds
+"""
+import sys
+
+from _run import main
+
+SETTINGS = [
+    "data.source=paper",
+    "data.scene=deforming_plate",
+    "data.task=longtime",
+    "train.epochs=200",
+    "train.batch_size=1",
+    "train.weight_decay=1e-5",
+    "train.min_lr_ratio=0.1",
+]
+
+if __name__ == "__main__":
+    sys.exit(main(__doc__.splitlines()[0], SETTINGS, needs_root=True))
