@@ -1,5 +1,5 @@
 # Two entry points, both self-installing into a git-ignored .venv/ (created or reused):
-#   make demo   the main job (for now: an end-to-end smoke run that trains Unisoma briefly)
+#   make demo   the main job: simulate scenes, train Unisoma, MeshGraphNet, GraphSAGE, write runs/demo/report.md
 #   make test   the test suite
 PYTHON ?= python3
 VENV := .venv
@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m torch_unisoma smoke
+	$(PY) -m torch_unisoma demo $(DEMO_ARGS)
 
 test: $(STAMP)
 	TORCH_UNISOMA_REQUIRE_EXTENSIONS=1 $(PY) -m pytest -q

@@ -46,10 +46,22 @@ def _config(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .experiment import run_training
+    import os
 
-    result = run_training(_config(args), resume=args.resume)
-    _print_metrics(result)
+    from .experiment import run_training
+    from .training import distributed
+
+    try:
+        result = run_training(_config(args), resume=args.resume)
+    except BaseException as error:
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            # torchrun then stops the other ranks; this line says which one failed and why
+            print(f"error: rank {os.environ.get('RANK')} failed: {type(error).__name__}: {error}", file=sys.stderr)
+        raise
+    finally:
+        distributed.teardown()
+    if "metrics" in result:
+        _print_metrics(result)
     return 0
 
 
@@ -125,6 +137,18 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check(args: argparse.Namespace) -> int:
+    from .stability import format_table, run_suite
+
+    def show(row):
+        print(f"{row['case']:34s} {row['model']:13s} {row['outcome']}", flush=True)
+
+    rows = run_suite(paper=args.paper, skip_large=args.skip_large, progress=show)
+    print()
+    print(format_table(rows))
+    return 0 if all(r["outcome"] == "ok" for r in rows) else 1
+
+
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="a TOML or YAML run configuration (see torch_unisoma.config)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. train.epochs=5")
@@ -176,6 +200,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
     p.add_argument("--device")
     p.set_defaults(run=_demo)
+    p = sub.add_parser("check", help="the numerical-stability suite: stiff and extreme cases, as a table")
+    p.add_argument("--paper", action="store_true", help="each model at its paper size (slower)")
+    p.add_argument("--skip-large", dest="skip_large", action="store_true", help="leave out the 200k-point case")
+    p.set_defaults(run=_check)
     args = parser.parse_args(argv)
     try:
         return args.run(args)

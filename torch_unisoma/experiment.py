@@ -47,18 +47,30 @@ def _model_kwargs(config: dict) -> dict:
 def run_training(config: dict, resume: bool = False, log: Callable[[str], None] = print) -> dict:
     r"""Trains the configured model; writes ``out/{config.json,last.pt,best.pt,result.json}``
     and returns the result (see :func:`run_evaluation`)."""
+    from .training import distributed
+
     out = config["out"]
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "config.json"), "w") as f:
-        f.write(dumps(config))
-    train_set = make_dataset(config, "train")
-    eval_set = make_dataset(config, "eval")
+    rank, world_size, device = distributed.setup(config["train"]["device"])
+    config = copy.deepcopy(config)
+    config["train"]["device"] = device
+    main = rank == 0
+    if main:
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, "config.json"), "w") as f:
+            f.write(dumps(config))
+        for split in ("train", "eval"):        # rank 0 generates simulated data once; the others then read it
+            make_dataset(config, split)
+    distributed.barrier()
+    train_set = make_dataset(config, "train", progress=main)
+    eval_set = make_dataset(config, "eval", progress=main)
     settings = train_config(config)
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
-    trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log)
+    trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
     if resume and os.path.exists(os.path.join(out, "last.pt")):
         trainer.resume()
     state = trainer.train()
+    if not main:
+        return {"rank": rank}
     result = {
         "model": config["model"]["name"],
         "params": sum(p.numel() for p in predictor.model.parameters()),
@@ -67,6 +79,7 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
         "epochs": state.epoch,
         "step_ms": 1e3 * state.seconds / max(state.step, 1),
         "curve": state.curve,
+        "world_size": world_size,
     }
     result.update(run_evaluation(config, os.path.join(out, "best.pt")))
     with open(os.path.join(out, "result.json"), "w") as f:

@@ -118,6 +118,7 @@ def test_implicit_graph_is_unchanged_by_rescaling():
     for node_type in ("deformable", "rigid"):
         scaled[node_type].pos = data[node_type].pos * 1e-3
     scaled["load"].x = data["load"].x * 1e-3
+    scaled["load"].pos = data["load"].pos * 1e-3
     scaled = ObjectKNNGraph(k=3)(scaled)
     a = build_implicit_graph(data, STAMP, IN_CHANNELS)
     b = build_implicit_graph(scaled, STAMP, IN_CHANNELS)

@@ -34,7 +34,8 @@ def make_scene(
     r"""One scene as ``HeteroData`` from lists of per-object arrays, in schema order.
 
     ``pos`` defaults to the first three feature columns (the paper's inputs are
-    coordinates). Mesh edges are not built here: apply
+    coordinates; a load's features are ``[points, motion]``, so its ``pos`` is its
+    points). Mesh edges are not built here: apply
     :class:`torch_unisoma.transforms.ObjectKNNGraph`.
     """
     data = HeteroData()
@@ -51,6 +52,8 @@ def make_scene(
     if schema.num_loads:
         x, oid = _stack(loads, "load", "features", schema.num_loads)
         data["load"].x, data["load"].object_id = x, oid
+        # where the load's points are, kept when normalisation rescales the features
+        data["load"].pos = x[:, :3].clone()
     return data
 
 

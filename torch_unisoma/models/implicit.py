@@ -99,7 +99,8 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
 
     Node features are each node type's ``x`` zero-padded to one width, then a
     one-hot of the object (deformables, rigids, loads in schema order). Load
-    points sit at the first three columns of their features. Mesh edges are the
+    points sit at ``data['load'].pos`` (which :func:`~torch_unisoma.data.make_scene`
+    sets), or at the first three columns of their features if it is absent. Mesh edges are the
     deformable kNN edges of the scene (built with ``k`` if absent) and kNN edges
     within each rigid and load object. World edges join points of different
     solids (a load counts as its solid) closer than ``world_radius``, or, when it
@@ -119,7 +120,8 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
         n = x.size(0)
         batch = getattr(store, "batch", None)
         scene = batch if batch is not None else torch.zeros(n, dtype=torch.long, device=device)
-        pos = x[:, :3] if node_type == "load" else store.pos
+        # a load without pos: its first three features are its points (unnormalised scenes only)
+        pos = store.pos if "pos" in store else x[:, :3]
         one_hot = torch.nn.functional.one_hot(object_id + first_object, num_objects).to(x.dtype)
         xs.append(torch.cat([torch.nn.functional.pad(x, (0, width - x.size(1))), one_hot], dim=1))
         poss.append(pos)

@@ -65,41 +65,46 @@ class SceneNormalizer(nn.Module):
         r"""Accumulates the statistics over ``scenes``. ``reduce`` sums a tensor
         across processes (distributed training), so that every rank ends with
         the statistics of the whole split."""
-        sums: dict[str, list[Tensor]] = {}
+        widths = {**self.in_channels, "edge": 1, "target": self.out_channels}
+        objects = {**{t: self._num_objects(t) for t in self.node_types}, "edge": self.schema.num_deformable,
+                   "target": self.schema.num_deformable}
+        device = getattr(self, "target_mean").device
+        # every statistic is accumulated (zeros if absent), so that all ranks reduce the same tensors
+        sums = {name: [torch.zeros(objects[name], widths[name], dtype=torch.float64, device=device),
+                       torch.zeros(objects[name], widths[name], dtype=torch.float64, device=device),
+                       torch.zeros(objects[name], 1, dtype=torch.float64, device=device)] for name in widths}
+        seen = 0
 
-        def add(name: str, values: Tensor, object_id: Tensor, objects: int) -> None:
-            values = values.double()
-            s = torch.zeros(objects, values.size(1), dtype=torch.float64, device=values.device)
-            q = torch.zeros_like(s)
-            n = torch.zeros(objects, 1, dtype=torch.float64, device=values.device)
+        def add(name: str, values: Tensor, object_id: Tensor) -> None:
+            values = values.double().to(device)
+            object_id = object_id.to(device)
+            s, q, n = sums[name]
             s.index_add_(0, object_id, values)
             q.index_add_(0, object_id, values * values)
             n.index_add_(0, object_id, torch.ones_like(values[:, :1]))
-            if name in sums:
-                for acc, new in zip(sums[name], (s, q, n)):
-                    acc += new
-            else:
-                sums[name] = [s, q, n]
 
         for data in scenes:
+            seen += 1
             for t in self.node_types:
-                add(t, data[t].x, data[t].object_id, self._num_objects(t))
+                add(t, data[t].x, data[t].object_id)
             d = data["deformable"]
             if MESH_EDGE in data.edge_types and "edge_attr" in data[MESH_EDGE]:
                 edges = data[MESH_EDGE]
-                add("edge", edges.edge_attr, d.object_id[edges.edge_index[1]], self.schema.num_deformable)
+                add("edge", edges.edge_attr, d.object_id[edges.edge_index[1]])
             if "y" in d:
-                add("target", d.y, d.object_id, self.schema.num_deformable)
-        if not sums:
+                add("target", d.y, d.object_id)
+        if not seen and reduce is None:
             raise ValueError("SceneNormalizer.fit: no scenes to fit")
         for name, (s, q, n) in sums.items():
             if reduce is not None:
                 s, q, n = reduce(s), reduce(q), reduce(n)
+            if not bool((n > 0).any()):
+                continue                   # nothing of this kind in the split: keep mean 0, std 1
             mean = s / n.clamp(min=1)
             var = (q / n.clamp(min=1) - mean * mean).clamp(min=0)
             std = var.sqrt()
             scale = mean.abs().amax(dim=0, keepdim=True).clamp(min=1e-30)
-            std = torch.where(std > self.eps * scale, std, torch.ones_like(std))
+            std = torch.where((std > self.eps * scale) & (n > 0), std, torch.ones_like(std))
             getattr(self, f"{name}_mean").copy_(mean)
             getattr(self, f"{name}_std").copy_(std)
         self.fitted.fill_(True)

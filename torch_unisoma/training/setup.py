@@ -13,17 +13,23 @@ from .predictor import Predictor
 __all__ = ["build_predictor"]
 
 
-def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, Any]] = None, seed: int = 0,
-                    reduce=None) -> Predictor:
+def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, Any]] = None,
+                    seed: int = 0) -> Predictor:
     r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``) for the schema and
     widths of ``train_set``, initialised from ``seed``, with a
-    :class:`SceneNormalizer` fitted on every item of ``train_set``."""
+    :class:`SceneNormalizer` fitted on every item of ``train_set``. Under
+    ``torchrun`` each rank reads a share of the items and the sums are reduced
+    across ranks, so every rank ends with the single-process statistics."""
+    from .distributed import all_reduce_sum, world
+
+    rank, size = world()
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
     torch.manual_seed(seed)
     net = MODELS[model](train_set.schema, train_set.in_channels, train_set.out_channels, **dict(model_kwargs or {}))
     normalizer = SceneNormalizer(train_set.schema, train_set.in_channels, train_set.out_channels)
-    normalizer.fit((train_set[i] for i in range(len(train_set))), reduce=reduce)
+    normalizer.fit((train_set[i] for i in range(rank, len(train_set), size)),
+                   reduce=all_reduce_sum if size > 1 else None)
     predictor = Predictor(net, normalizer)
     predictor.sync_scales()
     return predictor

@@ -12,12 +12,22 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.loader import DataLoader
 
+from . import distributed
 from .checkpoint import load_checkpoint, save_checkpoint
 from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
 
 __all__ = ["TrainConfig", "Trainer", "NonFiniteLossError"]
+
+
+def _item_sizes(dataset) -> list[int]:
+    """Points per item (deformable + rigid + load), for balancing ranks."""
+    sizes = []
+    for i in range(len(dataset)):
+        data = dataset[i]
+        sizes.append(sum(int(data[t].num_nodes) for t in data.node_types))
+    return sizes
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -44,7 +54,9 @@ class TrainConfig:
         budget (float, optional): wall-clock seconds of training; the schedule
             then follows the elapsed fraction of the budget. (default: ``None``)
         device (str): (default: ``'cpu'``)
-        progress (bool): show a progress bar. (default: ``True``)
+        progress (bool): show a progress bar (rank 0 only). (default: ``True``)
+        balance_points (bool): under ``torchrun``, split each global batch across
+            ranks by points instead of by count. (default: ``False``)
     """
 
     epochs: int = 100
@@ -61,6 +73,7 @@ class TrainConfig:
     budget: Optional[float] = None
     device: str = "cpu"
     progress: bool = True
+    balance_points: bool = False
 
 
 @dataclass
@@ -98,10 +111,21 @@ class Trainer:
         self.out_dir = out_dir
         self.log = log or (lambda message: None)
         self.state = TrainState()
+        self.rank, self.world_size = distributed.world()
+        self.main = self.rank == 0
+        self.sampler = distributed.GlobalBatchSampler(
+            len(train_set), config.batch_size, self.world_size, self.rank, config.seed,
+            sizes=_item_sizes(train_set) if config.balance_points and self.world_size > 1 else None)
+        self.network = self.predictor
+        if self.world_size > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            device_ids = [torch.device(config.device).index] if config.device.startswith("cuda") else None
+            self.network = DistributedDataParallel(self.predictor, device_ids=device_ids)
         params = [p for p in predictor.parameters() if p.requires_grad]
         fused = config.device.startswith("cuda") or config.device == "cpu"
         self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, fused=fused)
-        self.steps_per_epoch = math.ceil(len(train_set) / config.batch_size)
+        self.steps_per_epoch = len(self.sampler)
 
     # -- schedule -------------------------------------------------------------------
     def progress(self) -> float:
@@ -133,7 +157,7 @@ class Trainer:
             target = norm.targets(y, store.object_id)
         with torch.autocast(device_type=self.config.device.split(":")[0], dtype=torch.bfloat16,
                             enabled=self.config.bf16):
-            out = self.predictor(data)
+            out = self.network(data)
         if self.task == "rollout":
             return mse_loss(out, target)
         return relative_l2_loss(out, target, store.object_id, getattr(store, "batch", None),
@@ -154,14 +178,15 @@ class Trainer:
         # one bar for the run: steps when epoch-bound, seconds of training under a budget
         total = c.budget if c.budget else c.epochs * self.steps_per_epoch
         bar = tqdm(total=total, initial=min(total, self.state.seconds if c.budget else self.state.step),
-                   desc="training", unit="s" if c.budget else "step", disable=None if c.progress else True,
+                   desc="training", unit="s" if c.budget else "step",
+                   disable=None if c.progress and self.main else True,
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
         while self.state.epoch < c.epochs and not self._out_of_budget():
             epoch = self.state.epoch
             self.predictor.train()
-            order = torch.Generator().manual_seed(c.seed * 100_003 + epoch)
-            noise = torch.Generator().manual_seed(c.seed * 100_019 + epoch)
-            loader = DataLoader(self.train_set, batch_size=c.batch_size, shuffle=True, generator=order)
+            noise = torch.Generator().manual_seed(c.seed * 100_019 + epoch + 7919 * self.rank)
+            self.sampler.set_epoch(epoch)
+            loader = DataLoader(self.train_set, batch_sampler=self.sampler)
             losses = []
             for b, data in enumerate(loader):
                 if self._out_of_budget():
@@ -172,8 +197,9 @@ class Trainer:
                     group["lr"] = self.lr()
                 loss = self._loss(data, noise)
                 if not torch.isfinite(loss):
+                    where = f" on rank {self.rank}" if self.world_size > 1 else ""
                     raise NonFiniteLossError(
-                        f"loss became {float(loss)} at epoch {epoch + 1}, batch {b} ({self._scenes(data)}); "
+                        f"loss became {float(loss)} at epoch {epoch + 1}, batch {b}{where} ({self._scenes(data)}); "
                         f"the last good checkpoint is {self._path('last.pt') or 'not written (no out_dir)'}")
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -182,7 +208,7 @@ class Trainer:
                 self.optimizer.step()
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
-                seconds = time.perf_counter() - start
+                seconds = self._agreed(time.perf_counter() - start)
                 self.state.seconds += seconds
                 self.state.step += 1
                 losses.append(float(loss.detach()))
@@ -191,7 +217,7 @@ class Trainer:
             self.state.epoch += 1
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
-            if self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
+            if self.main and self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
                 error = self.evaluate_error()
                 self.state.curve.append([self.state.seconds, error])
                 self.log(f"epoch {self.state.epoch}: train loss {self.state.history[-1]:.4g}, "
@@ -200,8 +226,16 @@ class Trainer:
                     self.state.best = error
                     self._save("best.pt")
             self._save("last.pt")
+            distributed.barrier()          # the other ranks wait for rank 0's evaluation and checkpoint
         bar.close()
         return self.state
+
+    def _agreed(self, seconds: float) -> float:
+        """Under a budget every rank must stop at the same step: they all take rank 0's clock."""
+        if self.world_size == 1 or not self.config.budget:
+            return seconds
+        value = torch.tensor([seconds if self.main else 0.0], dtype=torch.float64)
+        return float(distributed.all_reduce_sum(value))
 
     def _out_of_budget(self) -> bool:
         return bool(self.config.budget) and self.state.seconds >= self.config.budget
@@ -219,7 +253,7 @@ class Trainer:
 
     def _save(self, name: str) -> None:
         path = self._path(name)
-        if path is None:
+        if path is None or not self.main:
             return
         save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
                         config=asdict(self.config), task=self.task)

@@ -1,0 +1,16 @@
+r"""Run under torchrun by test_distributed.py: trains on a cached tiny dataset and
+saves this rank's weights and normaliser, so the test can compare ranks."""
+import sys
+
+import torch
+
+from torch_unisoma.datasets import SimulatedScenes
+from torch_unisoma.training import TrainConfig, Trainer, build_predictor, distributed
+
+root, out, batch_size = sys.argv[1], sys.argv[2], int(sys.argv[3])
+rank, world_size, device = distributed.setup("cpu")
+train = SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+predictor = build_predictor("unisoma", train, dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2), seed=0)
+Trainer(predictor, train, None, TrainConfig(epochs=2, batch_size=batch_size, progress=False, seed=3)).train()
+torch.save(predictor.state_dict(), f"{out}/rank{rank}_of{world_size}.pt")
+distributed.teardown()

@@ -1,0 +1,59 @@
+r"""Two CPU processes with gloo under torchrun end with identical weights, equal to
+the single-process run with the same global batch."""
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from torch_unisoma.datasets import SimulatedScenes  # noqa: E402
+from torch_unisoma.training.distributed import GlobalBatchSampler  # noqa: E402
+
+WORKER = os.path.join(os.path.dirname(__file__), "ddp_worker.py")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch(root, out, nproc, batch_size):
+    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}", "--master_addr=127.0.0.1",
+           f"--master_port={free_port()}", WORKER, root, out, str(batch_size)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stderr[-4000:]
+
+
+def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
+    root = str(tmp_path / "data")
+    SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    launch(root, str(tmp_path), 2, 2)
+    launch(root, str(tmp_path), 1, 4)                     # the same global batch in one process
+    r0 = torch.load(tmp_path / "rank0_of2.pt")
+    r1 = torch.load(tmp_path / "rank1_of2.pt")
+    single = torch.load(tmp_path / "rank0_of1.pt")
+    for key in single:
+        assert torch.equal(r0[key], r1[key]), key
+        # Adam divides by sqrt(v): where a gradient is at rounding level (summed in another
+        # order by the all-reduce), its step can differ by a fraction of lr = 3e-4
+        torch.testing.assert_close(r0[key], single[key], atol=1e-5, rtol=1e-4, msg=key)
+    # normaliser statistics reduced across ranks equal the single-process ones
+    torch.testing.assert_close(r0["normalizer.target_std"], single["normalizer.target_std"], rtol=1e-6, atol=0)
+
+
+def test_global_batches_are_split_across_ranks_and_balanced_by_points():
+    sizes = [5, 100, 7, 90, 3, 80, 60, 1]
+    ranks = [GlobalBatchSampler(8, 2, 2, r, seed=1, sizes=sizes) for r in range(2)]
+    single = GlobalBatchSampler(8, 4, 1, 0, seed=1)
+    for step, (a, b, whole) in enumerate(zip(*ranks, single)):
+        assert sorted(a + b) == sorted(whole)
+        assert len(a) == len(b) == 2
+        # the two largest scenes of a global batch never land on one rank
+        big = sorted(whole, key=lambda i: -sizes[i])[:2]
+        assert not set(big) <= set(a) and not set(big) <= set(b)
