@@ -41,6 +41,7 @@ SMALL_MODELS = {
     "graphsage": dict(hidden_channels=16, num_layers=3),
 }
 BF16_TOLERANCE = 0.05       # relative L2 between bf16-autocast and float32 outputs
+GRAD_LIMIT = 1e4            # a finite gradient larger than this is a blow-up, reported as a failure
 
 
 def _knn(data: HeteroData) -> HeteroData:
@@ -189,7 +190,10 @@ def _finite_forward_backward(predictor, data, schema) -> float:
     bad = [n for n, p in predictor.named_parameters() if p.grad is not None and not torch.isfinite(p.grad).all()]
     if bad:
         raise FloatingPointError(f"non-finite gradient in {bad[0]}")
-    return max(float(p.grad.abs().max()) for p in predictor.parameters() if p.grad is not None)
+    worst = max(float(p.grad.abs().max()) for p in predictor.parameters() if p.grad is not None)
+    if worst > GRAD_LIMIT:
+        raise FloatingPointError(f"gradient blow-up: max abs(grad) {worst:.3g} > {GRAD_LIMIT:g}")
+    return worst
 
 
 def run_case(case: Case, model: str, paper: bool = False) -> dict:
@@ -205,14 +209,14 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
                 data = _cast(data, dtype)
             predictor = _predictor(model, schema, scenes, paper, dtype)
             row["worst"] = _finite_forward_backward(predictor, data, schema)
-            row["what"] = "max |grad|"
+            row["what"] = "max abs(grad)"
         elif case.check == "forward":
             predictor = _predictor(model, schema, scenes, paper)
             with torch.no_grad():
                 out = predictor(data)
             if not torch.isfinite(out).all():
                 raise FloatingPointError("non-finite output")
-            row["worst"], row["what"] = float(out.abs().max()), "max |output|"
+            row["worst"], row["what"] = float(out.abs().max()), "max abs(output)"
         elif case.check == "scale":
             outputs = []
             for factor in (1.0, 1e-6, 1e4):
@@ -221,7 +225,7 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
                 with torch.no_grad():
                     outputs.append(predictor(scaled))
             row["worst"] = max(float((o - outputs[0]).abs().max()) for o in outputs[1:])
-            row["what"] = "max |Δ normalised output|"
+            row["what"] = "max abs(Δ normalised output)"
             if row["worst"] > 1e-3:
                 row["outcome"] = f"outputs differ by {row['worst']:.2e}"
         elif case.check == "bf16":
@@ -256,7 +260,7 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
 
             predictor = _predictor(model, schema, scenes, paper)
             predicted, _ = rollout(predictor, [scenes[0]] * 200, ObjectKNNGraph(3))
-            row["worst"], row["what"] = float(predicted.abs().max()), "max |position| after 200 steps"
+            row["worst"], row["what"] = float(predicted.abs().max()), "max abs(position) after 200 steps"
             if not torch.isfinite(predicted).all():
                 first = int((~torch.isfinite(predicted)).flatten(1).any(1).nonzero()[0])
                 row["outcome"] = f"exploded at step {first + 1}"
@@ -270,7 +274,7 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
                             if isinstance(getattr(module, name, None), torch.nn.Parameter):
                                 getattr(module, name).fill_(value)
                 worst = max(worst, _finite_forward_backward(predictor, data, schema))
-            row["worst"], row["what"] = worst, "max |grad|"
+            row["worst"], row["what"] = worst, "max abs(grad)"
         elif case.check == "empty_token":
             predictor = _predictor(model, schema, scenes, paper)
             with torch.no_grad():
@@ -278,7 +282,7 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
                     lin = getattr(module, "lin_slice", None)
                     if isinstance(lin, torch.nn.Linear) and lin.bias is not None:
                         lin.bias[0] = -1e4          # token 0 gets ~0 weight from every point
-            row["worst"], row["what"] = _finite_forward_backward(predictor, data, schema), "max |grad|"
+            row["worst"], row["what"] = _finite_forward_backward(predictor, data, schema), "max abs(grad)"
     except (FloatingPointError, RuntimeError, ValueError) as error:
         row["outcome"] = f"{type(error).__name__}: {error}"[:120]
     row["seconds"] = time.perf_counter() - start

@@ -21,9 +21,11 @@ def group_index(object_id: Tensor, batch: Optional[Tensor], num_objects: int) ->
 
 
 def relative_l2_per_group(pred: Tensor, target: Tensor, group: Tensor, num_groups: int, quantities,
-                          eps: float = 1e-12) -> Tensor:
-    r""":math:`\|p - t\|_2 / \|t\|_2` per group and quantity [G, Q] (summed over the
-    quantity's columns and the group's points); computed in float32 or wider."""
+                          eps: float = 1e-12, floor: float = 0.0) -> Tensor:
+    r""":math:`\|p - t\|_2 / \max(\|t\|_2, \text{floor}\sqrt{n})` per group and quantity [G, Q]
+    (summed over the quantity's columns and the group's :math:`n` points);
+    computed in float32 or wider. ``floor`` keeps a group whose targets are all
+    ~0 (a one-point solid after normalisation) from dividing by ~0."""
     pred, target = pred.float() if pred.dtype in (torch.float16, torch.bfloat16) else pred, target.to(pred.dtype)
     columns = []
     for q in quantities:
@@ -31,17 +33,28 @@ def relative_l2_per_group(pred: Tensor, target: Tensor, group: Tensor, num_group
         diff = (pred[:, cols] - target[:, cols]).square().sum(dim=1)
         norm = target[:, cols].square().sum(dim=1)
         num = scatter_sum(diff, group, num_groups)
-        den = scatter_sum(norm, group, num_groups)
-        columns.append(num.sqrt() / (den.sqrt() + eps))
+        den = scatter_sum(norm, group, num_groups).sqrt()
+        if floor > 0:
+            count = scatter_sum(torch.ones_like(norm), group, num_groups)
+            den = torch.maximum(den, floor * count.sqrt())
+        columns.append(num.sqrt() / (den + eps))
     return torch.stack(columns, dim=1)
 
 
+LOSS_FLOOR = 1e-3
+
+
 def relative_l2_loss(pred: Tensor, target: Tensor, object_id: Tensor, batch: Optional[Tensor], num_objects: int,
-                     quantities) -> Tensor:
+                     quantities, floor: float = LOSS_FLOOR) -> Tensor:
     r"""The paper's long-time loss: relative L2 per quantity per solid, averaged over
-    the scenes of the batch and summed over solids and quantities with equal weights."""
+    the scenes of the batch and summed over solids and quantities with equal weights.
+
+    On normalised targets (unit variance per channel over the split) the
+    denominator is floored at ``floor`` × √points: it changes nothing unless a
+    solid's targets all sit at their mean, where the plain ratio would divide by
+    ~0 and send gradients to ~1e12 (the stability suite's one-point solid)."""
     group, num_groups = group_index(object_id, batch, num_objects)
-    per_group = relative_l2_per_group(pred, target, group, num_groups, quantities)      # [B * O, Q]
+    per_group = relative_l2_per_group(pred, target, group, num_groups, quantities, floor=floor)   # [B * O, Q]
     num_scenes = num_groups // num_objects
     return per_group.view(num_scenes, num_objects, -1).mean(dim=0).sum()
 
