@@ -70,7 +70,8 @@ def time_paper(name: str, samples: int = 3) -> dict:
         for i in range(min(5, len(dataset))):
             dataset[i]
         item = (time.perf_counter() - start) / min(5, len(dataset))
-        points = int(dataset[0]["deformable"].num_nodes + dataset[0]["rigid"].num_nodes)
+        first = dataset[0]          # keep the scene alive: its stores hold only a weak reference to it
+        points = int(first["deformable"].num_nodes + first["rigid"].num_nodes)
     return {"dataset": name, "task": cls.layout.tasks[0], "points": points, "load_s_per_sample": load,
             "item_ms": 1e3 * item}
 
