@@ -46,18 +46,12 @@ def _config(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> int:
-    import os
-
     from .experiment import run_training
     from .training import distributed
 
     try:
-        result = run_training(_config(args), resume=args.resume)
-    except BaseException as error:
-        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
-            # torchrun then stops the other ranks; this line says which one failed and why
-            print(f"error: rank {os.environ.get('RANK')} failed: {type(error).__name__}: {error}", file=sys.stderr)
-        raise
+        with distributed.named_failures():
+            result = run_training(_config(args), resume=args.resume)
     finally:
         distributed.teardown()
     if "metrics" in result:

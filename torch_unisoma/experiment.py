@@ -55,9 +55,6 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     config["train"]["device"] = device
     main = rank == 0
     if main:
-        os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, "config.json"), "w") as f:
-            f.write(dumps(config))
         for split in ("train", "eval"):        # rank 0 generates simulated data once; the others then read it
             make_dataset(config, split)
     distributed.barrier()
@@ -65,6 +62,10 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     eval_set = make_dataset(config, "eval", progress=main)
     settings = train_config(config)
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
+    if main:  # only once data and model are known to be good, so that a bad input leaves no run folder behind
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, "config.json"), "w") as f:
+            f.write(dumps(config))
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
     if resume and os.path.exists(os.path.join(out, "last.pt")):
         trainer.resume()

@@ -211,12 +211,17 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
             row["worst"] = _finite_forward_backward(predictor, data, schema)
             row["what"] = "max abs(grad)"
         elif case.check == "forward":
+            import resource
+
             predictor = _predictor(model, schema, scenes, paper)
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
             with torch.no_grad():
                 out = predictor(data)
+            grown = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
             if not torch.isfinite(out).all():
                 raise FloatingPointError("non-finite output")
-            row["worst"], row["what"] = float(out.abs().max()), "max abs(output)"
+            row["worst"] = float(out.abs().max())
+            row["what"] = f"max abs(output); peak RSS grew {grown:.0f} MiB"
         elif case.check == "scale":
             outputs = []
             for factor in (1.0, 1e-6, 1e4):

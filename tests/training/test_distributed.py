@@ -4,6 +4,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
 import torch
@@ -22,12 +23,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(root, out, nproc, batch_size):
+def launch(root, out, nproc, batch_size, *extra, ok=True):
     cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}", "--master_addr=127.0.0.1",
-           f"--master_port={free_port()}", WORKER, root, out, str(batch_size)]
+           f"--master_port={free_port()}", WORKER, root, out, str(batch_size), *extra]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0, done.stderr[-4000:]
+    if ok:
+        assert done.returncode == 0, done.stderr[-4000:]
+    return done
 
 
 def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
@@ -57,3 +60,13 @@ def test_global_batches_are_split_across_ranks_and_balanced_by_points():
         # the two largest scenes of a global batch never land on one rank
         big = sorted(whole, key=lambda i: -sizes[i])[:2]
         assert not set(big) <= set(a) and not set(big) <= set(b)
+
+
+def test_a_failing_rank_stops_the_job_naming_the_rank(tmp_path):
+    root = str(tmp_path / "data")
+    SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    start = time.perf_counter()
+    done = launch(root, str(tmp_path), 2, 2, "1", ok=False)
+    assert done.returncode != 0
+    assert "error: rank 1 failed: RuntimeError: injected failure" in done.stderr
+    assert time.perf_counter() - start < 120          # stopped, not left hanging until the 300 s timeout

@@ -109,3 +109,30 @@ def test_rollout_training_and_evaluation(grasp_rollout):
     final = trajectory[-1]["deformable"].pos + trajectory[-1]["deformable"].y[:, :3]
     assert trivial["rmse_per_step"][-1] > 0
     assert torch.isfinite(final).all()
+
+
+def test_bad_input_is_named_and_leaves_nothing_behind(press, tmp_path):
+    from helpers import STAMP
+    from torch_unisoma import Unisoma
+
+    train, evaluation = press
+    predictor = small(train)
+    other = Unisoma(STAMP, train.in_channels, train.out_channels, **SMALL)
+    from torch_unisoma.training import Predictor
+    with pytest.raises(ValueError, match=r"the train set has SceneSchema\(deformable=\['plate'\].*built for "
+                                         r"SceneSchema\(deformable=\['metal', 'rubber'\]"):
+        Trainer(Predictor(other, predictor.normalizer), train, evaluation, TrainConfig(**CONFIG),
+                out_dir=str(tmp_path / "run"))
+    assert not (tmp_path / "run").exists()
+
+    class Poisoned(type(train)):
+        def get(self, idx):
+            data = super().get(idx)
+            if idx == 2:
+                data["load"].x[1, 4] = float("inf")
+            return data
+
+    poisoned = Poisoned.__new__(Poisoned)
+    poisoned.__dict__.update(train.__dict__)
+    with pytest.raises(ValueError, match=r"item 2: data\['load'\].x: NaN or Inf at row 1 in load 0 \(from 'indenter'\)"):
+        build_predictor("unisoma", poisoned, SMALL)

@@ -10,15 +10,18 @@ loss is a mean over scenes, the averaged gradient is the same.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
+import sys
 from typing import Iterator, Optional, Sequence
 
 import torch
 import torch.distributed as dist
 from torch.utils.data import Sampler
 
-__all__ = ["setup", "teardown", "world", "is_main", "all_reduce_sum", "GlobalBatchSampler", "barrier"]
+__all__ = ["setup", "teardown", "world", "is_main", "all_reduce_sum", "GlobalBatchSampler", "barrier",
+           "named_failures"]
 
 
 def world() -> tuple[int, int]:
@@ -49,6 +52,19 @@ def setup(device: str = "cpu", timeout_s: float = 300.0) -> tuple[int, int, str]
         dist.init_process_group("nccl" if cuda else "gloo", timeout=datetime.timedelta(seconds=timeout_s))
     rank, size = world()
     return rank, size, device
+
+
+@contextlib.contextmanager
+def named_failures():
+    """Under torchrun, an exception leaves as ``error: rank R failed: ...`` on stderr
+    before the process exits; torchrun then stops the other ranks at once."""
+    try:
+        yield
+    except BaseException as error:
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            print(f"error: rank {os.environ.get('RANK')} failed: {type(error).__name__}: {error}",
+                  file=sys.stderr, flush=True)
+        raise
 
 
 def teardown() -> None:

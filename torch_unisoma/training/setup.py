@@ -7,6 +7,7 @@ from typing import Any, Mapping, Optional
 import torch
 
 from ..models import MODELS
+from ..data.validate import validate_scene
 from .normalize import SceneNormalizer
 from .predictor import Predictor
 
@@ -28,8 +29,19 @@ def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, A
     torch.manual_seed(seed)
     net = MODELS[model](train_set.schema, train_set.in_channels, train_set.out_channels, **dict(model_kwargs or {}))
     normalizer = SceneNormalizer(train_set.schema, train_set.in_channels, train_set.out_channels)
-    normalizer.fit((train_set[i] for i in range(rank, len(train_set), size)),
+    normalizer.fit((_checked(train_set, i) for i in range(rank, len(train_set), size)),
                    reduce=all_reduce_sum if size > 1 else None)
     predictor = Predictor(net, normalizer)
     predictor.sync_scales()
     return predictor
+
+
+def _checked(dataset, i: int):
+    """Item ``i``, validated against the dataset's schema and widths (every training item is checked once)."""
+    data = dataset[i]
+    try:
+        validate_scene(data, dataset.schema, dataset.in_channels, dataset.out_channels,
+                       require_edges=getattr(dataset, "knn", None) is not None)
+    except ValueError as error:
+        raise ValueError(f"{type(dataset).__name__} item {i}: {error}") from None
+    return data

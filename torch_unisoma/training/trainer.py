@@ -102,6 +102,10 @@ class Trainer:
 
     def __init__(self, predictor: Predictor, train_set, eval_set=None, config: TrainConfig = TrainConfig(),
                  out_dir: Optional[str] = None, log: Optional[Callable[[str], None]] = None) -> None:
+        for name, dataset in (("train", train_set), ("eval", eval_set)):
+            if dataset is not None and dataset.schema != predictor.model.schema:
+                raise ValueError(f"Trainer: the {name} set has {dataset.schema!r}, but the model was built for "
+                                 f"{predictor.model.schema!r}")
         self.predictor = predictor.to(config.device)
         self.train_set, self.eval_set = train_set, eval_set
         self.config = config
