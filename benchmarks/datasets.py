@@ -36,25 +36,7 @@ PAPER_SIZES = {
 def paper_sample(name: str, rng: np.random.Generator) -> dict:
     layout = PAPER_DATASETS[name].layout
     deformable, rigid, frames = PAPER_SIZES[name]
-    sizes = dict(zip(layout.schema.solids, deformable + rigid))
-    sample = {}
-    for solid, key in layout.keys.items():
-        n = sizes[solid]
-        if layout.kind == "stamping":
-            if solid in layout.schema.deformable:
-                for stage in ("init", "final"):
-                    sample[f"{stage}_{key}_pos"] = rng.normal(size=(n, 3))
-                for q in ("stress", "peeq"):
-                    sample[f"final_{key}_{q}"] = rng.uniform(size=n)
-            else:
-                sample[key] = rng.normal(size=(n, 3 if solid in layout.static else 6))
-        elif solid in layout.static:
-            sample[key] = rng.normal(size=(1, 3))
-        else:
-            sample[key] = rng.normal(size=(frames, n, 3))
-    if layout.stress is not None:
-        sample[layout.stress[0]] = rng.uniform(size=(frames, deformable[0]))
-    return sample
+    return layout.synthetic_sample(rng, dict(zip(layout.schema.solids, deformable + rigid)), frames)
 
 
 def time_paper(name: str, samples: int = 3) -> dict:

@@ -16,29 +16,6 @@ SCRIPT = {"deforming_plate": "deforming_plate", "cavity_grasping": "cavity_grasp
           "cavity_extruding": "cavity_extruding"}
 
 
-def tiny_sample(layout, rng):
-    """A sample of ``layout`` with a few points per solid, written from the layout's own description."""
-    sample, frames = {}, layout.frames or 6
-    for solid, key in layout.keys.items():
-        deformable = solid in layout.schema.deformable
-        n = 12 if deformable else 4
-        if layout.kind == "stamping":
-            if deformable:
-                for stage in ("init", "final"):
-                    sample[f"{stage}_{key}_pos"] = rng.normal(size=(n, 3))
-                for q in ("stress", "peeq"):
-                    sample[f"final_{key}_{q}"] = rng.uniform(0, 1, size=n)
-            else:
-                sample[key] = rng.normal(size=(n, 3 if solid in layout.static else 6))
-        elif solid in layout.static:
-            sample[key] = rng.normal(size=(1, 3))
-        else:
-            sample[key] = rng.normal(size=(frames, n, 3))
-    if layout.stress is not None:
-        sample[layout.stress[0]] = rng.uniform(0, 1e4, size=(frames, 12))
-    return sample
-
-
 def run(script, *args):
     done = subprocess.run([sys.executable, os.path.join(EXAMPLES, f"{script}.py"), "--smoke", *args],
                           capture_output=True, text=True, timeout=600)
@@ -52,7 +29,7 @@ def test_paper_example_smoke(name, tmp_path):
     rng = np.random.default_rng(0)
     for split in ("train", "eval", "test"):
         with open(tmp_path / f"{name}_dataset_{split}.pkl", "wb") as f:
-            pickle.dump([tiny_sample(layout, rng) for _ in range(2)], f)
+            pickle.dump([layout.synthetic_sample(rng) for _ in range(2)], f)
     out = run(SCRIPT[name], "--root", str(tmp_path), "--out", str(tmp_path / "run"))
     assert layout.schema.deformable[0] in out
     assert (tmp_path / "run" / "result.json").exists()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Optional, Sequence
+from typing import Sequence
 
 import torch
 
@@ -96,30 +96,27 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
             ax.plot(seconds, error, marker="o", ms=3, label=r["model"])
         elif r["model"] == "trivial" and any(x["curve"] for x in rows):
             ax.axhline(_mean_error(r["metrics"]), color="grey", ls="--", label="trivial (test)")
-    ax.set_xlabel("training time (s)")
-    ax.set_ylabel("validation error (mean relative L2)" if not any("rollout" in r for r in rows)
-                  else "validation error")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, "error_vs_time.png"), dpi=120)
-    plt.close(fig)
+    ylabel = "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error"
+    _finish(plt, fig, ax, "training time (s)", ylabel, os.path.join(out_dir, "error_vs_time.png"))
     if any("rollout" in r for r in rows):
         fig, ax = plt.subplots(figsize=(6, 4))
         for r in rows:
             if "rollout" in r:
                 ax.plot(range(1, len(r["rollout"]["rmse_per_step"]) + 1), r["rollout"]["rmse_per_step"],
                         label=r["model"], ls="--" if r["model"] == "trivial" else "-")
-        ax.set_xlabel("rollout step")
-        ax.set_ylabel("RMSE of positions")
-        ax.set_yscale("log")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, "rollout_error.png"), dpi=120)
-        plt.close(fig)
+        _finish(plt, fig, ax, "rollout step", "RMSE of positions", os.path.join(out_dir, "rollout_error.png"))
     return report
+
+
+def _finish(plt, fig, ax, xlabel: str, ylabel: str, path: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _mean_error(metrics: dict) -> float:

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.data import Batch, HeteroData
 
-from .data.scene import make_scene, random_scene
+from .data.scene import random_scene
 from .data.schema import SceneSchema
 from .datasets.scenes import Quantity
 from .models import MODELS

@@ -3,7 +3,7 @@ import torch
 
 from helpers import (DEVICES, IN_CHANNELS, PLATE, STAMP, assert_batch_matches_alone,
                      assert_every_parameter_gets_gradient, assert_permutation_equivariant, scene, to)
-from torch_unisoma import GraphSAGE, MeshGraphNet, SceneSchema, make_scene, ops
+from torch_unisoma import GraphSAGE, MeshGraphNet, make_scene, ops
 from torch_unisoma.models.implicit import build_implicit_graph
 from torch_unisoma.transforms import ObjectKNNGraph
 

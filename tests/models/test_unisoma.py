@@ -1,6 +1,5 @@
 import pytest
 import torch
-from torch_geometric.data import Batch
 
 from helpers import (DEVICES, IN_CHANNELS, PLATE, STAMP, assert_batch_matches_alone,
                      assert_every_parameter_gets_gradient, assert_permutation_equivariant, scene, to)

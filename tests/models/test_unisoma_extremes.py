@@ -1,9 +1,7 @@
 """Extreme but legal scenes: the model must stay finite and keep its batching contract."""
 import warnings
 
-import pytest
 import torch
-from torch_geometric.data import Batch
 
 from helpers import IN_CHANNELS, PLATE, STAMP, assert_batch_matches_alone
 from torch_unisoma import Unisoma, random_scene

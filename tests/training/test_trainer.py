@@ -1,9 +1,7 @@
-import os
 
 import pytest
 import torch
 
-from torch_unisoma import Unisoma
 from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, TrivialPredictor, build_predictor,
                                     evaluate, evaluate_rollout, predictor_from_checkpoint)
 

@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch_geometric.data import Batch
 
-from helpers import STAMP, scene
+from helpers import STAMP
 from torch_unisoma import random_scene, ops
 from torch_unisoma.data import MESH_EDGE
 from torch_unisoma.transforms import ObjectKNNGraph

@@ -13,7 +13,7 @@ import hashlib
 import os
 import os.path as osp
 import pickle
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
@@ -60,7 +60,34 @@ class Layout:
     static: tuple[str, ...] = ()      # rigids stored once, not per frame
     stress: Optional[tuple[str, float]] = None   # (key, scale) of a per-frame stress
     quantities: tuple[Quantity, ...] = (DISPLACEMENT,)
-    extra_keys: dict = field(default_factory=dict)
+
+    def synthetic_sample(self, rng: np.random.Generator, points: Optional[dict] = None,
+                         frames: Optional[int] = None) -> dict:
+        r"""A sample of random numbers in this layout (``points``: solid name → point
+        count, default 12 per deformable and 4 per rigid; ``frames`` per trajectory,
+        default the paper's or 6): for trying a pipeline, or timing a loader, without
+        the data. Values mean nothing."""
+        frames = frames or self.frames or 6
+        sample = {}
+        for solid, key in self.keys.items():
+            deformable = solid in self.schema.deformable
+            n = (points or {}).get(solid, 12 if deformable else 4)
+            if self.kind == "stamping":
+                if deformable:
+                    for stage in ("init", "final"):
+                        sample[f"{stage}_{key}_pos"] = rng.normal(size=(n, 3))
+                    for q in ("stress", "peeq"):
+                        sample[f"final_{key}_{q}"] = rng.uniform(size=n)
+                else:
+                    sample[key] = rng.normal(size=(n, 3 if solid in self.static else 6))
+            elif solid in self.static:
+                sample[key] = rng.normal(size=(1, 3))
+            else:
+                sample[key] = rng.normal(size=(frames, n, 3))
+        if self.stress is not None:
+            n = (points or {}).get(self.schema.deformable[0], 12)
+            sample[self.stress[0]] = rng.uniform(0, 1e4, size=(frames, n))
+        return sample
 
 
 def _where(path: str, i: int, key: str) -> str:

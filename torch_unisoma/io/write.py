@@ -6,7 +6,6 @@ from typing import Optional, Sequence
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 

@@ -1,21 +1,20 @@
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+from typing import Mapping, Optional
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 from torch_geometric.data import HeteroData
 from torch_geometric.nn.models import GraphSAGE as PyGGraphSAGE
 
 from ..data.schema import SceneSchema
 from ..nn.interaction import NormedMLP
-from .implicit import build_implicit_graph, implicit_node_channels
-from .inputs import check_node_inputs, needed_node_types
+from .implicit import ImplicitGraphModel
 
 __all__ = ["GraphSAGE"]
 
 
-class GraphSAGE(nn.Module):
+class GraphSAGE(ImplicitGraphModel):
     r"""GraphSAGE from `"Inductive Representation Learning on Large Graphs"
     <https://arxiv.org/abs/1706.02216>`_ (Hamilton et al., 2017) as the paper's
     implicit baseline: all points of all objects in one graph (mesh edges within
@@ -54,19 +53,10 @@ class GraphSAGE(nn.Module):
                  hidden_channels: int = 256, num_layers: int = 8, world_radius: Optional[float] = None,
                  world_radius_factor: float = 2.0, k: int = 3, max_world_neighbors: int = 64) -> None:
         super().__init__()
-        if isinstance(schema, Mapping):
-            schema = SceneSchema.from_dict(schema)
-        self.schema = schema
-        self.in_channels = {t: int(in_channels[t]) for t in needed_node_types(schema, in_channels, "GraphSAGE")}
-        self.out_channels = out_channels
-        self.hidden_channels = hidden_channels
-        self.num_layers = num_layers
-        self.world_radius = world_radius
-        self.world_radius_factor = world_radius_factor
-        self.k = k
-        self.max_world_neighbors = max_world_neighbors
+        self._setup(schema, in_channels, out_channels, hidden_channels, num_layers, world_radius,
+                    world_radius_factor, k, max_world_neighbors)
         H = hidden_channels
-        self.encoder = NormedMLP(implicit_node_channels(schema, self.in_channels), H, H, 1, norm=False)
+        self.encoder = NormedMLP(self.node_channels, H, H, 1, norm=False)
         self.processor = PyGGraphSAGE(H, H, num_layers, out_channels=H, act="relu")
         self.decoder = NormedMLP(H, H, out_channels, 1, norm=False)
         self.reset_parameters()
@@ -76,27 +66,8 @@ class GraphSAGE(nn.Module):
         self.processor.reset_parameters()
         self.decoder.reset_parameters()
 
-    def config(self) -> dict[str, Any]:
-        return {
-            "schema": self.schema.to_dict(), "in_channels": dict(self.in_channels),
-            "out_channels": self.out_channels, "hidden_channels": self.hidden_channels,
-            "num_layers": self.num_layers, "world_radius": self.world_radius,
-            "world_radius_factor": self.world_radius_factor, "k": self.k,
-            "max_world_neighbors": self.max_world_neighbors,
-        }
-
     def forward(self, data: HeteroData) -> Tensor:
-        check_node_inputs(data, self.in_channels, "GraphSAGE")
-        graph = build_implicit_graph(data, self.schema, self.in_channels, self.k, self.world_radius,
-                                     self.world_radius_factor, self.max_world_neighbors)
+        graph = self.graph(data)
         edge_index = torch.cat([graph.mesh_index, graph.world_index], dim=1)
         x = self.processor(self.encoder(graph.x), edge_index)
         return self.decoder(x[:graph.num_deformable])
-
-    def __repr__(self) -> str:
-        radius = "auto" if self.world_radius is None else self.world_radius
-        return (
-            f"{self.__class__.__name__}(deformable={list(self.schema.deformable)}, rigid={list(self.schema.rigid)}, "
-            f"loads={self.schema.num_loads}, in_channels={self.in_channels}, out_channels={self.out_channels}, "
-            f"hidden_channels={self.hidden_channels}, num_layers={self.num_layers}, world_radius={radius})"
-        )

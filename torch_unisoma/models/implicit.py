@@ -6,18 +6,19 @@ points, then load points, so a model's output is its first ``N_d`` rows.
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import Any, Mapping, NamedTuple, Optional
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..ops import radius, scatter_sum
 from ..transforms.knn import object_knn_graph
+from .inputs import check_node_inputs, needed_node_types
 
-__all__ = ["ImplicitGraph", "build_implicit_graph", "implicit_node_channels"]
+__all__ = ["ImplicitGraph", "ImplicitGraphModel", "build_implicit_graph", "implicit_node_channels"]
 
 
 class ImplicitGraph(NamedTuple):
@@ -143,3 +144,52 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
     world_index = _world_edges(pos, solid, scene, num_deformable_nodes, schema.num_deformable, r,
                                max_world_neighbors)
     return ImplicitGraph(torch.cat(xs), pos, mesh_index, world_index, num_deformable_nodes)
+
+
+class ImplicitGraphModel(nn.Module):
+    r"""What the graph baselines share: their schema and widths, the settings of the
+    implicit graph, :meth:`graph`, :meth:`config` and ``__repr__``. A subclass lists
+    its own constructor arguments in ``extra_config``."""
+
+    extra_config: tuple[str, ...] = ()
+
+    def _setup(self, schema, in_channels: Mapping[str, int], out_channels: int, hidden_channels: int,
+               num_layers: int, world_radius: Optional[float], world_radius_factor: float, k: int,
+               max_world_neighbors: int) -> None:
+        if isinstance(schema, Mapping):
+            schema = SceneSchema.from_dict(schema)
+        self.schema = schema
+        name = type(self).__name__
+        self.in_channels = {t: int(in_channels[t]) for t in needed_node_types(schema, in_channels, name)}
+        self.out_channels = out_channels
+        self.hidden_channels = hidden_channels
+        self.num_layers = num_layers
+        self.world_radius = world_radius
+        self.world_radius_factor = world_radius_factor
+        self.k = k
+        self.max_world_neighbors = max_world_neighbors
+
+    @property
+    def node_channels(self) -> int:
+        return implicit_node_channels(self.schema, self.in_channels)
+
+    def graph(self, data: HeteroData, world_edges: bool = True) -> ImplicitGraph:
+        check_node_inputs(data, self.in_channels, type(self).__name__)
+        return build_implicit_graph(data, self.schema, self.in_channels, self.k,
+                                    self.world_radius if world_edges else 0.0, self.world_radius_factor,
+                                    self.max_world_neighbors)
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments, as plain data (saved with checkpoints)."""
+        keys = ("out_channels", "hidden_channels", "num_layers") + self.extra_config + (
+            "world_radius", "world_radius_factor", "k", "max_world_neighbors")
+        return {"schema": self.schema.to_dict(), "in_channels": dict(self.in_channels),
+                **{key: getattr(self, key) for key in keys}}
+
+    def __repr__(self) -> str:
+        radius = "auto" if self.world_radius is None else self.world_radius
+        extra = "".join(f", {key}={getattr(self, key)}" for key in self.extra_config)
+        return (f"{type(self).__name__}(deformable={list(self.schema.deformable)}, rigid={list(self.schema.rigid)}, "
+                f"loads={self.schema.num_loads}, in_channels={self.in_channels}, out_channels={self.out_channels}, "
+                f"hidden_channels={self.hidden_channels}, num_layers={self.num_layers}{extra}, "
+                f"world_radius={radius})")

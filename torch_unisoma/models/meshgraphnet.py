@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+from typing import Mapping, Optional
 
 import torch
 from torch import Tensor, nn
@@ -8,8 +8,7 @@ from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..nn.interaction import EdgeInteraction, NormedMLP
-from .implicit import build_implicit_graph, implicit_node_channels
-from .inputs import check_node_inputs, needed_node_types
+from .implicit import ImplicitGraphModel
 
 __all__ = ["MeshGraphNet"]
 
@@ -46,7 +45,7 @@ class MeshGraphNetBlock(nn.Module):
         return x + self.node(torch.cat(parts, dim=-1)), mesh_attr + mesh_update, world_attr
 
 
-class MeshGraphNet(nn.Module):
+class MeshGraphNet(ImplicitGraphModel):
     r"""MeshGraphNets from `"Learning Mesh-Based Simulation with Graph Networks"
     <https://arxiv.org/abs/2010.03409>`_ (Pfaff et al., ICLR 2021), on a
     multi-solid scene modelled implicitly: all points of all objects in one graph
@@ -89,27 +88,20 @@ class MeshGraphNet(nn.Module):
         - **output:** [N_d, out_channels], in the order of ``data['deformable']``
     """
 
+    extra_config = ("mlp_layers", "world_edges")
+
     def __init__(self, schema: SceneSchema, in_channels: Mapping[str, int], out_channels: int,
                  hidden_channels: int = 128, num_layers: int = 15, mlp_layers: int = 2,
                  world_radius: Optional[float] = None, world_radius_factor: float = 2.0,
                  world_edges: bool = True, k: int = 3, max_world_neighbors: int = 64) -> None:
         super().__init__()
-        if isinstance(schema, Mapping):
-            schema = SceneSchema.from_dict(schema)
-        self.schema = schema
-        self.in_channels = {t: int(in_channels[t]) for t in needed_node_types(schema, in_channels, "MeshGraphNet")}
-        self.out_channels = out_channels
-        self.hidden_channels = hidden_channels
-        self.num_layers = num_layers
+        self._setup(schema, in_channels, out_channels, hidden_channels, num_layers, world_radius,
+                    world_radius_factor, k, max_world_neighbors)
         self.mlp_layers = mlp_layers
-        self.world_radius = world_radius
-        self.world_radius_factor = world_radius_factor
         self.world_edges = world_edges
-        self.k = k
-        self.max_world_neighbors = max_world_neighbors
         H = hidden_channels
         self.register_buffer("length_scale", torch.ones(()))
-        self.node_encoder = NormedMLP(implicit_node_channels(schema, self.in_channels), H, H, mlp_layers)
+        self.node_encoder = NormedMLP(self.node_channels, H, H, mlp_layers)
         self.mesh_encoder = NormedMLP(4, H, H, mlp_layers)
         self.world_encoder = NormedMLP(4, H, H, mlp_layers) if world_edges else None
         self.processor = nn.ModuleList([MeshGraphNetBlock(H, mlp_layers, world_edges) for _ in range(num_layers)])
@@ -121,19 +113,8 @@ class MeshGraphNet(nn.Module):
             if module is not None:
                 module.reset_parameters()
 
-    def config(self) -> dict[str, Any]:
-        return {
-            "schema": self.schema.to_dict(), "in_channels": dict(self.in_channels),
-            "out_channels": self.out_channels, "hidden_channels": self.hidden_channels,
-            "num_layers": self.num_layers, "mlp_layers": self.mlp_layers, "world_radius": self.world_radius,
-            "world_radius_factor": self.world_radius_factor, "world_edges": self.world_edges, "k": self.k,
-            "max_world_neighbors": self.max_world_neighbors,
-        }
-
     def encode(self, data: HeteroData):
-        graph = build_implicit_graph(data, self.schema, self.in_channels, self.k,
-                                     self.world_radius if self.world_edges else 0.0,
-                                     self.world_radius_factor, self.max_world_neighbors)
+        graph = self.graph(data, self.world_edges)
         x = self.node_encoder(graph.x)
         mesh_attr = self.mesh_encoder(edge_features(graph.pos, graph.mesh_index, self.length_scale))
         world_attr = None
@@ -147,16 +128,6 @@ class MeshGraphNet(nn.Module):
         return x
 
     def forward(self, data: HeteroData) -> Tensor:
-        check_node_inputs(data, self.in_channels, "MeshGraphNet")
         graph, x, mesh_attr, world_attr = self.encode(data)
         x = self.process(graph, x, mesh_attr, world_attr)
         return self.decoder(x[:graph.num_deformable])
-
-    def __repr__(self) -> str:
-        radius = "auto" if self.world_radius is None else self.world_radius
-        return (
-            f"{self.__class__.__name__}(deformable={list(self.schema.deformable)}, rigid={list(self.schema.rigid)}, "
-            f"loads={self.schema.num_loads}, in_channels={self.in_channels}, out_channels={self.out_channels}, "
-            f"hidden_channels={self.hidden_channels}, num_layers={self.num_layers}, "
-            f"world_edges={self.world_edges}, world_radius={radius})"
-        )
