@@ -18,14 +18,15 @@ from torch_unisoma.experiment import DEMO_OVERRIDES, run_training
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", type=float, default=120.0)
-    parser.add_argument("--out", default="benchmarks/results/bf16")
+    parser.add_argument("--out", default="benchmarks/results/bf16", help="where the plot and summary go")
+    parser.add_argument("--runs", default="runs/bf16", help="where the two training runs (checkpoints) go")
     parser.add_argument("--set", action="append", default=[])
     args = parser.parse_args()
     base = load_config(None, list(DEMO_OVERRIDES) + ["train.progress=false"] + args.set)
     results = {}
     for name, bf16 in (("fp32", False), ("bf16", True)):
         config = copy.deepcopy(base)
-        config["out"] = os.path.join(args.out, name)
+        config["out"] = os.path.join(args.runs, name)
         config["train"].update(bf16=bf16, budget=args.budget, epochs=10**6)
         results[name] = run_training(config, resume=True, log=lambda m: None)
         r = results[name]
@@ -46,6 +47,7 @@ def main() -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
+    os.makedirs(args.out, exist_ok=True)
     fig.savefig(os.path.join(args.out, "bf16_vs_fp32.png"), dpi=120)
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump({k: {key: v[key] for key in ("steps", "step_ms", "metrics", "curve")} for k, v in results.items()},

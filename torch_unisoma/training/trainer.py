@@ -217,7 +217,9 @@ class Trainer:
                 self.state.step += 1
                 losses.append(float(loss.detach()))
                 bar.update(min(seconds, max(0.0, total - bar.n)) if c.budget else 1)
-                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}", refresh=False)
+                speed = self.state.step / max(self.state.seconds, 1e-9)
+                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}, "
+                                    f"{speed:.1f} steps/s", refresh=False)
             self.state.epoch += 1
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
