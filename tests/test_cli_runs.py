@@ -59,3 +59,10 @@ def test_demo_writes_the_whole_report(tmp_path):
     for name in ("report.md", "error_vs_time.png", "error_map.png", "vtu/unisoma/test000_plate.vtu",
                  "vtu/graphsage/test002.vtm"):
         assert (out / name).exists(), name
+
+
+def test_bad_data_is_one_line_not_a_traceback(tmp_path, capsys):
+    config = config_file(tmp_path, "stamp", "rollout")          # stamp scenes have no rollout task
+    assert main(["train", "--config", config] + TINY) == 2
+    err = capsys.readouterr().err
+    assert "task must be one of ('longtime',)" in err and "Traceback" not in err

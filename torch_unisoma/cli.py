@@ -202,12 +202,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return args.run(args)
     except (ValueError, FileNotFoundError) as error:
-        from .config import ConfigError
+        # bad input (a config key, a data file, a field) is said in one line;
+        # TORCH_UNISOMA_DEBUG=1 shows the traceback instead
+        import os
 
-        if isinstance(error, (ConfigError, FileNotFoundError)):
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        raise
+        if os.environ.get("TORCH_UNISOMA_DEBUG", "") not in ("", "0"):
+            raise
+        print(f"error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover
