@@ -201,8 +201,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError) as error:
-        # bad input (a config key, a data file, a field) is said in one line;
+    except (ValueError, FileNotFoundError, ImportError) as error:
+        # bad input (a config key, a data file, a field, a missing extra) is said in one line;
         # TORCH_UNISOMA_DEBUG=1 shows the traceback instead
         import os
 

@@ -101,7 +101,11 @@ def run_scene(spec: SceneSpec) -> dict:
     r"""Simulates ``spec``; returns per solid its positions ``[F, N, 3]``, von Mises
     stress and equivalent plastic strain ``[F, N]``, and per tool its centre
     ``[F, 3]``, at ``spec.frames`` evenly spaced steps (frame 0 at rest)."""
-    import mujoco
+    try:
+        import mujoco
+    except ImportError:
+        raise ImportError("the built-in scenes need MuJoCo: pip install 'torch_unisoma[sim]' "
+                          "(it pins mujoco==4.0.1)") from None
 
     _route_warnings(mujoco)
     model = mujoco.MjModel.from_xml_string(scene_xml(spec))
