@@ -26,7 +26,9 @@ def relative_l2_per_group(pred: Tensor, target: Tensor, group: Tensor, num_group
     (summed over the quantity's columns and the group's :math:`n` points);
     computed in float32 or wider. ``floor`` keeps a group whose targets are all
     ~0 (a one-point solid after normalisation) from dividing by ~0."""
-    pred, target = pred.float() if pred.dtype in (torch.float16, torch.bfloat16) else pred, target.to(pred.dtype)
+    # bf16/fp16 outputs (autocast) are compared in float32, never the target cast down to them
+    dtype = torch.promote_types(torch.promote_types(pred.dtype, target.dtype), torch.float32)
+    pred, target = pred.to(dtype), target.to(dtype)
     columns = []
     for q in quantities:
         cols = list(q.columns)
