@@ -54,12 +54,13 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     config = copy.deepcopy(config)
     config["train"]["device"] = device
     main = rank == 0
+    # rank 0 generates simulated data once; the other ranks read it after the barrier
     if main:
-        for split in ("train", "eval"):        # rank 0 generates simulated data once; the others then read it
-            make_dataset(config, split)
+        train_set, eval_set = make_dataset(config, "train"), make_dataset(config, "eval")
     distributed.barrier()
-    train_set = make_dataset(config, "train", progress=main)
-    eval_set = make_dataset(config, "eval", progress=main)
+    if not main:
+        train_set = make_dataset(config, "train", progress=False)
+        eval_set = make_dataset(config, "eval", progress=False)
     settings = train_config(config)
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
     if main:  # only once data and model are known to be good, so that a bad input leaves no run folder behind
