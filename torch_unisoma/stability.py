@@ -23,8 +23,8 @@ from .data.schema import SceneSchema
 from .datasets.scenes import Quantity
 from .models import MODELS
 from .training.losses import relative_l2_loss
-from .training.normalize import SceneNormalizer
 from .training.predictor import Predictor
+from .training.setup import predictor_for
 from .transforms.knn import ObjectKNNGraph
 
 __all__ = ["CASES", "run_case", "run_suite", "format_table", "SMALL_MODELS"]
@@ -163,14 +163,9 @@ CASES = [
 
 
 def _predictor(name: str, schema: SceneSchema, scenes, paper: bool, dtype=torch.float32) -> Predictor:
-    torch.manual_seed(0)
     out = scenes[0]["deformable"].y.size(1)
     kwargs = {} if paper else SMALL_MODELS[name]
-    model = MODELS[name](schema, IN, out, **kwargs)
-    normalizer = SceneNormalizer(schema, IN, out).fit(scenes)
-    predictor = Predictor(model, normalizer)
-    predictor.sync_scales()
-    return predictor.to(dtype)
+    return predictor_for(name, schema, IN, out, scenes, kwargs, seed=0).to(dtype)
 
 
 def _loss(predictor: Predictor, data: HeteroData, schema: SceneSchema) -> torch.Tensor:

@@ -5,7 +5,7 @@ from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
 from .rollout import rollout, rollout_rmse
-from .setup import build_predictor
+from .setup import build_predictor, predictor_for
 from .trainer import NonFiniteLossError, TrainConfig, Trainer
 
 __all__ = [
@@ -13,6 +13,7 @@ __all__ = [
     "Predictor",
     "TrivialPredictor",
     "build_predictor",
+    "predictor_for",
     "relative_l2_loss",
     "mse_loss",
     "scene_metrics",

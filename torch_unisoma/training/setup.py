@@ -2,7 +2,7 @@ r"""Building a predictor for a dataset: the model from its name, the normaliser
 fitted on the training split."""
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+from typing import Any, Iterable, Mapping, Optional
 
 import torch
 
@@ -11,29 +11,36 @@ from ..data.validate import validate_scene
 from .normalize import SceneNormalizer
 from .predictor import Predictor
 
-__all__ = ["build_predictor"]
+__all__ = ["build_predictor", "predictor_for"]
+
+
+def predictor_for(model: str, schema, in_channels: Mapping[str, int], out_channels: int, scenes: Iterable,
+                  model_kwargs: Optional[Mapping[str, Any]] = None, seed: int = 0, reduce=None) -> Predictor:
+    r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``) for ``schema``,
+    initialised from ``seed``, with a :class:`SceneNormalizer` fitted on ``scenes``
+    (``reduce`` sums the statistics across processes)."""
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
+    torch.manual_seed(seed)
+    net = MODELS[model](schema, in_channels, out_channels, **dict(model_kwargs or {}))
+    normalizer = SceneNormalizer(schema, in_channels, out_channels).fit(scenes, reduce=reduce)
+    predictor = Predictor(net, normalizer)
+    predictor.sync_scales()
+    return predictor
 
 
 def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, Any]] = None,
                     seed: int = 0) -> Predictor:
-    r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``) for the schema and
-    widths of ``train_set``, initialised from ``seed``, with a
-    :class:`SceneNormalizer` fitted on every item of ``train_set``. Under
+    r""":func:`predictor_for` the schema and widths of ``train_set``, the normaliser
+    fitted on every item of ``train_set`` (each validated once). Under
     ``torchrun`` each rank reads a share of the items and the sums are reduced
     across ranks, so every rank ends with the single-process statistics."""
     from .distributed import all_reduce_sum, world
 
     rank, size = world()
-    if model not in MODELS:
-        raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
-    torch.manual_seed(seed)
-    net = MODELS[model](train_set.schema, train_set.in_channels, train_set.out_channels, **dict(model_kwargs or {}))
-    normalizer = SceneNormalizer(train_set.schema, train_set.in_channels, train_set.out_channels)
-    normalizer.fit((_checked(train_set, i) for i in range(rank, len(train_set), size)),
-                   reduce=all_reduce_sum if size > 1 else None)
-    predictor = Predictor(net, normalizer)
-    predictor.sync_scales()
-    return predictor
+    items = (_checked(train_set, i) for i in range(rank, len(train_set), size))
+    return predictor_for(model, train_set.schema, train_set.in_channels, train_set.out_channels, items,
+                         model_kwargs, seed, reduce=all_reduce_sum if size > 1 else None)
 
 
 def _checked(dataset, i: int):
