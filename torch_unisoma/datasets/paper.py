@@ -148,7 +148,8 @@ def read_frames_sample(layout: Layout, sample, path: str, i: int, task: str, fra
             rigid[s] = _points(np.asarray(_get(sample, path, i, key)).reshape(-1, 3), path, i, key)
         else:
             rigid[s] = _frames(_get(sample, path, i, key), path, i, key)
-    lengths = {s: f.shape[0] for s, f in {**deformable, **{s: rigid[s] for s in rigid if s not in layout.static}}.items()}
+    lengths = {s: f.shape[0] for s, f in deformable.items()}
+    lengths.update({s: f.shape[0] for s, f in rigid.items() if s not in layout.static})
     length = min(lengths.values())
     if len(set(lengths.values())) > 1:
         raise ValueError(f"{path}: sample {i}: solids have different frame counts {lengths}")

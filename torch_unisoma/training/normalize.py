@@ -68,7 +68,7 @@ class SceneNormalizer(nn.Module):
         widths = {**self.in_channels, "edge": 1, "target": self.out_channels}
         objects = {**{t: self._num_objects(t) for t in self.node_types}, "edge": self.schema.num_deformable,
                    "target": self.schema.num_deformable}
-        device = getattr(self, "target_mean").device
+        device = self.target_mean.device
         # every statistic is accumulated (zeros if absent), so that all ranks reduce the same tensors
         sums = {name: [torch.zeros(objects[name], widths[name], dtype=torch.float64, device=device),
                        torch.zeros(objects[name], widths[name], dtype=torch.float64, device=device),

@@ -3,6 +3,7 @@ schedule, optional clipping and bf16 autocast, evaluation every ``eval_every``
 epochs, best and last checkpoints, resume, and a wall-clock budget."""
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -153,7 +154,7 @@ class Trainer:
         if self.task == "rollout" and self.config.noise_std > 0:
             noise = torch.randn(store.x.size(0), 3, generator=generator).to(store.x.device) * self.config.noise_std
             physical = noise * norm.deformable_std[store.object_id, :3]
-            data = data.clone()
+            data = copy.copy(data)         # new stores, same tensors: only x and pos are replaced below
             data["deformable"].x = torch.cat([store.x[:, :3] + physical, store.x[:, 3:]], dim=1)
             data["deformable"].pos = store.pos + physical
             y = store.y.clone()
