@@ -49,6 +49,14 @@ class ConfigError(ValueError):
     """A configuration key or value is wrong; the message names the key."""
 
 
+def _tomllib():
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    return tomllib
+
+
 def _read(path: str) -> dict:
     if not os.path.isfile(path):
         raise ConfigError(f"config file {path!r} does not exist")
@@ -62,10 +70,7 @@ def _read(path: str) -> dict:
         except yaml.YAMLError as error:
             raise ConfigError(f"{path}: not valid YAML: {error}") from None
     else:
-        if sys.version_info >= (3, 11):
-            import tomllib
-        else:  # pragma: no cover
-            import tomli as tomllib
+        tomllib = _tomllib()
         try:
             loaded = tomllib.loads(raw.decode())
         except tomllib.TOMLDecodeError as error:
@@ -93,10 +98,7 @@ def _merge(base: dict, update: Mapping, where: str = "") -> dict:
 
 
 def _parse_value(text: str) -> Any:
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
+    tomllib = _tomllib()
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
