@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from torch_unisoma.nn import (AdaptiveAllocation, EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder,
-                              TokenAttention, segment_matmul, segment_transpose_matmul)
+                              TokenAttention, segment_matmul, segment_sum, segment_transpose_matmul)
 
 g = torch.Generator().manual_seed(0)
 
@@ -15,6 +15,7 @@ def test_segment_products_equal_the_per_scene_products(sizes):
     torch.testing.assert_close(segment_transpose_matmul(w, x, sizes), expected_t)
     expected = torch.cat([a @ t for a, t in zip(w.split(sizes), tokens)])
     torch.testing.assert_close(segment_matmul(w, tokens, sizes), expected)
+    torch.testing.assert_close(segment_sum(x, sizes), torch.stack([b.sum(0) for b in x.split(sizes)]))
 
 
 def test_partition_splits_by_object_then_scene_and_merges_back():
@@ -60,7 +61,6 @@ def test_slice_equals_the_direct_formula(use_edges):
     if use_edges:
         # indices local to the object: the second scene's points follow the first's
         kwargs = dict(edge_index=torch.cat([edges[0], edges[1] + sizes[0]], 1), edge_attr=torch.cat(lengths),
-                      edge_scene=torch.cat([torch.full((3 * n,), b) for b, n in enumerate(sizes)]),
                       edge_sizes=[3 * n for n in sizes])
     tokens, w = m(x, sizes, **kwargs)
     for b, (xb, start) in enumerate(zip(x.split(sizes), (0, sizes[0]))):

@@ -168,8 +168,8 @@ class Unisoma(nn.Module):
             if edges is None:
                 z, w = slicer(x, part.sizes[o])
             else:
-                edge_index, edge_attr, edge_scene, edge_sizes = edges[o]
-                z, w = slicer(x, part.sizes[o], edge_index, edge_attr, edge_scene, edge_sizes)
+                edge_index, edge_attr, edge_sizes = edges[o]
+                z, w = slicer(x, part.sizes[o], edge_index, edge_attr, edge_sizes)
             features.append(x)
             tokens.append(z)                                                            # [B, M, C]
             weights.append(w)                                                           # [N_o, M]

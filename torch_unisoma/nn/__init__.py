@@ -8,7 +8,7 @@ from .deformation import DeformationModule
 from .interaction import EdgeInteraction, NormedMLP
 from .mlp import FFN
 from .processor import UnisomaProcessor
-from .segment import ObjectPartition, segment_matmul, segment_transpose_matmul
+from .segment import ObjectPartition, segment_matmul, segment_sum, segment_transpose_matmul
 from .slice import EdgeAugmentedSlice
 
 __all__ = [
@@ -24,5 +24,6 @@ __all__ = [
     "EdgeInteraction",
     "ObjectPartition",
     "segment_matmul",
+    "segment_sum",
     "segment_transpose_matmul",
 ]

@@ -31,7 +31,9 @@ class _LinearGeluLinear(torch.autograd.Function):
         grad_h2d = grad_h.reshape(-1, grad_h.size(-1))
         grad_w1 = grad_h2d.t() @ x.reshape(-1, x.size(-1))
         grad_b1 = grad_h2d.sum(0)
-        return grad_h @ w1, grad_w1, grad_b1, grad_w2, grad_b2
+        # an encoder's input is data: no N x C_in product for a gradient nobody reads
+        grad_x = grad_h @ w1 if ctx.needs_input_grad[0] else None
+        return grad_x, grad_w1, grad_b1, grad_w2, grad_b2
 
 
 class FFN(nn.Module):

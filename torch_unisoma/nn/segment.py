@@ -14,7 +14,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectPartition", "segment_transpose_matmul", "segment_matmul"]
+__all__ = ["ObjectPartition", "segment_sum", "segment_transpose_matmul", "segment_matmul"]
 
 
 def segment_transpose_matmul(weights: Tensor, x: Tensor, sizes: list[int]) -> Tensor:
@@ -31,6 +31,21 @@ def segment_transpose_matmul(weights: Tensor, x: Tensor, sizes: list[int]) -> Te
         n = sizes[0]
         return torch.bmm(weights.view(num_runs, n, -1).transpose(1, 2), x.view(num_runs, n, -1))
     return torch.stack([w.transpose(0, 1) @ v for w, v in zip(weights.split(sizes), x.split(sizes))])
+
+
+def segment_sum(x: Tensor, sizes: list[int]) -> Tensor:
+    r"""Per run :math:`b`: the column sums :math:`\mathbf{1}^\top \mathbf{X}_b`.
+
+    Shapes:
+        - **input:** ``x`` [N, C], ``sizes`` B ints summing to N
+        - **output:** [B, C]
+    """
+    num_runs = len(sizes)
+    if num_runs == 1:
+        return x.sum(0, keepdim=True)
+    if min(sizes) == max(sizes):
+        return x.view(num_runs, sizes[0], -1).sum(1)
+    return torch.stack([v.sum(0) for v in x.split(sizes)])
 
 
 def segment_matmul(weights: Tensor, tokens: Tensor, sizes: list[int]) -> Tensor:
@@ -89,11 +104,11 @@ class ObjectPartition:
         offsets = torch.tensor([0] + self.object_sizes[:-1], device=self.perm.device).cumsum(0)
         return self.rank - offsets[self.object_id]
 
-    def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor, Tensor, list[int]]]:
-        r"""The edges of each object, in that object's local numbering.
+    def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor, list[int]]]:
+        r"""The edges of each object, in that object's local numbering, scene-major.
 
-        Returns per object ``(edge_index_local [2, E_o], edge_attr [E_o, F],
-        scene [E_o], sizes)`` with ``sizes`` the edge count per scene.
+        Returns per object ``(edge_index_local [2, E_o], edge_attr [E_o, F], sizes)``
+        with ``sizes`` the edge count per scene.
         Edges are assumed to stay within one object (``validate_scene`` checks it).
         """
         src = edge_index[0]
@@ -102,10 +117,6 @@ class ObjectPartition:
         counts = torch.bincount(key, minlength=self.num_objects * self.num_scenes)
         sizes = counts.view(self.num_objects, self.num_scenes).tolist()
         local = self.local_index()[edge_index[:, order]]
-        scene = self.batch[src[order]]
         attr = edge_attr[order]
         per_object = [sum(s) for s in sizes]
-        return [
-            (li, a, sc, s)
-            for li, a, sc, s in zip(local.split(per_object, dim=1), attr.split(per_object), scene.split(per_object), sizes)
-        ]
+        return list(zip(local.split(per_object, dim=1), attr.split(per_object), sizes))

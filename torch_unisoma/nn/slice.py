@@ -5,9 +5,8 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from ..ops import scatter_sum
 from .init import reset_linear, reset_placeholder
-from .segment import segment_transpose_matmul
+from .segment import segment_sum, segment_transpose_matmul
 
 __all__ = ["EdgeAugmentedSlice"]
 
@@ -51,8 +50,8 @@ class EdgeAugmentedSlice(nn.Module):
 
     Shapes:
         - **input:** ``x`` [N, C] (one object, scene-major), ``sizes`` B ints;
-          with edges ``edge_index`` [2, E] (local), ``edge_attr`` [E, 1],
-          ``edge_scene`` [E], ``edge_sizes`` B ints
+          with edges ``edge_index`` [2, E] (local, scene-major), ``edge_attr`` [E, 1],
+          ``edge_sizes`` B ints
         - **output:** tokens [B, M, C], slice weights [N, M]
     """
 
@@ -86,11 +85,12 @@ class EdgeAugmentedSlice(nn.Module):
 
     def slice_weights(self, x: Tensor) -> Tensor:
         """[N, C] -> [N, M]: each point's softmax over the slices."""
-        # W_s (W_x x + b_x + p) + b_s folded into one C -> M map: saves an N x C x C product.
-        weight = self.lin_slice.weight @ self.lin_x.weight                             # [M, C]
-        bias = self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias  # [M]
-        logits = torch.addmm(bias, x, weight.t())                                      # [N, M]
-        return (logits / self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)).softmax(dim=-1)
+        # (W_s (W_x x + b_x + p) + b_s) / tau folded into one C -> M map: no N x C x C
+        # product and no N x M division pass.
+        inv_tau = self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()   # [M]
+        weight = (self.lin_slice.weight @ self.lin_x.weight) * inv_tau[:, None]             # [M, C]
+        bias = (self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias) * inv_tau  # [M]
+        return torch.addmm(bias, x, weight.t()).softmax(dim=-1)                              # [N, M]
 
     def forward(
         self,
@@ -98,29 +98,30 @@ class EdgeAugmentedSlice(nn.Module):
         sizes: list[int],
         edge_index: Optional[Tensor] = None,
         edge_attr: Optional[Tensor] = None,
-        edge_scene: Optional[Tensor] = None,
         edge_sizes: Optional[list[int]] = None,
     ) -> tuple[Tensor, Tensor]:
         if x.dim() != 2 or x.size(1) != self.hidden_channels:
             raise ValueError(f"EdgeAugmentedSlice: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
         w = self.slice_weights(x)                                                      # [N, M]
-        # (1) point slices: Σ_i w_im [x_i, 1], then W_f on the M sums.
-        ones = x.new_ones(x.size(0), 1)
-        sums = segment_transpose_matmul(w, torch.cat([x, ones], dim=1), sizes)          # [B, M, C+1]
-        num = sums[..., :-1] @ self.lin_fx.weight.t() + sums[..., -1:] * self.lin_fx.bias  # [B, M, C]
-        den = sums[..., -1:]                                                            # [B, M, 1]
+        # (1) point slices: Σ_i w_im x_i, then W_f on the M sums. Both factors are
+        # saved for backward by the layers that made them, so this stores nothing new.
+        xs = segment_transpose_matmul(w, x, sizes)                                      # [B, M, C]
+        den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
+        num = xs @ self.lin_fx.weight.t() + den * self.lin_fx.bias                      # [B, M, C]
 
         if self.use_edges:
-            if edge_index is None or edge_attr is None or edge_scene is None or edge_sizes is None:
+            if edge_index is None or edge_attr is None or edge_sizes is None:
                 raise ValueError("EdgeAugmentedSlice: built with use_edges=True, so edges are required")
-            # (2) edge slices, from the weights of both ends.
-            tau_e = self.temperature_edge.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)
+            # (2) edge slices, from the weights of both ends; 1/tau_e folded into W_es
+            inv_tau_e = self.temperature_edge.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()  # [M]
             # index_select rather than w[idx]: its backward is a fast index_add_
-            w_edge = (w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])) / tau_e  # [E, M]
-            w_edge = self.lin_edge_slice(w_edge).softmax(dim=-1)                        # [E, M]
-            num_scenes = len(sizes)
-            stats = scatter_sum(torch.cat([w_edge * edge_attr, w_edge], dim=1), edge_scene, num_scenes)  # [B, 2M]
-            wl, we = stats[:, : self.num_slices, None], stats[:, self.num_slices:, None]  # [B, M, 1] each
+            w_pair = w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])  # [E, M]
+            w_edge = torch.addmm(self.lin_edge_slice.bias, w_pair,
+                                 (self.lin_edge_slice.weight * inv_tau_e).t()).softmax(dim=-1)  # [E, M]
+            # per scene Σ_e w_em [l_e, 1]: one small product instead of an E x 2M scatter
+            stats = segment_transpose_matmul(w_edge, torch.cat([edge_attr, torch.ones_like(edge_attr)], 1),
+                                             edge_sizes)                                # [B, M, 2]
+            wl, we = stats[..., :1], stats[..., 1:]                                     # [B, M, 1] each
             # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_e + (Σ_e w_em)(b_e + p_e)
             edge_num = wl * self.lin_edge.weight[:, 0] + we * (self.lin_edge.bias + self.placeholder_edge)  # [B, M, C]
             n_points = torch.tensor(sizes, dtype=x.dtype, device=x.device)
