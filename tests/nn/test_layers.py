@@ -4,6 +4,8 @@ import torch
 from torch_unisoma.nn import (AdaptiveAllocation, EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder,
                               TokenAttention, segment_matmul, segment_sum, segment_transpose_matmul)
 
+from torch_unisoma.nn import mlp
+
 g = torch.Generator().manual_seed(0)
 
 
@@ -109,8 +111,11 @@ def test_attention_rejects_heads_that_do_not_divide_width():
         TokenAttention(10, heads=3)
 
 
+@pytest.mark.parametrize("block", [None, 3 * 11], ids=["one block", "blocks of 3 rows"])
 @pytest.mark.parametrize("shape", [(7, 5), (2, 3, 5)])
-def test_ffn_memory_saving_backward_equals_autograd(shape):
+def test_ffn_memory_saving_backward_equals_autograd(shape, block, monkeypatch):
+    if block is not None:
+        monkeypatch.setattr(mlp, "BLOCK_ELEMENTS", block)   # 3 rows of the 11-wide hidden layer
     torch.manual_seed(0)
     ffn = FFN(5, 11, 4).double()
     x = torch.randn(*shape, dtype=torch.float64, requires_grad=True)

@@ -9,31 +9,56 @@ from .init import reset_linear
 __all__ = ["FFN"]
 
 
+# Rows per block of the point-wise passes: about 4M hidden values (16 MiB in
+# float32), so the block-sized temporaries stay small, are reused by the
+# allocator rather than mapped afresh, and the products stay large enough to run
+# near the matmul peak.
+BLOCK_ELEMENTS = 1 << 22
+
+
+def _row_blocks(rows: int, width: int) -> list[slice]:
+    step = max(1, BLOCK_ELEMENTS // max(1, width))
+    return [slice(start, min(start + step, rows)) for start in range(0, rows, step)]
+
+
 class _LinearGeluLinear(torch.autograd.Function):
     r"""``lin2(gelu(lin1(x)))`` that keeps only ``x`` and the pre-activation for the
     backward pass and recomputes the GELU there: one [N, hidden] tensor less held
-    per FFN (the largest activations of a Unisoma step), for one cheap elementwise op."""
+    per FFN (the largest activations of a Unisoma step), for one cheap elementwise op.
+
+    Both passes run over blocks of rows, so no [N, hidden] temporary besides the
+    saved pre-activation exists at any time; the weight gradients are summed over
+    the blocks."""
 
     @staticmethod
     def forward(ctx, x, w1, b1, w2, b2):
-        h = F.linear(x, w1, b1)
-        ctx.save_for_backward(x, h, w1, w2)
-        return F.linear(F.gelu(h), w2, b2)
+        x2d = x.reshape(-1, x.size(-1))
+        h = F.linear(x2d, w1, b1)                                           # [N, H], saved
+        out = x2d.new_empty(x2d.size(0), w2.size(0))                        # [N, C_out]
+        for rows in _row_blocks(h.size(0), h.size(1)):
+            torch.addmm(b2, F.gelu(h[rows]), w2.t(), out=out[rows])
+        ctx.save_for_backward(x2d, h, w1, w2)
+        ctx.in_shape = x.shape
+        return out.view(*x.shape[:-1], w2.size(0))
 
     @staticmethod
     def backward(ctx, grad_out):
         x, h, w1, w2 = ctx.saved_tensors
-        g = F.gelu(h)
-        grad_out2d = grad_out.reshape(-1, grad_out.size(-1))
-        grad_w2 = grad_out2d.t() @ g.reshape(-1, g.size(-1))
-        grad_b2 = grad_out2d.sum(0)
-        grad_h = torch.ops.aten.gelu_backward(grad_out @ w2, h)
-        grad_h2d = grad_h.reshape(-1, grad_h.size(-1))
-        grad_w1 = grad_h2d.t() @ x.reshape(-1, x.size(-1))
-        grad_b1 = grad_h2d.sum(0)
+        grad_out = grad_out.reshape(-1, grad_out.size(-1))                  # [N, C_out]
+        grad_w1, grad_w2 = torch.zeros_like(w1), torch.zeros_like(w2)
+        grad_b1 = h.new_zeros(h.size(1))
         # an encoder's input is data: no N x C_in product for a gradient nobody reads
-        grad_x = grad_h @ w1 if ctx.needs_input_grad[0] else None
-        return grad_x, grad_w1, grad_b1, grad_w2, grad_b2
+        grad_x = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
+        for rows in _row_blocks(h.size(0), h.size(1)):
+            g_out, h_rows = grad_out[rows], h[rows]
+            grad_w2.addmm_(g_out.t(), F.gelu(h_rows))
+            grad_h = torch.ops.aten.gelu_backward(g_out @ w2, h_rows)        # [n, H]
+            grad_w1.addmm_(grad_h.t(), x[rows])
+            grad_b1 += grad_h.sum(0)
+            if grad_x is not None:
+                torch.mm(grad_h, w1, out=grad_x[rows])
+        grad_x = grad_x.view(ctx.in_shape) if grad_x is not None else None
+        return grad_x, grad_w1, grad_b1, grad_w2, grad_out.sum(0)
 
 
 class FFN(nn.Module):
@@ -43,8 +68,8 @@ class FFN(nn.Module):
         \mathrm{FFN}(\mathbf{x}) = \mathbf{W}_2\,\mathrm{GELU}(\mathbf{W}_1 \mathbf{x} + \mathbf{b}_1) + \mathbf{b}_2
 
     In training (outside autocast) the GELU output is recomputed in the backward
-    pass instead of being stored, which lowers peak memory; the function and its
-    gradients are the same.
+    pass instead of being stored, and both passes work through blocks of rows,
+    which lowers peak memory; the function and its gradients are the same.
 
     Args:
         in_channels (int): input width.
