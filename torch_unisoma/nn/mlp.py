@@ -9,11 +9,12 @@ from .init import reset_linear
 __all__ = ["FFN"]
 
 
-# Rows per block of the point-wise passes: about 4M hidden values (16 MiB in
-# float32), so the block-sized temporaries stay small, are reused by the
-# allocator rather than mapped afresh, and the products stay large enough to run
-# near the matmul peak.
-BLOCK_ELEMENTS = 1 << 22
+# Rows per block of the point-wise passes: about 1M hidden values (4 MiB in
+# float32, 2,048 rows of a 512-wide layer), so the block-sized temporaries stay
+# small and cache-friendly and are reused by the allocator rather than mapped
+# afresh, while the products stay large enough to run near the matmul peak.
+# Measured on the 2-core CPU box: 1 << 22 and 1 << 19 were both slower.
+BLOCK_ELEMENTS = 1 << 20
 
 
 def _row_blocks(rows: int, width: int) -> list[slice]:
