@@ -133,6 +133,15 @@ def build_reference(scene: str, device: str, path: str):
     return model, loss_fn
 
 
+def _addmm_inplace_flops(self_shape, a_shape, b_shape, *args, out_shape=None, **kwargs) -> int:
+    return 2 * a_shape[0] * a_shape[1] * b_shape[1]
+
+
+# FlopCounterMode knows aten.addmm but not its in-place form, which the FFN's
+# backward uses to sum weight gradients over blocks of rows.
+FLOP_FORMULAS = {torch.ops.aten.addmm_: _addmm_inplace_flops}
+
+
 def rss_bytes() -> int:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
@@ -157,13 +166,14 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
 
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     base_rss = rss_bytes()  # model, data and optimizer built; nothing of a step yet
-    with FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False, custom_mapping=FLOP_FORMULAS) as counter:
         with autocast:
             loss = loss_fn()
         loss.backward()
     flops = counter.get_total_flops()
     optimizer.zero_grad(set_to_none=True)
-    step()
+    for _ in range(3):  # warm-up: the first steps after the FLOP count are several times slower
+        step()
     sync()
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -204,7 +214,8 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--reps", type=int, default=5, help="timed steps per run (median)")
+    parser.add_argument("--rounds", type=int, default=3, help="runs of every configuration, interleaved (median)")
     parser.add_argument("--impls", nargs="+", default=["ours"], choices=["ours", "meshgraphnet", "graphsage"],
                         help="ours = Unisoma; the baselines run on the same scenes")
     parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
@@ -217,28 +228,42 @@ def main() -> None:
         print(json.dumps(measure(impl, scene, precision, args.device, args.reps, args.reference)))
         return
 
-    peaks = {p: matmul_peak(args.device, torch.float32 if p == "fp32" else torch.bfloat16) for p in args.precisions}
     impls = list(args.impls) + (["reference"] if args.reference else [])
+    configs = [(scene, precision, impl) for scene in args.scenes for precision in args.precisions for impl in impls]
+    # This box's speed drifts by tens of percent over minutes: every round runs every
+    # configuration once (ours beside theirs), the peak is measured in every round,
+    # and each figure is the median over the rounds.
+    runs: dict[tuple, list[dict]] = {c: [] for c in configs}
+    peaks: dict[str, list[float]] = {p: [] for p in args.precisions}
+    for round_ in range(args.rounds):
+        for p in args.precisions:
+            peaks[p].append(matmul_peak(args.device, torch.float32 if p == "fp32" else torch.bfloat16))
+        for scene, precision, impl in configs:
+            cmd = [sys.executable, __file__, "--single", impl, scene, precision, "--device", args.device,
+                   "--reps", str(args.reps)] + (["--reference", args.reference] if args.reference else [])
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode:
+                print(f"{impl} {scene} {precision} failed:\n{done.stderr[-2000:]}", file=sys.stderr)
+                continue
+            runs[(scene, precision, impl)].append(json.loads(done.stdout.strip().splitlines()[-1]))
+            print(f"round {round_ + 1}/{args.rounds} {scene} {precision} {impl} done", file=sys.stderr, flush=True)
+    peak = {p: statistics.median(v) for p, v in peaks.items()}
     rows = []
-    for scene in args.scenes:
-        for precision in args.precisions:
-            for impl in impls:
-                cmd = [sys.executable, __file__, "--single", impl, scene, precision, "--device", args.device,
-                       "--reps", str(args.reps)] + (["--reference", args.reference] if args.reference else [])
-                done = subprocess.run(cmd, capture_output=True, text=True)
-                if done.returncode:
-                    print(f"{impl} {scene} {precision} failed:\n{done.stderr[-2000:]}", file=sys.stderr)
-                    continue
-                row = json.loads(done.stdout.strip().splitlines()[-1])
-                row["floor_ms"] = 1e3 * row["gflop"] / peaks[precision]
-                row["x_floor"] = row["ms"] / row["floor_ms"]
-                rows.append(row)
-                print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
-                      f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
+    for (scene, precision, impl), found in runs.items():
+        if not found:
+            continue
+        row = dict(found[0], ms=statistics.median(r["ms"] for r in found),
+                   ms_rounds=[r["ms"] for r in found],
+                   peak_mem_mib=statistics.median(r["peak_mem_mib"] for r in found))
+        row["floor_ms"] = 1e3 * row["gflop"] / peak[precision]
+        row["x_floor"] = row["ms"] / row["floor_ms"]
+        rows.append(row)
+        print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
+              f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
     machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
                    torch=torch.__version__, device=args.device,
                    gpu=torch.cuda.get_device_name(0) if args.device == "cuda" else None,
-                   matmul_peak_gflops=peaks)
+                   matmul_peak_gflops=peak, matmul_peak_rounds=peaks)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(machine=machine, rows=rows), indent=2))
     print(json.dumps(machine))
