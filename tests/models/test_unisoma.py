@@ -167,3 +167,19 @@ def test_initialisation_follows_the_authors():
     # trunc_normal_(std=0.02) with its default bounds [-2, 2]: in effect a normal of std 0.02
     assert abs(float(slicer.lin_x.weight.detach().std()) - 0.02) < 0.003
     assert torch.all(slicer.lin_x.bias == 0)
+
+
+def test_under_autocast_the_token_processors_run_in_float32():
+    model = model_for(STAMP).train()
+    data = scene(STAMP, seed=7)
+    seen = []
+    for processor in model.processors:
+        processor.register_forward_hook(lambda m, args, out: seen.extend(t.dtype for t in out))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(data)
+    assert seen and set(seen) == {torch.float32}
+    assert out.dtype == torch.bfloat16          # the point-wise decoder still computes in bf16
+    reference = model(data)
+    assert float((out.float() - reference).norm() / reference.norm()) < 0.05
+    out.float().square().mean().backward()
+    assert all(p.grad is None or p.grad.dtype == torch.float32 for p in model.parameters())

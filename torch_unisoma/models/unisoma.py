@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
+import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
@@ -175,6 +176,23 @@ class Unisoma(nn.Module):
             weights.append(w)                                                           # [N_o, M]
         return part, features, tokens, weights
 
+    def process(self, deformable: list[Tensor], rigid: list[Optional[Tensor]], loads: list[Tensor]) -> list[Tensor]:
+        """The processors, on [B, M, C] tokens. Under autocast they run in float32
+        with autocast off: a few tokens per object cost nothing in float32, attention
+        and layer norms keep their precision, and the CPU's low-precision kernels are
+        several times slower than float32 on such small products (benchmarks/RESULTS.md)."""
+        device = deformable[0].device.type
+        if not torch.is_autocast_enabled(device):
+            for processor in self.processors:
+                deformable = processor(deformable, rigid, loads)
+            return deformable
+        as_float = lambda ts: [t if t is None else t.float() for t in ts]
+        deformable, rigid, loads = as_float(deformable), as_float(rigid), as_float(loads)
+        with torch.autocast(device, enabled=False):
+            for processor in self.processors:
+                deformable = processor(deformable, rigid, loads)
+        return deformable
+
     def forward(self, data: HeteroData) -> Tensor:
         self._check_input(data)
         num_scenes = self._num_scenes(data)
@@ -189,8 +207,7 @@ class Unisoma(nn.Module):
         if self.schema.num_loads:
             loads = self.encode_points(data, "load", self.load_encoders, self.load_slices,
                                        range(self.schema.num_loads), self.schema.num_loads, num_scenes)
-        for processor in self.processors:
-            deformable = processor(deformable, rigid, loads)
+        deformable = self.process(deformable, rigid, loads)
         outputs = [
             decoder(z, w, x, part.sizes[o])
             for o, (decoder, z, w, x) in enumerate(zip(self.decoders, deformable, weights, features))
