@@ -2,8 +2,13 @@ r"""Training throughput (scenes per second) on many small grasp-sized scenes of 
 
 Ours trains on batches of scenes of different sizes (no padding); the authors'
 code needs equal point counts within a batch, so it takes one scene per step.
+This box's speed drifts over minutes, so the configurations take turns: every
+round times each of them once, and each figure is the median over the rounds.
+Every round draws new scenes, so no batch (and no total point count) repeats:
+as in training, where a kernel cached for one shape rarely serves the next.
 
-    python benchmarks/throughput.py [--reference PATH] [--batch-size 8] [--steps 6]
+    python benchmarks/throughput.py [--reference PATH] [--batch-sizes 8 16 32] [--steps 6]
+                                    [--precisions fp32 bf16] [--rounds 5]
 """
 from __future__ import annotations
 
@@ -11,6 +16,7 @@ import argparse
 import statistics
 import sys
 import time
+from typing import Callable
 
 import torch
 
@@ -24,7 +30,8 @@ def grasp_scene(g: torch.Generator):
     return torch.rand(n, 3, generator=g), rigid, loads, torch.randn(n, 3, generator=g)
 
 
-def ours(scenes, batch_size: int, steps: int) -> float:
+def ours(rounds, batch_size: int, precision: str = "fp32") -> Callable[[int], float]:
+    """A function that trains on round ``i``'s scenes and returns scenes per second (median step)."""
     from torch_geometric.loader import DataLoader
 
     from torch_unisoma import SceneSchema, Unisoma, make_scene
@@ -33,14 +40,17 @@ def ours(scenes, batch_size: int, steps: int) -> float:
     schema = SceneSchema(deformable=["cavity"], rigid=["jaw1", "jaw2"], loads=["jaw1", "jaw2"],
                          contacts=[("cavity", "jaw1"), ("cavity", "jaw2")])
     knn = ObjectKNNGraph(3)
-    data = [knn(make_scene(schema, [d], r, l, targets=[y])) for d, r, l, y in scenes]
+    prepare = lambda scenes: [knn(make_scene(schema, [d], r, l, targets=[y])) for d, r, l, y in scenes]
+    torch.manual_seed(0)
     model = Unisoma(schema, {"deformable": 3, "rigid": 3, "load": 6}, out_channels=3)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=True)
-    loader = DataLoader(data, batch_size=batch_size)
-    batches = [b for b in loader][: steps + 1]
+    batches = [list(DataLoader(prepare(scenes), batch_size=batch_size)) for scenes in rounds]
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def step(batch):
-        pred, y = model(batch), batch["deformable"].y
+        with autocast:
+            pred = model(batch)
+        pred, y = pred.float(), batch["deformable"].y
         scene = batch["deformable"].batch
         # relative L2 per scene, summed, as the per-scene loss of batch-1 training
         err = torch.zeros(batch.num_graphs).index_add_(0, scene, (pred - y).square().sum(1))
@@ -50,16 +60,11 @@ def ours(scenes, batch_size: int, steps: int) -> float:
         loss.backward()
         optimizer.step()
 
-    step(batches[0])
-    times = []
-    for batch in batches[1:]:
-        start = time.perf_counter()
-        step(batch)
-        times.append(time.perf_counter() - start)
-    return batch_size / statistics.median(times)
+    step(batches[0][0])
+    return lambda i: batch_size / timed(step, batches[i])
 
 
-def reference(scenes, steps: int, path: str) -> float:
+def reference(rounds, path: str) -> Callable[[int], float]:
     sys.path.insert(0, path)
     from model.unisoma import Unisoma as ReferenceUnisoma
 
@@ -67,41 +72,66 @@ def reference(scenes, steps: int, path: str) -> float:
 
     kwargs = dict(PAPER, output_deformable_dim=3, load_num=2, rigid_num=2, deformable_num=1,
                   contact_id=[[0, 1], [0, 2]])
+    torch.manual_seed(0)
     model = ReferenceUnisoma(**kwargs)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-4)
 
-    def step(scene):
-        d, r, l, y = scene
+    def edges(d):
         ei = knn_graph(d, 3)
-        edges = [((d[ei[0]] - d[ei[1]]).norm(dim=1, keepdim=True)[None], ei.t()[None])]
-        out = model([t[None] for t in l], [t[None] for t in r], [d[None]], edges)
+        return [((d[ei[0]] - d[ei[1]]).norm(dim=1, keepdim=True)[None], ei.t()[None])]
+
+    # kNN edges built before timing, as ours come from the dataset's transform
+    items = [[(d, r, l, y, edges(d)) for d, r, l, y in scenes] for scenes in rounds]
+
+    def step(scene):
+        d, r, l, y, e = scene
+        out = model([t[None] for t in l], [t[None] for t in r], [d[None]], e)
         loss = relative_l2(out[0][0], y)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
 
-    step(scenes[0])
+    step(items[0][0])
+    return lambda i: 1.0 / timed(step, items[i])
+
+
+def timed(step, items) -> float:
+    """Median seconds of ``step`` over ``items``."""
     times = []
-    for scene in scenes[1: steps + 1]:
+    for item in items:
         start = time.perf_counter()
-        step(scene)
+        step(item)
         times.append(time.perf_counter() - start)
-    return 1.0 / statistics.median(times)
+    return statistics.median(times)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=6)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[8, 16, 32])
+    parser.add_argument("--steps", type=int, default=6, help="timed steps per round")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], default=["fp32"],
+                        help="ours: float32 and/or bf16 autocast (the authors' code runs float32)")
     parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
     args = parser.parse_args()
     g = torch.Generator().manual_seed(0)
-    torch.manual_seed(0)
-    scenes = [grasp_scene(g) for _ in range(args.batch_size * (args.steps + 1))]
-    print(f"ours, batches of {args.batch_size} scenes of different sizes: "
-          f"{ours(scenes, args.batch_size, args.steps):.1f} scenes/s", flush=True)
+    most = max(args.batch_sizes) * args.steps
+    rounds = [[grasp_scene(g) for _ in range(most)] for _ in range(args.rounds)]
+    runs = {}
+    for p in args.precisions:
+        for b in args.batch_sizes:
+            runs[f"ours ({p}), batches of {b} scenes of different sizes"] = ours(
+                [scenes[: b * args.steps] for scenes in rounds], b, p)
     if args.reference:
-        print(f"authors' code, one scene per step: {reference(scenes, args.steps * 2, args.reference):.1f} scenes/s")
+        # 4 x steps scenes a round: the same share of the time as one of our configurations
+        runs["authors' code (fp32), one scene per step"] = reference(
+            [scenes[: 4 * args.steps] for scenes in rounds], args.reference)
+    rates = {name: [] for name in runs}
+    for i in range(args.rounds):
+        for name, run in runs.items():
+            rates[name].append(run(i))
+    for name, found in rates.items():
+        print(f"{name}: {statistics.median(found):.1f} scenes/s (rounds: {', '.join(f'{r:.1f}' for r in found)})")
 
 
 if __name__ == "__main__":

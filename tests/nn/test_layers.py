@@ -71,6 +71,26 @@ def test_slice_equals_the_direct_formula(use_edges):
         torch.testing.assert_close(w[start:start + sizes[b]], wb)
 
 
+@pytest.mark.parametrize("sizes", [[13], [6, 6], [9, 4, 0]], ids=["one", "equal", "unequal"])
+def test_slice_of_a_linear_encoder_folds_it_exactly(sizes):
+    torch.manual_seed(0)
+    m, encoder = EdgeAugmentedSlice(8, 5).double(), torch.nn.Linear(3, 8).double()
+    with torch.no_grad():
+        m.temperature.uniform_(0.2, 2)
+    u = torch.randn(sum(sizes), 3, dtype=torch.float64, requires_grad=True)
+    tokens, w = m.forward_linear(u, encoder, sizes)
+    expected, expected_w = m(encoder(u), sizes)
+    torch.testing.assert_close(tokens, expected)
+    torch.testing.assert_close(w, expected_w)
+    params = [u] + list(m.parameters()) + list(encoder.parameters())
+    grad = torch.randn_like(tokens)
+    for a, b in zip(torch.autograd.grad(tokens, params, grad, allow_unused=True),
+                    torch.autograd.grad(expected, params, grad, allow_unused=True)):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b)
+
+
 def test_slice_weights_are_a_distribution_at_both_temperature_clamps():
     m = EdgeAugmentedSlice(8, 4)
     x = 50 * torch.randn(30, 8, generator=g)

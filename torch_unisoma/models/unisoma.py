@@ -152,8 +152,10 @@ class Unisoma(nn.Module):
         """Tokens [B, M, C] of each object in ``objects`` (indices into the node type's objects)."""
         part = self._partition(data, node_type, num_objects, num_scenes)
         inputs = part.split(data[node_type].x)
+        # rigid and load encoders are linear: folded into the slice (no [N, C] features)
         return [
-            slicer(encoder(inputs[o]), part.sizes[o])[0] for o, encoder, slicer in zip(objects, encoders, slices)
+            slicer.forward_linear(inputs[o], encoder, part.sizes[o])[0]
+            for o, encoder, slicer in zip(objects, encoders, slices)
         ]
 
     def encode_deformable(self, data: HeteroData, num_scenes: int):

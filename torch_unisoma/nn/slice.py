@@ -83,14 +83,42 @@ class EdgeAugmentedSlice(nn.Module):
             nn.init.constant_(self.temperature_edge, 0.5)
             reset_placeholder(self.placeholder_edge)
 
-    def slice_weights(self, x: Tensor) -> Tensor:
-        """[N, C] -> [N, M]: each point's softmax over the slices."""
-        # (W_s (W_x x + b_x + p) + b_s) / tau folded into one C -> M map: no N x C x C
-        # product and no N x M division pass.
+    def _slice_map(self) -> tuple[Tensor, Tensor]:
+        """(W_s (W_x x + b_x + p) + b_s) / tau as one C -> M map: weight [M, C], bias [M]."""
+        # no N x C x C product and no N x M division pass
         inv_tau = self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()   # [M]
         weight = (self.lin_slice.weight @ self.lin_x.weight) * inv_tau[:, None]             # [M, C]
         bias = (self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias) * inv_tau  # [M]
+        return weight, bias
+
+    def slice_weights(self, x: Tensor) -> Tensor:
+        """[N, C] -> [N, M]: each point's softmax over the slices."""
+        weight, bias = self._slice_map()
         return torch.addmm(bias, x, weight.t()).softmax(dim=-1)                              # [N, M]
+
+    def forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> tuple[Tensor, Tensor]:
+        r"""``forward(encoder(u), sizes)`` without the :math:`N \times C` features.
+
+        The encoder is linear, so it folds into the slice map, and :math:`\mathbf{W}_f`
+        and the encoder act on the :math:`M` weighted sums of the raw inputs: the
+        points cost an :math:`N \times C_{in} \times M` product instead of
+        :math:`N \times C_{in} \times C + N \times C \times M`. Used for rigid
+        solids and loads, whose encoder is one linear map and which have no edges.
+
+        Shapes:
+            - **input:** ``u`` [N, C_in] (one object, scene-major), ``sizes`` B ints
+            - **output:** tokens [B, M, C], slice weights [N, M]
+        """
+        if self.use_edges:
+            raise ValueError("EdgeAugmentedSlice.forward_linear: an edge-augmented slice needs forward()")
+        weight, bias = self._slice_map()
+        w = torch.addmm(weight @ encoder.bias + bias, u, (weight @ encoder.weight).t()).softmax(dim=-1)  # [N, M]
+        us = segment_transpose_matmul(w, u, sizes)                                      # [B, M, C_in]
+        den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
+        # Σ_i w_im (W_f (W_e u_i + b_e) + b_f) = (Σ_i w_im u_i)(W_f W_e)ᵀ + (Σ_i w_im)(W_f b_e + b_f)
+        num = us @ (self.lin_fx.weight @ encoder.weight).t() + den * (self.lin_fx.weight @ encoder.bias
+                                                                     + self.lin_fx.bias)  # [B, M, C]
+        return num / (den + TOKEN_EPS), w
 
     def forward(
         self,
