@@ -9,6 +9,7 @@ exist, in a fresh process; CUDA: max allocated above what is allocated between s
 
     python benchmarks/speed.py                       # ours, fp32 and bf16, all scenes
     python benchmarks/speed.py --reference PATH      # also the authors' code, from a local clone
+                                                     # (and both in one process, step by step in turn)
     python benchmarks/speed.py --impls ours meshgraphnet graphsage --precisions fp32
     python benchmarks/speed.py --scenes plate grasp --device cuda --json out.json
 
@@ -195,6 +196,38 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
     return result
 
 
+def paired(scene: str, precision: str, device: str, reps: int, reference: str) -> dict:
+    """Ours and the authors' code in one process, one step each in turn: both see the
+    same moments of a machine whose speed drifts, so their ratio is the steady figure."""
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    steps = {}
+    for impl in ("ours", "reference"):
+        torch.manual_seed(0)
+        model, loss_fn = build_reference(scene, device, reference) if impl == "reference" else build_ours(scene, device)
+        optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference")
+
+        def step(model=model, loss_fn=loss_fn, optimizer=optimizer):
+            with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16"):
+                loss = loss_fn()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+        for _ in range(3):
+            step()
+        steps[impl] = step
+    times = {impl: [] for impl in steps}
+    for _ in range(reps):
+        for impl, step in steps.items():
+            sync()
+            start = time.perf_counter()
+            step()
+            sync()
+            times[impl].append(time.perf_counter() - start)
+    ms = {impl: 1e3 * statistics.median(t) for impl, t in times.items()}
+    return dict(scene=scene, precision=precision, ours_ms=ms["ours"], reference_ms=ms["reference"])
+
+
 def matmul_peak(device: str, dtype: torch.dtype, n: int = 2048) -> float:
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
@@ -221,11 +254,16 @@ def main() -> None:
     parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--single", nargs=3, metavar=("IMPL", "SCENE", "PRECISION"), help=argparse.SUPPRESS)
+    parser.add_argument("--paired", nargs=2, metavar=("SCENE", "PRECISION"), help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.single:
         impl, scene, precision = args.single
         print(json.dumps(measure(impl, scene, precision, args.device, args.reps, args.reference)))
+        return
+    if args.paired:
+        scene, precision = args.paired
+        print(json.dumps(paired(scene, precision, args.device, 2 * args.reps, args.reference)))
         return
 
     impls = list(args.impls) + (["reference"] if args.reference else [])
@@ -234,6 +272,7 @@ def main() -> None:
     # configuration once (ours beside theirs), the peak is measured in every round,
     # and each figure is the median over the rounds.
     runs: dict[tuple, list[dict]] = {c: [] for c in configs}
+    pairs: dict[tuple, list[dict]] = {}
     peaks: dict[str, list[float]] = {p: [] for p in args.precisions}
     for round_ in range(args.rounds):
         for p in args.precisions:
@@ -247,6 +286,16 @@ def main() -> None:
                 continue
             runs[(scene, precision, impl)].append(json.loads(done.stdout.strip().splitlines()[-1]))
             print(f"round {round_ + 1}/{args.rounds} {scene} {precision} {impl} done", file=sys.stderr, flush=True)
+        if args.reference:
+            for scene in args.scenes:
+                for precision in args.precisions:
+                    cmd = [sys.executable, __file__, "--paired", scene, precision, "--device", args.device,
+                           "--reps", str(args.reps), "--reference", args.reference]
+                    done = subprocess.run(cmd, capture_output=True, text=True)
+                    if done.returncode:
+                        print(f"paired {scene} {precision} failed:\n{done.stderr[-2000:]}", file=sys.stderr)
+                        continue
+                    pairs.setdefault((scene, precision), []).append(json.loads(done.stdout.strip().splitlines()[-1]))
     peak = {p: statistics.median(v) for p, v in peaks.items()}
     rows = []
     for (scene, precision, impl), found in runs.items():
@@ -260,12 +309,20 @@ def main() -> None:
         rows.append(row)
         print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
               f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
+    paired_rows = []
+    for (scene, precision), found in pairs.items():
+        ratios = [p["reference_ms"] / p["ours_ms"] for p in found]
+        paired_rows.append(dict(scene=scene, precision=precision, speedup=statistics.median(ratios),
+                                speedup_rounds=ratios, ours_ms=statistics.median(p["ours_ms"] for p in found),
+                                reference_ms=statistics.median(p["reference_ms"] for p in found)))
+        print(f"{scene:10s} {precision:4s} paired: ours {paired_rows[-1]['ours_ms']:8.1f} ms, authors "
+              f"{paired_rows[-1]['reference_ms']:8.1f} ms, speed-up {paired_rows[-1]['speedup']:.2f}x", flush=True)
     machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
                    torch=torch.__version__, device=args.device,
                    gpu=torch.cuda.get_device_name(0) if args.device == "cuda" else None,
                    matmul_peak_gflops=peak, matmul_peak_rounds=peaks)
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(machine=machine, rows=rows), indent=2))
+        Path(args.json).write_text(json.dumps(dict(machine=machine, rows=rows, paired=paired_rows), indent=2))
     print(json.dumps(machine))
 
 

@@ -157,3 +157,32 @@ def test_ffn_under_autocast_takes_the_plain_path():
     assert out.dtype == torch.bfloat16
     out.float().sum().backward()
     assert ffn.lin1.weight.grad is not None and ffn.lin1.weight.grad.dtype == torch.float32
+
+
+def test_ffn_under_cpu_autocast_pads_rows_to_a_bucket_without_changing_them():
+    torch.manual_seed(0)
+    ffn = FFN(8, 16, 4)
+    x = torch.randn(mlp.AUTOCAST_ROW_BUCKET + 5, 8, requires_grad=True)
+    seen = []
+    ffn.lin1.register_forward_hook(lambda m, args, out: seen.append(args[0].size(0)))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = ffn(x)
+        plain = ffn.lin2(torch.nn.functional.gelu(ffn.lin1(x)))
+    assert seen[0] == 2 * mlp.AUTOCAST_ROW_BUCKET and out.shape == (x.size(0), 4)
+    torch.testing.assert_close(out, plain)
+    grad, = torch.autograd.grad(out.float().sum(), x)
+    expected, = torch.autograd.grad(plain.float().sum(), x)
+    torch.testing.assert_close(grad, expected)
+
+
+def test_slice_and_decoder_compute_in_float32_under_autocast():
+    torch.manual_seed(0)
+    m, decoder = EdgeAugmentedSlice(8, 4), SliceDecoder(8, 3, mlp_ratio=2)
+    x = torch.randn(10, 8)
+    tokens, w = m(x, [10])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        tokens_ac, w_ac = m(x.bfloat16(), [10])
+        out = decoder(tokens_ac, w_ac, x.bfloat16(), [10])
+    assert tokens_ac.dtype == w_ac.dtype == torch.float32
+    torch.testing.assert_close(w_ac, m(x.bfloat16().float(), [10])[1])
+    assert out.dtype == torch.bfloat16                 # the FFNs still run in autocast's dtype

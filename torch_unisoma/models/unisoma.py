@@ -10,6 +10,7 @@ from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..nn import EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder, UnisomaProcessor
 from ..nn.init import reset_linear
+from ..nn.precision import autocast_off, float32
 from .inputs import check_node_inputs, needed_node_types
 
 __all__ = ["Unisoma"]
@@ -179,18 +180,10 @@ class Unisoma(nn.Module):
         return part, features, tokens, weights
 
     def process(self, deformable: list[Tensor], rigid: list[Optional[Tensor]], loads: list[Tensor]) -> list[Tensor]:
-        """The processors, on [B, M, C] tokens. Under autocast they run in float32
-        with autocast off: a few tokens per object cost nothing in float32, attention
-        and layer norms keep their precision, and the CPU's low-precision kernels are
-        several times slower than float32 on such small products (benchmarks/RESULTS.md)."""
-        device = deformable[0].device.type
-        if not torch.is_autocast_enabled(device):
-            for processor in self.processors:
-                deformable = processor(deformable, rigid, loads)
-            return deformable
-        as_float = lambda ts: [t if t is None else t.float() for t in ts]
-        deformable, rigid, loads = as_float(deformable), as_float(rigid), as_float(loads)
-        with torch.autocast(device, enabled=False):
+        """The processors, on [B, M, C] tokens; under autocast in float32 with autocast
+        off (see :mod:`torch_unisoma.nn.precision`)."""
+        deformable, rigid, loads = ([float32(t) for t in ts] for ts in (deformable, rigid, loads))
+        with autocast_off(deformable[0].device.type):
             for processor in self.processors:
                 deformable = processor(deformable, rigid, loads)
         return deformable

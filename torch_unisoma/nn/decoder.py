@@ -5,6 +5,7 @@ from torch import Tensor, nn
 
 from .init import reset_placeholder
 from .mlp import FFN
+from .precision import autocast_off, float32
 from .segment import segment_matmul
 
 __all__ = ["SliceDecoder"]
@@ -22,6 +23,8 @@ class SliceDecoder(nn.Module):
 
     with :math:`w` the slice weights of the encoder and :math:`\mathbf{x}` the
     encoded point features.
+    Under autocast the token product and the sum run in float32, the FFNs in
+    autocast's dtype.
 
     Args:
         channels (int): token width :math:`C`.
@@ -48,7 +51,8 @@ class SliceDecoder(nn.Module):
         self.head.reset_parameters()
 
     def forward(self, tokens: Tensor, weights: Tensor, x: Tensor, sizes: list[int]) -> Tensor:
-        o = segment_matmul(weights, tokens, sizes) + self.placeholder + x   # [N, C]
+        with autocast_off(x.device.type):  # the token products in float32, like the slice
+            o = segment_matmul(float32(weights), float32(tokens), sizes) + self.placeholder + float32(x)  # [N, C]
         o = o + self.ffn(o)                                                  # [N, C]
         return self.head(o + x)                                              # [N, C_out]
 

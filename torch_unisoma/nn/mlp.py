@@ -16,6 +16,11 @@ __all__ = ["FFN"]
 # Measured on the 2-core CPU box: 1 << 22 and 1 << 19 were both slower.
 BLOCK_ELEMENTS = 1 << 20
 
+# Under CPU autocast, rows are padded to a multiple of this: oneDNN builds a kernel
+# for every new matrix shape (about 2 ms for a [8500, 128] x [128, 512] bf16 product,
+# more than the product itself), and scenes of varying sizes would make every step new.
+AUTOCAST_ROW_BUCKET = 256
+
 
 def _row_blocks(rows: int, width: int) -> list[slice]:
     step = max(1, BLOCK_ELEMENTS // max(1, width))
@@ -93,6 +98,14 @@ class FFN(nn.Module):
         reset_linear(self.lin2)
 
     def forward(self, x: Tensor) -> Tensor:
+        if x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and x.dim() == 2:
+            n, pad = x.size(0), -x.size(0) % AUTOCAST_ROW_BUCKET
+            if pad:
+                x = F.pad(x.to(torch.get_autocast_dtype("cpu")), (0, 0, 0, pad))
+                return self._ffn(x)[:n]
+        return self._ffn(x)
+
+    def _ffn(self, x: Tensor) -> Tensor:
         # Under autocast the plain path lets autocast pick the dtypes of each product.
         if torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type):
             return _LinearGeluLinear.apply(x, self.lin1.weight, self.lin1.bias, self.lin2.weight, self.lin2.bias)

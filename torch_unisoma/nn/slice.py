@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from .init import reset_linear, reset_placeholder
+from .precision import autocast_off, float32
 from .segment import segment_sum, segment_transpose_matmul
 
 __all__ = ["EdgeAugmentedSlice"]
@@ -41,6 +42,7 @@ class EdgeAugmentedSlice(nn.Module):
     folded into one :math:`C \to M` map at run time; and the edge branch's
     width-1 input is summed before it is widened, so no :math:`N \times C`
     feature or :math:`E \times C` edge tensor is formed.
+    Under autocast it computes in float32 (:mod:`torch_unisoma.nn.precision`).
 
     Args:
         hidden_channels (int): token width :math:`C`.
@@ -109,6 +111,10 @@ class EdgeAugmentedSlice(nn.Module):
             - **input:** ``u`` [N, C_in] (one object, scene-major), ``sizes`` B ints
             - **output:** tokens [B, M, C], slice weights [N, M]
         """
+        with autocast_off(u.device.type):
+            return self._forward_linear(float32(u), encoder, sizes)
+
+    def _forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> tuple[Tensor, Tensor]:
         if self.use_edges:
             raise ValueError("EdgeAugmentedSlice.forward_linear: an edge-augmented slice needs forward()")
         weight, bias = self._slice_map()
@@ -128,6 +134,10 @@ class EdgeAugmentedSlice(nn.Module):
         edge_attr: Optional[Tensor] = None,
         edge_sizes: Optional[list[int]] = None,
     ) -> tuple[Tensor, Tensor]:
+        with autocast_off(x.device.type):
+            return self._forward(float32(x), sizes, edge_index, float32(edge_attr), edge_sizes)
+
+    def _forward(self, x, sizes, edge_index, edge_attr, edge_sizes) -> tuple[Tensor, Tensor]:
         if x.dim() != 2 or x.size(1) != self.hidden_channels:
             raise ValueError(f"EdgeAugmentedSlice: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
         w = self.slice_weights(x)                                                      # [N, M]
