@@ -75,7 +75,10 @@ class FFN(nn.Module):
 
     In training (outside autocast) the GELU output is recomputed in the backward
     pass instead of being stored, and both passes work through blocks of rows,
-    which lowers peak memory; the function and its gradients are the same.
+    which lowers peak memory; the function and its gradients are the same. Under
+    CPU autocast the rows are zero-padded to a multiple of ``AUTOCAST_ROW_BUCKET``
+    and cut back, so that scenes of varying sizes reuse a few bf16 kernels instead
+    of building new ones.
 
     Args:
         in_channels (int): input width.
