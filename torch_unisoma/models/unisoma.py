@@ -2,7 +2,6 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
-import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
