@@ -66,3 +66,12 @@ def test_batch_with_tiny_and_large_scenes_matches_each_alone():
     model = Unisoma(STAMP, IN_CHANNELS, out_channels=3, **SMALL).eval()
     with torch.no_grad():
         assert_batch_matches_alone(model, scenes)
+
+
+def test_batch_whose_object_has_no_edges_in_any_scene():
+    # equal run sizes take the bmm path: a run of zero edges in every scene must not break it
+    scenes = [build(raw(STAMP, seed=s, num_points=[30, 1])) for s in (3, 4)]
+    torch.manual_seed(0)
+    model = Unisoma(STAMP, IN_CHANNELS, out_channels=3, **SMALL).eval()
+    with torch.no_grad():
+        assert_batch_matches_alone(model, scenes)

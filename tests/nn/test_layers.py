@@ -9,7 +9,7 @@ from torch_unisoma.nn import mlp
 g = torch.Generator().manual_seed(0)
 
 
-@pytest.mark.parametrize("sizes", [[17], [9, 9, 9], [5, 0, 12, 3]], ids=["one", "equal", "unequal"])
+@pytest.mark.parametrize("sizes", [[17], [9, 9, 9], [5, 0, 12, 3], [0, 0]], ids=["one", "equal", "unequal", "empty"])
 def test_segment_products_equal_the_per_scene_products(sizes):
     w, x = torch.rand(sum(sizes), 4, generator=g), torch.randn(sum(sizes), 6, generator=g)
     tokens = torch.randn(len(sizes), 4, 6, generator=g)

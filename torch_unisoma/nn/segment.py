@@ -29,7 +29,7 @@ def segment_transpose_matmul(weights: Tensor, x: Tensor, sizes: list[int]) -> Te
         return (weights.transpose(0, 1) @ x).unsqueeze(0)
     if min(sizes) == max(sizes):
         n = sizes[0]
-        return torch.bmm(weights.view(num_runs, n, -1).transpose(1, 2), x.view(num_runs, n, -1))
+        return torch.bmm(weights.view(num_runs, n, weights.size(1)).transpose(1, 2), x.view(num_runs, n, x.size(1)))
     return torch.stack([w.transpose(0, 1) @ v for w, v in zip(weights.split(sizes), x.split(sizes))])
 
 
@@ -44,7 +44,7 @@ def segment_sum(x: Tensor, sizes: list[int]) -> Tensor:
     if num_runs == 1:
         return x.sum(0, keepdim=True)
     if min(sizes) == max(sizes):
-        return x.view(num_runs, sizes[0], -1).sum(1)
+        return x.view(num_runs, sizes[0], x.size(1)).sum(1)
     return torch.stack([v.sum(0) for v in x.split(sizes)])
 
 
@@ -60,7 +60,7 @@ def segment_matmul(weights: Tensor, tokens: Tensor, sizes: list[int]) -> Tensor:
         return weights @ tokens[0]
     if min(sizes) == max(sizes):
         n = sizes[0]
-        return torch.bmm(weights.view(num_runs, n, -1), tokens).reshape(num_runs * n, -1)
+        return torch.bmm(weights.view(num_runs, n, weights.size(1)), tokens).reshape(num_runs * n, tokens.size(2))
     return torch.cat([w @ z for w, z in zip(weights.split(sizes), tokens.unbind(0))])
 
 
