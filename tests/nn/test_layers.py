@@ -134,12 +134,14 @@ def test_attention_rejects_heads_that_do_not_divide_width():
 @pytest.mark.parametrize("block", [None, 3 * 11], ids=["one block", "blocks of 3 rows"])
 @pytest.mark.parametrize("shape", [(7, 5), (2, 3, 5)])
 def test_ffn_memory_saving_backward_equals_autograd(shape, block, monkeypatch):
+    monkeypatch.setattr(mlp, "SMALL_ELEMENTS", 0)   # these few rows would take the plain path
     if block is not None:
         monkeypatch.setattr(mlp, "BLOCK_ELEMENTS", block)   # 3 rows of the 11-wide hidden layer
     torch.manual_seed(0)
     ffn = FFN(5, 11, 4).double()
     x = torch.randn(*shape, dtype=torch.float64, requires_grad=True)
     out = ffn(x)                                   # custom backward (grad enabled, no autocast)
+    assert type(out.grad_fn).__name__.startswith("_LinearGeluLinear")
     plain = ffn.lin2(torch.nn.functional.gelu(ffn.lin1(x)))
     torch.testing.assert_close(out, plain)
     grad = torch.randn_like(out)
@@ -186,3 +188,11 @@ def test_slice_and_decoder_compute_in_float32_under_autocast():
     assert tokens_ac.dtype == w_ac.dtype == torch.float32
     torch.testing.assert_close(w_ac, m(x.bfloat16().float(), [10])[1])
     assert out.dtype == torch.bfloat16                 # the FFNs still run in autocast's dtype
+
+
+def test_ffn_takes_the_plain_path_on_a_few_rows_and_the_blocked_one_on_many():
+    ffn = FFN(8, 64, 8)
+    few = ffn(torch.randn(mlp.SMALL_ELEMENTS // 64, 8, requires_grad=True))
+    many = ffn(torch.randn(mlp.SMALL_ELEMENTS // 64 + 1, 8, requires_grad=True))
+    assert not type(few.grad_fn).__name__.startswith("_LinearGeluLinear")
+    assert type(many.grad_fn).__name__.startswith("_LinearGeluLinear")

@@ -16,6 +16,10 @@ __all__ = ["FFN"]
 # Measured on the 2-core CPU box: 1 << 22 and 1 << 19 were both slower.
 BLOCK_ELEMENTS = 1 << 20
 
+# At most this many hidden values (512 rows of 512: the token FFNs), the plain autograd
+# path: about 230 us faster per call on the CPU box than the blocked function.
+SMALL_ELEMENTS = 1 << 18
+
 # Under CPU autocast, rows are padded to a multiple of this: oneDNN builds a kernel
 # for every new matrix shape (about 2 ms for a [8500, 128] x [128, 512] bf16 product,
 # more than the product itself), and scenes of varying sizes would make every step new.
@@ -109,8 +113,11 @@ class FFN(nn.Module):
         return self._ffn(x)
 
     def _ffn(self, x: Tensor) -> Tensor:
-        # Under autocast the plain path lets autocast pick the dtypes of each product.
-        if torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type):
+        # Under autocast the plain path lets autocast pick the dtypes of each product;
+        # a few rows (the token FFNs) save no memory worth the custom function's overhead.
+        rows = x.numel() // max(1, x.size(-1))
+        if (torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type)
+                and rows * self.lin1.out_features > SMALL_ELEMENTS):
             return _LinearGeluLinear.apply(x, self.lin1.weight, self.lin1.bias, self.lin2.weight, self.lin2.bias)
         return self.lin2(F.gelu(self.lin1(x)))
 
