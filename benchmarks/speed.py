@@ -2,7 +2,7 @@ r"""Training-step speed and memory of Unisoma (and the graph baselines) on the p
 
 One training step = forward + relative-L2 loss + backward + Adam step, batch 1,
 the paper's hyper-parameters (C=128, M=32, H=8, L=2, r=4, k=3). Reported per scene
-and precision: ms per step (median), GFLOP per step (torch's FlopCounterMode),
+and precision: ms per step (median) and scenes per second, GFLOP per step (torch's FlopCounterMode),
 the ratio to this machine's matmul floor (FLOPs / measured matmul peak), and the
 peak memory of a step (CPU: peak RSS above the RSS once model, data and optimizer
 exist, in a fresh process; CUDA: max allocated above what is allocated between steps).
@@ -306,9 +306,12 @@ def main() -> None:
                    peak_mem_mib=statistics.median(r["peak_mem_mib"] for r in found))
         row["floor_ms"] = 1e3 * row["gflop"] / peak[precision]
         row["x_floor"] = row["ms"] / row["floor_ms"]
+        row["peak_fraction"] = 1.0 / row["x_floor"]      # share of the matmul peak the step runs at
+        row["samples_per_s"] = 1e3 / row["ms"]           # batch 1: one scene per step
         rows.append(row)
-        print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['gflop']:6.2f} GFLOP  "
-              f"{row['x_floor']:5.2f}x floor  peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
+        print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['samples_per_s']:6.1f} scenes/s  "
+              f"{row['gflop']:6.2f} GFLOP  {row['x_floor']:5.2f}x floor ({100 * row['peak_fraction']:4.1f} % of peak)  "
+              f"peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
     paired_rows = []
     for (scene, precision), found in pairs.items():
         ratios = [p["reference_ms"] / p["ours_ms"] for p in found]
