@@ -148,10 +148,8 @@ def rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def measure(impl: str, scene: str, precision: str, device: str, reps: int, reference: str | None) -> dict:
-    """Runs in a fresh process, so that peak RSS belongs to this configuration alone."""
-    from torch.utils.flop_counter import FlopCounterMode
-
+def training_step(impl: str, scene: str, precision: str, device: str, reference: str | None):
+    """``(model, loss_fn, autocast, step)`` of one implementation on one scene."""
     torch.manual_seed(0)
     model, loss_fn = build_reference(scene, device, reference) if impl == "reference" else build_ours(scene, device, impl)
     # ours: the fused Adam kernel our trainer uses; theirs: the plain Adam of their scripts
@@ -165,6 +163,14 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
         loss.backward()
         optimizer.step()
 
+    return model, loss_fn, autocast, step
+
+
+def measure(impl: str, scene: str, precision: str, device: str, reps: int, reference: str | None) -> dict:
+    """Runs in a fresh process, so that peak RSS belongs to this configuration alone."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model, loss_fn, autocast, step = training_step(impl, scene, precision, device, reference)
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     base_rss = rss_bytes()  # model, data and optimizer built; nothing of a step yet
     with FlopCounterMode(display=False, custom_mapping=FLOP_FORMULAS) as counter:
@@ -172,7 +178,6 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
             loss = loss_fn()
         loss.backward()
     flops = counter.get_total_flops()
-    optimizer.zero_grad(set_to_none=True)
     for _ in range(3):  # warm-up: the first steps after the FLOP count are several times slower
         step()
     sync()
@@ -202,17 +207,7 @@ def paired(scene: str, precision: str, device: str, reps: int, reference: str) -
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     steps = {}
     for impl in ("ours", "reference"):
-        torch.manual_seed(0)
-        model, loss_fn = build_reference(scene, device, reference) if impl == "reference" else build_ours(scene, device)
-        optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference")
-
-        def step(model=model, loss_fn=loss_fn, optimizer=optimizer):
-            with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16"):
-                loss = loss_fn()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-
+        step = training_step(impl, scene, precision, device, reference)[-1]
         for _ in range(3):
             step()
         steps[impl] = step
