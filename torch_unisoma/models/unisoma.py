@@ -9,7 +9,6 @@ from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..nn import EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder, UnisomaProcessor
 from ..nn.init import reset_linear
-from ..nn.precision import autocast_off, float32
 from .inputs import check_node_inputs, needed_node_types
 
 __all__ = ["Unisoma"]
@@ -178,15 +177,6 @@ class Unisoma(nn.Module):
             weights.append(w)                                                           # [N_o, M]
         return part, features, tokens, weights
 
-    def process(self, deformable: list[Tensor], rigid: list[Optional[Tensor]], loads: list[Tensor]) -> list[Tensor]:
-        """The processors, on [B, M, C] tokens; under autocast in float32 with autocast
-        off (see :mod:`torch_unisoma.nn.precision`)."""
-        deformable, rigid, loads = ([float32(t) for t in ts] for ts in (deformable, rigid, loads))
-        with autocast_off(deformable[0].device.type):
-            for processor in self.processors:
-                deformable = processor(deformable, rigid, loads)
-        return deformable
-
     def forward(self, data: HeteroData) -> Tensor:
         self._check_input(data)
         num_scenes = self._num_scenes(data)
@@ -201,7 +191,8 @@ class Unisoma(nn.Module):
         if self.schema.num_loads:
             loads = self.encode_points(data, "load", self.load_encoders, self.load_slices,
                                        range(self.schema.num_loads), self.schema.num_loads, num_scenes)
-        deformable = self.process(deformable, rigid, loads)
+        for processor in self.processors:
+            deformable = processor(deformable, rigid, loads)
         outputs = [
             decoder(z, w, x, part.sizes[o])
             for o, (decoder, z, w, x) in enumerate(zip(self.decoders, deformable, weights, features))

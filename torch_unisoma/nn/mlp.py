@@ -77,8 +77,8 @@ class FFN(nn.Module):
     .. math::
         \mathrm{FFN}(\mathbf{x}) = \mathbf{W}_2\,\mathrm{GELU}(\mathbf{W}_1 \mathbf{x} + \mathbf{b}_1) + \mathbf{b}_2
 
-    In training (outside autocast) the GELU output is recomputed in the backward
-    pass instead of being stored, and both passes work through blocks of rows,
+    In training (outside autocast, on more than ``SMALL_ELEMENTS`` hidden values) the
+    GELU output is recomputed in the backward pass instead of being stored, and both passes work through blocks of rows,
     which lowers peak memory; the function and its gradients are the same. Under
     CPU autocast the rows are zero-padded to a multiple of ``AUTOCAST_ROW_BUCKET``
     and cut back, so that scenes of varying sizes reuse a few bf16 kernels instead

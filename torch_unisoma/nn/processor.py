@@ -6,6 +6,7 @@ from torch import Tensor, nn
 
 from .contact import ContactModule
 from .deformation import DeformationModule
+from .precision import autocast_off, float32
 
 __all__ = ["UnisomaProcessor"]
 
@@ -15,6 +16,7 @@ class UnisomaProcessor(nn.Module):
     current solid tokens, then every deformable's :class:`DeformationModule`
     on all loads and all contact constraints. All deformables are updated from
     the same (pre-update) tokens, as in the authors' model.
+    Under autocast it runs in float32 with autocast off.
 
     Args:
         channels (int): token width.
@@ -55,9 +57,12 @@ class UnisomaProcessor(nn.Module):
             module.reset_parameters()
 
     def forward(self, deformable: list[Tensor], rigid: Sequence[Optional[Tensor]], loads: Sequence[Tensor]) -> list[Tensor]:
-        solids = list(deformable) + list(rigid)
-        constraints = [contact(solids[a], solids[b]) for contact, (a, b) in zip(self.contacts, self.contact_pairs)]
-        return [deform(loads, constraints, d) for deform, d in zip(self.deformations, deformable)]
+        # a few tokens: under autocast this runs in float32 (see torch_unisoma.nn.precision)
+        deformable, rigid, loads = ([float32(t) for t in ts] for ts in (deformable, rigid, loads))
+        with autocast_off(deformable[0].device.type):
+            solids = deformable + rigid
+            constraints = [contact(solids[a], solids[b]) for contact, (a, b) in zip(self.contacts, self.contact_pairs)]
+            return [deform(loads, constraints, d) for deform, d in zip(self.deformations, deformable)]
 
     def __repr__(self) -> str:
         return (
