@@ -111,19 +111,24 @@ class EdgeAugmentedSlice(nn.Module):
             - **input:** ``u`` [N, C_in] (one object, scene-major), ``sizes`` B ints
             - **output:** tokens [B, M, C], slice weights [N, M]
         """
+        if self.use_edges:
+            raise ValueError("EdgeAugmentedSlice.forward_linear: an edge-augmented slice needs forward()")
         with autocast_off(u.device.type):
             return self._forward_linear(float32(u), encoder, sizes)
 
+    def _weighted_sums(self, w: Tensor, v: Tensor, sizes: list[int], weight: Tensor,
+                       bias: Tensor) -> tuple[Tensor, Tensor]:
+        """Per scene Σ_i w_im (W v_i + b) = (Σ_i w_im v_i) Wᵀ + (Σ_i w_im) b, and Σ_i w_im:
+        the map acts on the M sums, not the N points. [B, M, C] and [B, M, 1]."""
+        den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
+        return segment_transpose_matmul(w, v, sizes) @ weight.t() + den * bias, den
+
     def _forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> tuple[Tensor, Tensor]:
-        if self.use_edges:
-            raise ValueError("EdgeAugmentedSlice.forward_linear: an edge-augmented slice needs forward()")
         weight, bias = self._slice_map()
         w = torch.addmm(weight @ encoder.bias + bias, u, (weight @ encoder.weight).t()).softmax(dim=-1)  # [N, M]
-        us = segment_transpose_matmul(w, u, sizes)                                      # [B, M, C_in]
-        den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
-        # Σ_i w_im (W_f (W_e u_i + b_e) + b_f) = (Σ_i w_im u_i)(W_f W_e)ᵀ + (Σ_i w_im)(W_f b_e + b_f)
-        num = us @ (self.lin_fx.weight @ encoder.weight).t() + den * (self.lin_fx.weight @ encoder.bias
-                                                                     + self.lin_fx.bias)  # [B, M, C]
+        # W_f (W_e u + b_e) + b_f as one C_in -> C map
+        num, den = self._weighted_sums(w, u, sizes, self.lin_fx.weight @ encoder.weight,
+                                       self.lin_fx.weight @ encoder.bias + self.lin_fx.bias)  # [B, M, C]
         return num / (den + TOKEN_EPS), w
 
     def forward(
@@ -143,9 +148,7 @@ class EdgeAugmentedSlice(nn.Module):
         w = self.slice_weights(x)                                                      # [N, M]
         # (1) point slices: Σ_i w_im x_i, then W_f on the M sums. Both factors are
         # saved for backward by the layers that made them, so this stores nothing new.
-        xs = segment_transpose_matmul(w, x, sizes)                                      # [B, M, C]
-        den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
-        num = xs @ self.lin_fx.weight.t() + den * self.lin_fx.bias                      # [B, M, C]
+        num, den = self._weighted_sums(w, x, sizes, self.lin_fx.weight, self.lin_fx.bias)  # [B, M, C]
 
         if self.use_edges:
             if edge_index is None or edge_attr is None or edge_sizes is None:
