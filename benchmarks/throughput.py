@@ -35,7 +35,11 @@ def ours(rounds, batch_size: int, precision: str = "fp32") -> Callable[[int], fl
     from torch_geometric.loader import DataLoader
 
     from torch_unisoma import SceneSchema, Unisoma, make_scene
+    from torch_unisoma.datasets import Quantity
+    from torch_unisoma.training.losses import relative_l2_per_group
     from torch_unisoma.transforms import ObjectKNNGraph
+
+    all_columns = Quantity("all", (0, 1, 2))
 
     schema = SceneSchema(deformable=["cavity"], rigid=["jaw1", "jaw2"], loads=["jaw1", "jaw2"],
                          contacts=[("cavity", "jaw1"), ("cavity", "jaw2")])
@@ -50,12 +54,9 @@ def ours(rounds, batch_size: int, precision: str = "fp32") -> Callable[[int], fl
     def step(batch):
         with autocast:
             pred = model(batch)
-        pred, y = pred.float(), batch["deformable"].y
-        scene = batch["deformable"].batch
         # relative L2 per scene, summed, as the per-scene loss of batch-1 training
-        err = torch.zeros(batch.num_graphs).index_add_(0, scene, (pred - y).square().sum(1))
-        ref = torch.zeros(batch.num_graphs).index_add_(0, scene, y.square().sum(1))
-        loss = (err.sqrt() / ref.sqrt()).sum()
+        loss = relative_l2_per_group(pred, batch["deformable"].y, batch["deformable"].batch, batch.num_graphs,
+                                     [all_columns]).sum()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
