@@ -151,6 +151,17 @@ def test_ffn_memory_saving_backward_equals_autograd(shape, block, monkeypatch):
         torch.testing.assert_close(a, b)
 
 
+def test_ffn_blocks_are_smaller_on_cpu_than_on_an_accelerator():
+    width = 512
+    cpu = mlp._row_blocks(100_000, width, "cpu")
+    gpu = mlp._row_blocks(100_000, width, "cuda")
+    for blocks in (cpu, gpu):   # the blocks tile the rows, in order
+        assert blocks[0].start == 0 and blocks[-1].stop == 100_000
+        assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:]))
+    assert cpu[0].stop == mlp.BLOCK_ELEMENTS // width
+    assert gpu[0].stop == mlp.ACCELERATOR_BLOCK_ELEMENTS // width > cpu[0].stop
+
+
 def test_ffn_under_autocast_takes_the_plain_path():
     ffn = FFN(8, 16, 8)
     x = torch.randn(4, 8, requires_grad=True)

@@ -16,6 +16,11 @@ __all__ = ["FFN"]
 # Measured on the 2-core CPU box: 1 << 22 and 1 << 19 were both slower.
 BLOCK_ELEMENTS = 1 << 20
 
+# On a GPU a 2,048-row block is a few-microsecond kernel, so the loop would be bound by
+# kernel launches, while an [N, 512] temporary is small beside its memory: blocks of
+# 16M values (one block up to 32k rows). Not yet measured: no GPU has been lent.
+ACCELERATOR_BLOCK_ELEMENTS = 1 << 24
+
 # At most this many hidden values (512 rows of 512: the token FFNs), the plain autograd
 # path: about 230 us faster per call on the CPU box than the blocked function.
 SMALL_ELEMENTS = 1 << 18
@@ -26,8 +31,9 @@ SMALL_ELEMENTS = 1 << 18
 AUTOCAST_ROW_BUCKET = 256
 
 
-def _row_blocks(rows: int, width: int) -> list[slice]:
-    step = max(1, BLOCK_ELEMENTS // max(1, width))
+def _row_blocks(rows: int, width: int, device_type: str) -> list[slice]:
+    budget = BLOCK_ELEMENTS if device_type == "cpu" else ACCELERATOR_BLOCK_ELEMENTS
+    step = max(1, budget // max(1, width))
     return [slice(start, min(start + step, rows)) for start in range(0, rows, step)]
 
 
@@ -45,7 +51,7 @@ class _LinearGeluLinear(torch.autograd.Function):
         x2d = x.reshape(-1, x.size(-1))
         h = F.linear(x2d, w1, b1)                                           # [N, H], saved
         out = x2d.new_empty(x2d.size(0), w2.size(0))                        # [N, C_out]
-        for rows in _row_blocks(h.size(0), h.size(1)):
+        for rows in _row_blocks(h.size(0), h.size(1), h.device.type):
             torch.addmm(b2, F.gelu(h[rows]), w2.t(), out=out[rows])
         ctx.save_for_backward(x2d, h, w1, w2)
         ctx.in_shape = x.shape
@@ -59,7 +65,7 @@ class _LinearGeluLinear(torch.autograd.Function):
         grad_b1 = h.new_zeros(h.size(1))
         # an encoder's input is data: no N x C_in product for a gradient nobody reads
         grad_x = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
-        for rows in _row_blocks(h.size(0), h.size(1)):
+        for rows in _row_blocks(h.size(0), h.size(1), h.device.type):
             g_out, h_rows = grad_out[rows], h[rows]
             grad_w2.addmm_(g_out.t(), F.gelu(h_rows))
             grad_h = torch.ops.aten.gelu_backward(g_out @ w2, h_rows)        # [n, H]
