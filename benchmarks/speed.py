@@ -12,6 +12,9 @@ exist, in a fresh process; CUDA: max allocated above what is allocated between s
                                                      # (and both in one process, step by step in turn)
     python benchmarks/speed.py --impls ours meshgraphnet graphsage --precisions fp32
     python benchmarks/speed.py --scenes plate grasp --device cuda --json out.json
+    python benchmarks/speed.py --scenes unilateral --compile-modes default reduce-overhead
+                                                     # also ours under torch.compile (reduce-overhead:
+                                                     # with CUDA graphs, on CUDA)
 
 The authors' code (github.com/therontau0054/Unisoma) is never vendored here; give
 the path of your own copy (it needs `einops`).
@@ -148,10 +151,25 @@ def rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+COMPILED = "ours+compile"
+
+
+def compile_mode(impl: str) -> str | None:
+    """``torch.compile`` mode of an implementation name: ``ours+compile`` is the default
+    mode, ``ours+compile-reduce-overhead`` that mode; None for an eager one."""
+    if not impl.startswith(COMPILED):
+        return None
+    return impl[len(COMPILED):].lstrip("-") or "default"
+
+
 def training_step(impl: str, scene: str, precision: str, device: str, reference: str | None):
-    """``(model, loss_fn, autocast, step)`` of one implementation on one scene."""
+    """``(model, loss_fn, autocast, step)`` of one implementation on one scene (eager:
+    :func:`measure` compiles, after counting the FLOPs)."""
     torch.manual_seed(0)
-    model, loss_fn = build_reference(scene, device, reference) if impl == "reference" else build_ours(scene, device, impl)
+    if impl == "reference":
+        model, loss_fn = build_reference(scene, device, reference)
+    else:
+        model, loss_fn = build_ours(scene, device, "ours" if compile_mode(impl) else impl)
     # ours: the fused Adam kernel our trainer uses; theirs: the plain Adam of their scripts
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference")
     autocast = torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16")
@@ -178,7 +196,14 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
             loss = loss_fn()
         loss.backward()
     flops = counter.get_total_flops()
-    for _ in range(3):  # warm-up: the first steps after the FLOP count are several times slower
+    mode = compile_mode(impl)
+    if mode:
+        model.compile(mode=None if mode == "default" else mode)
+    start = time.perf_counter()
+    step()  # with torch.compile, this step compiles
+    sync()
+    first_step_s = time.perf_counter() - start
+    for _ in range(2):  # warm-up: the first steps after the FLOP count are several times slower
         step()
     sync()
     if device == "cuda":
@@ -194,7 +219,7 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
     result = dict(impl=impl, scene=scene, precision=precision, device=device,
                   points=sum(SCENES[scene]["deformable"]) + sum(SCENES[scene]["rigid"]),
                   ms=1e3 * statistics.median(times), gflop=flops / 1e9,
-                  params=sum(p.numel() for p in model.parameters()))
+                  params=sum(p.numel() for p in model.parameters()), compile=mode, first_step_s=first_step_s)
     result["peak_mem_mib"] = (
         (torch.cuda.max_memory_allocated() - base_cuda) / 2**20 if device == "cuda" else (peak_rss - base_rss) / 2**20
     )
@@ -246,6 +271,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="runs of every configuration, interleaved (median)")
     parser.add_argument("--impls", nargs="+", default=["ours"], choices=["ours", "meshgraphnet", "graphsage"],
                         help="ours = Unisoma; the baselines run on the same scenes")
+    parser.add_argument("--compile-modes", nargs="+", default=[], choices=["default", "reduce-overhead", "max-autotune"],
+                        help="also time ours under torch.compile in these modes (its first step compiles)")
     parser.add_argument("--reference", help="path of a local clone of the authors' Unisoma repository")
     parser.add_argument("--json", help="write the results here")
     parser.add_argument("--single", nargs=3, metavar=("IMPL", "SCENE", "PRECISION"), help=argparse.SUPPRESS)
@@ -261,7 +288,8 @@ def main() -> None:
         print(json.dumps(paired(scene, precision, args.device, 2 * args.reps, args.reference)))
         return
 
-    impls = list(args.impls) + (["reference"] if args.reference else [])
+    compiled = [COMPILED + ("" if m == "default" else f"-{m}") for m in args.compile_modes]
+    impls = list(args.impls) + compiled + (["reference"] if args.reference else [])
     configs = [(scene, precision, impl) for scene in args.scenes for precision in args.precisions for impl in impls]
     # This box's speed drifts by tens of percent over minutes: every round runs every
     # configuration once (ours beside theirs), the peak is measured in every round,
@@ -306,7 +334,8 @@ def main() -> None:
         rows.append(row)
         print(f"{scene:10s} {precision:4s} {impl:12s} {row['ms']:9.1f} ms  {row['samples_per_s']:6.1f} scenes/s  "
               f"{row['gflop']:6.2f} GFLOP  {row['x_floor']:5.2f}x floor ({100 * row['peak_fraction']:4.1f} % of peak)  "
-              f"peak {row['peak_mem_mib']:7.0f} MiB", flush=True)
+              f"peak {row['peak_mem_mib']:7.0f} MiB"
+              + (f"  (first step, compiling: {row['first_step_s']:.1f} s)" if row.get("compile") else ""), flush=True)
     paired_rows = []
     for (scene, precision), found in pairs.items():
         ratios = [p["reference_ms"] / p["ours_ms"] for p in found]
