@@ -2,9 +2,10 @@ import pytest
 import torch
 
 from torch_unisoma.nn import (AdaptiveAllocation, EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder,
-                              TokenAttention, segment_matmul, segment_sum, segment_transpose_matmul)
+                              TokenAttention, pad_runs, segment_matmul, segment_sum, segment_transpose_matmul)
 
 from torch_unisoma.nn import mlp
+from torch_unisoma.nn import slice as slice_module
 
 g = torch.Generator().manual_seed(0)
 
@@ -71,24 +72,42 @@ def test_slice_equals_the_direct_formula(use_edges):
         torch.testing.assert_close(w[start:start + sizes[b]], wb)
 
 
-@pytest.mark.parametrize("sizes", [[13], [6, 6], [9, 4, 0]], ids=["one", "equal", "unequal"])
-def test_slice_of_a_linear_encoder_folds_it_exactly(sizes):
+@pytest.mark.parametrize("sizes", [[[13]], [[6, 6], [6, 6]], [[9, 4, 0], [2, 5, 3], [0, 0, 7]]],
+                         ids=["one object, one scene", "equal runs", "unequal and empty runs"])
+@pytest.mark.parametrize("stack_from", [1, 100], ids=["stacked", "object by object"])
+def test_stacked_slice_of_linear_encoders_equals_each_object_sliced_alone(sizes, stack_from, monkeypatch):
+    monkeypatch.setattr(slice_module, "STACK_MIN_OBJECTS", stack_from)
     torch.manual_seed(0)
-    m, encoder = EdgeAugmentedSlice(8, 5).double(), torch.nn.Linear(3, 8).double()
+    slices = [EdgeAugmentedSlice(8, 5).double() for _ in sizes]
+    encoders = [torch.nn.Linear(3, 8).double() for _ in sizes]
     with torch.no_grad():
-        m.temperature.uniform_(0.2, 2)
-    u = torch.randn(sum(sizes), 3, dtype=torch.float64, requires_grad=True)
-    tokens, w = m.forward_linear(u, encoder, sizes)
-    expected, expected_w = m(encoder(u), sizes)
+        for m in slices:
+            m.temperature.uniform_(0.2, 2)
+    u = torch.randn(sum(map(sum, sizes)), 3, dtype=torch.float64, requires_grad=True)
+    tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, u, sizes)
+    assert tokens.shape == (len(sizes), len(sizes[0]), 5, 8)
+    parts = u.split([sum(s) for s in sizes])
+    expected = torch.stack([m(e(x), s)[0] for m, e, x, s in zip(slices, encoders, parts, sizes)])
     torch.testing.assert_close(tokens, expected)
-    torch.testing.assert_close(w, expected_w)
-    params = [u] + list(m.parameters()) + list(encoder.parameters())
+    params = [u] + [p for m in slices + encoders for p in m.parameters()]
     grad = torch.randn_like(tokens)
     for a, b in zip(torch.autograd.grad(tokens, params, grad, allow_unused=True),
                     torch.autograd.grad(expected, params, grad, allow_unused=True)):
         assert (a is None) == (b is None)
         if a is not None:
             torch.testing.assert_close(a, b)
+
+
+def test_pad_runs_lays_runs_out_equally_and_masks_the_padding():
+    x = torch.arange(10.0).view(5, 2)
+    padded, mask = pad_runs(x, [3, 0, 2])
+    assert padded.shape == (3, 3, 2) and mask.shape == (3, 3, 1)
+    torch.testing.assert_close(padded[0], x[:3])
+    assert padded[1].abs().sum() == 0 and mask[1].sum() == 0
+    torch.testing.assert_close(padded[2, :2], x[3:])
+    assert mask.view(-1).tolist() == [1, 1, 1, 0, 0, 0, 1, 1, 0]
+    view, none = pad_runs(x[:4], [2, 2])
+    assert none is None and view.data_ptr() == x.data_ptr()
 
 
 def test_slice_weights_are_a_distribution_at_both_temperature_clamps():

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
+import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
@@ -151,11 +152,11 @@ class Unisoma(nn.Module):
         """Tokens [B, M, C] of each object in ``objects`` (indices into the node type's objects)."""
         part = self._partition(data, node_type, num_objects, num_scenes)
         inputs = part.split(data[node_type].x)
-        # rigid and load encoders are linear: folded into the slice (no [N, C] features)
-        return [
-            slicer.forward_linear(inputs[o], encoder, part.sizes[o])[0]
-            for o, encoder, slicer in zip(objects, encoders, slices)
-        ]
+        # rigid and load encoders are linear: folded into the slice (no [N, C] features),
+        # all objects of the kind in one pass
+        u = torch.cat([inputs[o] for o in objects])                                    # [N_used, C_in]
+        tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, u, [part.sizes[o] for o in objects])
+        return list(tokens.unbind(0))                                                  # K x [B, M, C]
 
     def encode_deformable(self, data: HeteroData, num_scenes: int):
         part = self._partition(data, "deformable", self.schema.num_deformable, num_scenes)

@@ -8,7 +8,7 @@ from .deformation import DeformationModule
 from .interaction import EdgeInteraction, NormedMLP
 from .mlp import FFN
 from .processor import UnisomaProcessor
-from .segment import ObjectPartition, segment_matmul, segment_sum, segment_transpose_matmul
+from .segment import ObjectPartition, pad_runs, segment_matmul, segment_sum, segment_transpose_matmul
 from .slice import EdgeAugmentedSlice
 
 __all__ = [
@@ -26,4 +26,5 @@ __all__ = [
     "segment_matmul",
     "segment_sum",
     "segment_transpose_matmul",
+    "pad_runs",
 ]

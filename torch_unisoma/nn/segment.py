@@ -14,7 +14,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectPartition", "segment_sum", "segment_transpose_matmul", "segment_matmul"]
+__all__ = ["ObjectPartition", "segment_sum", "segment_transpose_matmul", "segment_matmul", "pad_runs"]
 
 
 def segment_transpose_matmul(weights: Tensor, x: Tensor, sizes: list[int]) -> Tensor:
@@ -62,6 +62,26 @@ def segment_matmul(weights: Tensor, tokens: Tensor, sizes: list[int]) -> Tensor:
         n = sizes[0]
         return torch.bmm(weights.view(num_runs, n, weights.size(1)), tokens).reshape(num_runs * n, tokens.size(2))
     return torch.cat([w @ z for w, z in zip(weights.split(sizes), tokens.unbind(0))])
+
+
+def pad_runs(x: Tensor, sizes: list[int]) -> tuple[Tensor, Optional[Tensor]]:
+    r"""The runs of ``x`` as one tensor of equal-length runs, zero padded, and the mask of
+    the real rows (``None`` when the runs are already equal: then it is a view).
+
+    Shapes:
+        - **input:** ``x`` [N, F], ``sizes`` R ints summing to N
+        - **output:** [R, L, F] with L the longest run, mask [R, L, 1]
+    """
+    num_runs, longest = len(sizes), max(sizes)
+    if min(sizes) == longest:
+        return x.view(num_runs, longest, x.size(1)), None
+    counts = torch.tensor(sizes, device=x.device)
+    run = torch.repeat_interleave(torch.arange(num_runs, device=x.device), counts, output_size=x.size(0))  # [N]
+    start = counts.cumsum(0) - counts                                                 # [R]
+    row = torch.arange(x.size(0), device=x.device) - start[run] + run * longest      # [N] padded position
+    padded = x.new_zeros(num_runs * longest, x.size(1)).index_copy(0, row, x)
+    mask = x.new_zeros(num_runs * longest, 1).index_fill_(0, row, 1.0)
+    return padded.view(num_runs, longest, x.size(1)), mask.view(num_runs, longest, 1)
 
 
 class ObjectPartition:

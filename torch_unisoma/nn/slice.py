@@ -1,18 +1,26 @@
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor, nn
 
 from .init import reset_linear, reset_placeholder
 from .precision import autocast_off, float32
-from .segment import segment_sum, segment_transpose_matmul
+from .segment import pad_runs, segment_sum, segment_transpose_matmul
 
 __all__ = ["EdgeAugmentedSlice"]
 
 TEMPERATURE_MIN, TEMPERATURE_MAX = 0.01, 5.0
 TOKEN_EPS = 1e-5
+
+# From this many objects of a kind, ``stacked_linear`` slices them in one pass; with fewer,
+# object by object, whose 2-D products cost less than the batched ones and their views.
+# Training steps on the CPU box (one process, in turn), stacked against object by object:
+# plate (1 rigid, 1 load) 3.7-6.6 % and grasp (2 and 2) 2.3-5.7 % slower; extruding (4 and
+# 4) within +-2 %; unilateral (17 and 16) 0.4-1.3 % faster in float32 and 7-10 % in bf16,
+# with 46 % fewer operators per step (what a GPU's kernel launches follow).
+STACK_MIN_OBJECTS = 3
 
 
 class EdgeAugmentedSlice(nn.Module):
@@ -98,23 +106,34 @@ class EdgeAugmentedSlice(nn.Module):
         weight, bias = self._slice_map()
         return torch.addmm(bias, x, weight.t()).softmax(dim=-1)                              # [N, M]
 
-    def forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> tuple[Tensor, Tensor]:
-        r"""``forward(encoder(u), sizes)`` without the :math:`N \times C` features.
+    @staticmethod
+    def stacked_linear(slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear], u: Tensor,
+                       sizes: list[list[int]]) -> Tensor:
+        r"""The tokens ``slices[k](encoders[k](u_k), sizes[k])`` of K objects of one kind, in
+        one pass and without the :math:`N \times C` features.
 
-        The encoder is linear, so it folds into the slice map, and :math:`\mathbf{W}_f`
-        and the encoder act on the :math:`M` weighted sums of the raw inputs: the
-        points cost an :math:`N \times C_{in} \times M` product instead of
-        :math:`N \times C_{in} \times C + N \times C \times M`. Used for rigid
-        solids and loads, whose encoder is one linear map and which have no edges.
+        Each encoder is linear, so it folds into its slice map, and :math:`\mathbf{W}_f`
+        and the encoder act on the :math:`M` weighted sums of the raw inputs: the points
+        cost an :math:`N \times C_{in} \times M` product instead of
+        :math:`N \times C_{in} \times C + N \times C \times M`. All K objects share
+        each product (weights stacked, runs zero-padded to the longest), instead of
+        a few dozen small operators per object; below ``STACK_MIN_OBJECTS`` objects they
+        go one by one. Used for rigid solids and loads, whose encoder is one linear map
+        and which have no edges.
 
         Shapes:
-            - **input:** ``u`` [N, C_in] (one object, scene-major), ``sizes`` B ints
-            - **output:** tokens [B, M, C], slice weights [N, M]
+            - **input:** ``u`` [N, C_in], the K objects' points one after another, each
+              scene-major; ``sizes`` K lists of B ints
+            - **output:** tokens [K, B, M, C]
         """
-        if self.use_edges:
-            raise ValueError("EdgeAugmentedSlice.forward_linear: an edge-augmented slice needs forward()")
+        if any(s.use_edges for s in slices):
+            raise ValueError("EdgeAugmentedSlice.stacked_linear: an edge-augmented slice needs forward()")
         with autocast_off(u.device.type):
-            return self._forward_linear(float32(u), encoder, sizes)
+            u = float32(u)
+            if len(slices) >= STACK_MIN_OBJECTS:
+                return _stacked_linear(slices, encoders, u, sizes)
+            parts = u.split([sum(s) for s in sizes])
+            return torch.stack([m._forward_linear(x, e, s) for m, e, x, s in zip(slices, encoders, parts, sizes)])
 
     def _weighted_sums(self, w: Tensor, v: Tensor, sizes: list[int], weight: Tensor,
                        bias: Tensor) -> tuple[Tensor, Tensor]:
@@ -123,13 +142,14 @@ class EdgeAugmentedSlice(nn.Module):
         den = segment_sum(w, sizes).unsqueeze(-1)                                       # [B, M, 1]
         return segment_transpose_matmul(w, v, sizes) @ weight.t() + den * bias, den
 
-    def _forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> tuple[Tensor, Tensor]:
+    def _forward_linear(self, u: Tensor, encoder: nn.Linear, sizes: list[int]) -> Tensor:
+        """Tokens [B, M, C] of one object: ``stacked_linear`` for K = 1, in 2-D products."""
         weight, bias = self._slice_map()
         w = torch.addmm(weight @ encoder.bias + bias, u, (weight @ encoder.weight).t()).softmax(dim=-1)  # [N, M]
         # W_f (W_e u + b_e) + b_f as one C_in -> C map
         num, den = self._weighted_sums(w, u, sizes, self.lin_fx.weight @ encoder.weight,
                                        self.lin_fx.weight @ encoder.bias + self.lin_fx.bias)  # [B, M, C]
-        return num / (den + TOKEN_EPS), w
+        return num / (den + TOKEN_EPS)
 
     def forward(
         self,
@@ -180,3 +200,40 @@ class EdgeAugmentedSlice(nn.Module):
             f"{self.__class__.__name__}({self.hidden_channels}, num_slices={self.num_slices}, "
             f"use_edges={self.use_edges})"
         )
+
+
+def _stack(tensors) -> Tensor:
+    """``torch.stack``, as a view for one tensor (one object of the kind: no copy)."""
+    tensors = list(tensors)
+    return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(tensors)
+
+
+def _stacked_linear(slices, encoders, u: Tensor, sizes: list[list[int]]) -> Tensor:
+    K, B = len(slices), len(sizes[0])
+    M, C = slices[0].num_slices, slices[0].hidden_channels
+    w_slice = _stack(s.lin_slice.weight for s in slices)                            # [K, M, C]
+    w_x = _stack(s.lin_x.weight for s in slices)                                    # [K, C, C]
+    w_f = _stack(s.lin_fx.weight for s in slices)                                   # [K, C, C]
+    w_e = _stack(e.weight for e in encoders)                                        # [K, C, C_in]
+    b_e = _stack(e.bias for e in encoders).unsqueeze(-1)                            # [K, C, 1]
+    inv_tau = _stack(s.temperature for s in slices).clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()  # [K, M]
+    # (1) maps: the slice logits (W_s (W_x (W_e u + b_e) + b_x + p) + b_s) / tau, and
+    # W_f (W_e u + b_e) + b_f, each as one C_in -> M or C_in -> C map per object
+    x_bias = w_x @ b_e + _stack(s.lin_x.bias + s.placeholder for s in slices).unsqueeze(-1)    # [K, C, 1]
+    logit_w = (w_slice @ (w_x @ w_e)) * inv_tau.unsqueeze(-1)                                  # [K, M, C_in]
+    logit_b = (w_slice @ x_bias).squeeze(-1) + _stack(s.lin_slice.bias for s in slices)         # [K, M]
+    logit_b = logit_b * inv_tau
+    feat_w = w_f @ w_e                                                                         # [K, C, C_in]
+    feat_b = (w_f @ b_e).squeeze(-1) + _stack(s.lin_fx.bias for s in slices)                    # [K, C]
+    # (2) slice: every (object, scene) run padded to the longest, weights of padding rows zeroed
+    u_runs, mask = pad_runs(u, [n for per_object in sizes for n in per_object])              # [K*B, L, C_in]
+    L = u_runs.size(1)
+    logits = torch.baddbmm(logit_b.unsqueeze(1), u_runs.view(K, B * L, -1), logit_w.transpose(1, 2))  # [K, B*L, M]
+    w = logits.softmax(dim=-1).view(K * B, L, M)                                               # [K*B, L, M]
+    if mask is not None:
+        w = w * mask
+    den = w.sum(1).view(K, B * M, 1)                                                           # [K, B*M, 1]
+    sums = (w.transpose(1, 2) @ u_runs).view(K, B * M, -1)                                     # [K, B*M, C_in]
+    # (3) tokens: the feature map on the M weighted sums
+    num = torch.baddbmm(den * feat_b.unsqueeze(1), sums, feat_w.transpose(1, 2))              # [K, B*M, C]
+    return (num / (den + TOKEN_EPS)).view(K, B, M, C)
