@@ -84,9 +84,9 @@ def test_stacked_slice_of_linear_encoders_equals_each_object_sliced_alone(sizes,
         for m in slices:
             m.temperature.uniform_(0.2, 2)
     u = torch.randn(sum(map(sum, sizes)), 3, dtype=torch.float64, requires_grad=True)
-    tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, u, sizes)
-    assert tokens.shape == (len(sizes), len(sizes[0]), 5, 8)
     parts = u.split([sum(s) for s in sizes])
+    tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, parts, sizes)
+    assert tokens.shape == (len(sizes), len(sizes[0]), 5, 8)
     expected = torch.stack([m(e(x), s)[0] for m, e, x, s in zip(slices, encoders, parts, sizes)])
     torch.testing.assert_close(tokens, expected)
     params = [u] + [p for m in slices + encoders for p in m.parameters()]

@@ -2,7 +2,6 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
-import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
@@ -154,8 +153,8 @@ class Unisoma(nn.Module):
         inputs = part.split(data[node_type].x)
         # rigid and load encoders are linear: folded into the slice (no [N, C] features),
         # all objects of the kind in one pass
-        u = torch.cat([inputs[o] for o in objects])                                    # [N_used, C_in]
-        tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, u, [part.sizes[o] for o in objects])
+        tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, [inputs[o] for o in objects],
+                                                   [part.sizes[o] for o in objects])      # [K, B, M, C]
         return list(tokens.unbind(0))                                                  # K x [B, M, C]
 
     def encode_deformable(self, data: HeteroData, num_scenes: int):

@@ -107,8 +107,8 @@ class EdgeAugmentedSlice(nn.Module):
         return torch.addmm(bias, x, weight.t()).softmax(dim=-1)                              # [N, M]
 
     @staticmethod
-    def stacked_linear(slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear], u: Tensor,
-                       sizes: list[list[int]]) -> Tensor:
+    def stacked_linear(slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear],
+                       inputs: Sequence[Tensor], sizes: list[list[int]]) -> Tensor:
         r"""The tokens ``slices[k](encoders[k](u_k), sizes[k])`` of K objects of one kind, in
         one pass and without the :math:`N \times C` features.
 
@@ -122,18 +122,17 @@ class EdgeAugmentedSlice(nn.Module):
         and which have no edges.
 
         Shapes:
-            - **input:** ``u`` [N, C_in], the K objects' points one after another, each
-              scene-major; ``sizes`` K lists of B ints
+            - **input:** ``inputs`` K tensors [N_k, C_in], each object's points scene-major;
+              ``sizes`` K lists of B ints
             - **output:** tokens [K, B, M, C]
         """
         if any(s.use_edges for s in slices):
             raise ValueError("EdgeAugmentedSlice.stacked_linear: an edge-augmented slice needs forward()")
-        with autocast_off(u.device.type):
-            u = float32(u)
+        with autocast_off(inputs[0].device.type):
+            inputs = [float32(u) for u in inputs]
             if len(slices) >= STACK_MIN_OBJECTS:
-                return _stacked_linear(slices, encoders, u, sizes)
-            parts = u.split([sum(s) for s in sizes])
-            return torch.stack([m._forward_linear(x, e, s) for m, e, x, s in zip(slices, encoders, parts, sizes)])
+                return _stacked_linear(slices, encoders, torch.cat(inputs), sizes)
+            return _stack([m._forward_linear(u, e, s) for m, e, u, s in zip(slices, encoders, inputs, sizes)])
 
     def _weighted_sums(self, w: Tensor, v: Tensor, sizes: list[int], weight: Tensor,
                        bias: Tensor) -> tuple[Tensor, Tensor]:
