@@ -72,8 +72,8 @@ def test_slice_equals_the_direct_formula(use_edges):
         torch.testing.assert_close(w[start:start + sizes[b]], wb)
 
 
-@pytest.mark.parametrize("sizes", [[[13]], [[6, 6], [6, 6]], [[9, 4, 0], [2, 5, 3], [0, 0, 7]]],
-                         ids=["one object, one scene", "equal runs", "unequal and empty runs"])
+@pytest.mark.parametrize("sizes", [[[13]], [[6, 6], [6, 6]], [[9, 4, 0], [2, 5, 3], [0, 0, 7]], [[0, 0]] * 3],
+                         ids=["one object, one scene", "equal runs", "unequal and empty runs", "no points at all"])
 @pytest.mark.parametrize("stack_from", [1, 100], ids=["stacked", "object by object"])
 def test_stacked_slice_of_linear_encoders_equals_each_object_sliced_alone(sizes, stack_from, monkeypatch):
     monkeypatch.setattr(slice_module, "STACK_MIN_OBJECTS", stack_from)

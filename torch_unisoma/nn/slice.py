@@ -226,13 +226,13 @@ def _stacked_linear(slices, encoders, u: Tensor, sizes: list[list[int]]) -> Tens
     feat_b = (w_f @ b_e).squeeze(-1) + _stack(s.lin_fx.bias for s in slices)                    # [K, C]
     # (2) slice: every (object, scene) run padded to the longest, weights of padding rows zeroed
     u_runs, mask = pad_runs(u, [n for per_object in sizes for n in per_object])              # [K*B, L, C_in]
-    L = u_runs.size(1)
-    logits = torch.baddbmm(logit_b.unsqueeze(1), u_runs.view(K, B * L, -1), logit_w.transpose(1, 2))  # [K, B*L, M]
+    L, C_in = u_runs.size(1), u.size(1)
+    logits = torch.baddbmm(logit_b.unsqueeze(1), u_runs.view(K, B * L, C_in), logit_w.transpose(1, 2))  # [K, B*L, M]
     w = logits.softmax(dim=-1).view(K * B, L, M)                                               # [K*B, L, M]
     if mask is not None:
         w = w * mask
     den = w.sum(1).view(K, B * M, 1)                                                           # [K, B*M, 1]
-    sums = (w.transpose(1, 2) @ u_runs).view(K, B * M, -1)                                     # [K, B*M, C_in]
+    sums = (w.transpose(1, 2) @ u_runs).view(K, B * M, C_in)                                   # [K, B*M, C_in]
     # (3) tokens: the feature map on the M weighted sums
     num = torch.baddbmm(den * feat_b.unsqueeze(1), sums, feat_w.transpose(1, 2))              # [K, B*M, C]
     return (num / (den + TOKEN_EPS)).view(K, B, M, C)
