@@ -1,10 +1,12 @@
 import pytest
 import torch
 
-from torch_unisoma.nn import (AdaptiveAllocation, EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder,
-                              TokenAttention, pad_runs, segment_matmul, segment_sum, segment_transpose_matmul)
+from torch_unisoma.nn import (AdaptiveAllocation, ContactModule, EdgeAugmentedSlice, FFN, ObjectPartition,
+                              SliceDecoder, TokenAttention, UnisomaProcessor, pad_runs, segment_matmul,
+                              segment_sum, segment_transpose_matmul)
 
 from torch_unisoma.nn import mlp
+from torch_unisoma.nn import processor as processor_module
 from torch_unisoma.nn import slice as slice_module
 
 g = torch.Generator().manual_seed(0)
@@ -226,3 +228,33 @@ def test_ffn_takes_the_plain_path_on_a_few_rows_and_the_blocked_one_on_many():
     many = ffn(torch.randn(mlp.SMALL_ELEMENTS // 64 + 1, 8, requires_grad=True))
     assert not type(few.grad_fn).__name__.startswith("_LinearGeluLinear")
     assert type(many.grad_fn).__name__.startswith("_LinearGeluLinear")
+
+
+def test_stacked_contacts_equal_each_contact_module_alone():
+    torch.manual_seed(0)
+    contacts = [ContactModule(16, heads=4) for _ in range(3)]
+    for c in contacts:   # LayerNorm affine away from (1, 0), so a mix-up of modules shows
+        for norm in (c.norm_a, c.norm_b, c.attn.norm_q, c.attn.norm_k, c.attn.norm_v):
+            torch.nn.init.normal_(norm.weight, 1.0, 0.3)
+            torch.nn.init.normal_(norm.bias, 0.0, 0.3)
+    g_a = torch.randn(3, 2, 5, 16, requires_grad=True)
+    g_b = torch.randn(3, 2, 5, 16, requires_grad=True)
+    out = ContactModule.stacked(contacts, g_a, g_b)
+    expected = torch.stack([c(a, b) for c, a, b in zip(contacts, g_a, g_b)])
+    torch.testing.assert_close(out, expected)
+    params = [g_a, g_b] + [p for c in contacts for p in c.parameters()]
+    grad = torch.randn_like(out)
+    for a, b in zip(torch.autograd.grad(out, params, grad), torch.autograd.grad(expected, params, grad)):
+        torch.testing.assert_close(a, b)
+
+
+def test_processor_with_stacked_contacts_equals_one_by_one(monkeypatch):
+    torch.manual_seed(0)
+    processor = UnisomaProcessor(16, num_deformable=2, contact_pairs=[(0, 1), (0, 2), (1, 2)], num_loads=2, heads=4)
+    tokens = lambda n: [torch.randn(2, 5, 16) for _ in range(n)]
+    deformable, rigid, loads = tokens(2), tokens(1), tokens(2)
+    stacked = processor(deformable, rigid, loads)
+    monkeypatch.setattr(processor_module, "STACK_MIN_CONTACTS", 100)
+    one_by_one = processor(deformable, rigid, loads)
+    for a, b in zip(stacked, one_by_one):
+        torch.testing.assert_close(a, b)

@@ -30,7 +30,7 @@ class AdaptiveAllocation(nn.Module):
         refine (bool, optional): add the refining FFN. (default: ``False``)
 
     Shapes:
-        - **input:** :math:`K` tensors :math:`(B, M, C)`
+        - **input:** :math:`K` tensors :math:`(B, M, C)`, or one :math:`(K, B, M, C)`
         - **output:** :math:`(B, M, C)`
     """
 
@@ -51,7 +51,7 @@ class AdaptiveAllocation(nn.Module):
             self.ffn.reset_parameters()
 
     def forward(self, interactions: Sequence[Tensor]) -> Tensor:
-        stacked = torch.stack(list(interactions))                  # [K, B, M, C]
+        stacked = interactions if torch.is_tensor(interactions) else torch.stack(list(interactions))  # [K, B, M, C]
         alpha = self.lin_weight(stacked).softmax(dim=0)            # [K, B, M, C]
         merged = (alpha * stacked).sum(dim=0)                      # [B, M, C]
         if self.refine:

@@ -36,7 +36,8 @@ class DeformationModule(nn.Module):
         num_contacts (int, optional): contact pairs in the scene. (default: ``1``)
 
     Shapes:
-        - **input:** ``loads`` and ``contacts`` lists of :math:`(B, M, C)`, ``d`` :math:`(B, M, C)`
+        - **input:** ``loads`` and ``contacts`` lists of :math:`(B, M, C)` (``contacts`` also
+          one :math:`(K, B, M, C)` tensor), ``d`` :math:`(B, M, C)`
         - **output:** :math:`(B, M, C)`
     """
 

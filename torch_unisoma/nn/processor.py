@@ -7,8 +7,17 @@ from torch import Tensor, nn
 from .contact import ContactModule
 from .deformation import DeformationModule
 from .precision import autocast_off, float32
+from .stacked import stack
 
 __all__ = ["UnisomaProcessor"]
+
+# From this many contact pairs, a processor's contact modules run as one stacked pass.
+# Forward + backward of the contact modules alone on the CPU box, one by one against
+# stacked: 2 contacts 1.64 / 1.43 ms, 5 contacts 4.03 / 3.05 ms, 18 contacts 15.75 / 10.78
+# ms; of the whole token stage: unilateral (18) 49.6 / 42.9 ms, bilateral (5) and
+# extruding (6) within the noise. With 2 contacts, stacking dispatched more operators
+# than it saved.
+STACK_MIN_CONTACTS = 3
 
 
 class UnisomaProcessor(nn.Module):
@@ -61,7 +70,11 @@ class UnisomaProcessor(nn.Module):
         deformable, rigid, loads = ([float32(t) for t in ts] for ts in (deformable, rigid, loads))
         with autocast_off(deformable[0].device.type):
             solids = deformable + rigid
-            constraints = [contact(solids[a], solids[b]) for contact, (a, b) in zip(self.contacts, self.contact_pairs)]
+            if len(self.contacts) >= STACK_MIN_CONTACTS:   # [K, B, M, C]: the allocation stacks them anyway
+                constraints = ContactModule.stacked(self.contacts, stack(solids[a] for a, _ in self.contact_pairs),
+                                                    stack(solids[b] for _, b in self.contact_pairs))
+            else:
+                constraints = [contact(solids[a], solids[b]) for contact, (a, b) in zip(self.contacts, self.contact_pairs)]
             return [deform(loads, constraints, d) for deform, d in zip(self.deformations, deformable)]
 
     def __repr__(self) -> str:

@@ -7,6 +7,7 @@ from torch import Tensor, nn
 
 from .init import reset_linear, reset_placeholder
 from .precision import autocast_off, float32
+from .stacked import stack
 from .segment import pad_runs, segment_sum, segment_transpose_matmul
 
 __all__ = ["EdgeAugmentedSlice"]
@@ -132,7 +133,7 @@ class EdgeAugmentedSlice(nn.Module):
             inputs = [float32(u) for u in inputs]
             if len(slices) >= STACK_MIN_OBJECTS:
                 return _stacked_linear(slices, encoders, torch.cat(inputs), sizes)
-            return _stack([m._forward_linear(u, e, s) for m, e, u, s in zip(slices, encoders, inputs, sizes)])
+            return stack([m._forward_linear(u, e, s) for m, e, u, s in zip(slices, encoders, inputs, sizes)])
 
     def _weighted_sums(self, w: Tensor, v: Tensor, sizes: list[int], weight: Tensor,
                        bias: Tensor) -> tuple[Tensor, Tensor]:
@@ -201,29 +202,23 @@ class EdgeAugmentedSlice(nn.Module):
         )
 
 
-def _stack(tensors) -> Tensor:
-    """``torch.stack``, as a view for one tensor (one object of the kind: no copy)."""
-    tensors = list(tensors)
-    return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(tensors)
-
-
 def _stacked_linear(slices, encoders, u: Tensor, sizes: list[list[int]]) -> Tensor:
     K, B = len(slices), len(sizes[0])
     M, C = slices[0].num_slices, slices[0].hidden_channels
-    w_slice = _stack(s.lin_slice.weight for s in slices)                            # [K, M, C]
-    w_x = _stack(s.lin_x.weight for s in slices)                                    # [K, C, C]
-    w_f = _stack(s.lin_fx.weight for s in slices)                                   # [K, C, C]
-    w_e = _stack(e.weight for e in encoders)                                        # [K, C, C_in]
-    b_e = _stack(e.bias for e in encoders).unsqueeze(-1)                            # [K, C, 1]
-    inv_tau = _stack(s.temperature for s in slices).clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()  # [K, M]
+    w_slice = stack(s.lin_slice.weight for s in slices)                            # [K, M, C]
+    w_x = stack(s.lin_x.weight for s in slices)                                    # [K, C, C]
+    w_f = stack(s.lin_fx.weight for s in slices)                                   # [K, C, C]
+    w_e = stack(e.weight for e in encoders)                                        # [K, C, C_in]
+    b_e = stack(e.bias for e in encoders).unsqueeze(-1)                            # [K, C, 1]
+    inv_tau = stack(s.temperature for s in slices).clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()  # [K, M]
     # (1) maps: the slice logits (W_s (W_x (W_e u + b_e) + b_x + p) + b_s) / tau, and
     # W_f (W_e u + b_e) + b_f, each as one C_in -> M or C_in -> C map per object
-    x_bias = w_x @ b_e + _stack(s.lin_x.bias + s.placeholder for s in slices).unsqueeze(-1)    # [K, C, 1]
+    x_bias = w_x @ b_e + stack(s.lin_x.bias + s.placeholder for s in slices).unsqueeze(-1)    # [K, C, 1]
     logit_w = (w_slice @ (w_x @ w_e)) * inv_tau.unsqueeze(-1)                                  # [K, M, C_in]
-    logit_b = (w_slice @ x_bias).squeeze(-1) + _stack(s.lin_slice.bias for s in slices)         # [K, M]
+    logit_b = (w_slice @ x_bias).squeeze(-1) + stack(s.lin_slice.bias for s in slices)         # [K, M]
     logit_b = logit_b * inv_tau
     feat_w = w_f @ w_e                                                                         # [K, C, C_in]
-    feat_b = (w_f @ b_e).squeeze(-1) + _stack(s.lin_fx.bias for s in slices)                    # [K, C]
+    feat_b = (w_f @ b_e).squeeze(-1) + stack(s.lin_fx.bias for s in slices)                    # [K, C]
     # (2) slice: every (object, scene) run padded to the longest, weights of padding rows zeroed
     u_runs, mask = pad_runs(u, [n for per_object in sizes for n in per_object])              # [K*B, L, C_in]
     L, C_in = u_runs.size(1), u.size(1)
