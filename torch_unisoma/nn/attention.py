@@ -7,7 +7,7 @@ from torch import Tensor, nn
 import torch.nn.functional as F
 
 from .init import reset_linear
-from .stacked import stack
+from .stacked import shared_eps, stack
 
 __all__ = ["TokenAttention"]
 
@@ -73,13 +73,11 @@ class TokenAttention(nn.Module):
         heads = attns[0].heads
         qkv_norms = [[getattr(a, f"norm_{x}") for a in attns] for x in "qkv"]
         # (1) project: the three LayerNorms of every module share one normalisation
-        eps = {n.eps for norms in qkv_norms for n in norms}
-        if len(eps) != 1:
-            raise ValueError(f"TokenAttention.stacked: the LayerNorms must share eps, got {sorted(eps)}")
         gamma = torch.stack([stack(n.weight for n in norms) for norms in qkv_norms]).unsqueeze(2)  # [3, K, 1, C]
         beta = torch.stack([stack(n.bias for n in norms) for norms in qkv_norms]).unsqueeze(2)     # [3, K, 1, C]
         weight = torch.stack([stack(getattr(a, f"lin_{x}").weight for a in attns) for x in "qkv"])  # [3, K, C, C]
-        z_hat = F.layer_norm(z.view(K, B * M, C), (C,), eps=eps.pop())                             # [K, B*M, C]
+        eps = shared_eps(n for norms in qkv_norms for n in norms)
+        z_hat = F.layer_norm(z.view(K, B * M, C), (C,), eps=eps)                                    # [K, B*M, C]
         inputs = torch.addcmul(beta, z_hat.unsqueeze(0), gamma)                                     # [3, K, B*M, C]
         qkv = torch.bmm(inputs.view(3 * K, B * M, C), weight.view(3 * K, C, C).transpose(1, 2))    # [3K, B*M, C]
         q, k, v = qkv.view(3, K * B, M, heads, C // heads).transpose(2, 3)                          # [K*B, H, M, C/H] each

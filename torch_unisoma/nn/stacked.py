@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["stack", "layer_norm"]
+__all__ = ["stack", "shared_eps", "layer_norm"]
 
 
 def stack(tensors: Iterable[Tensor]) -> Tensor:
@@ -20,12 +20,17 @@ def stack(tensors: Iterable[Tensor]) -> Tensor:
     return tensors[0].unsqueeze(0) if len(tensors) == 1 else torch.stack(tensors)
 
 
-def layer_norm(norms: Sequence[nn.LayerNorm], x: Tensor) -> Tensor:
-    """``norms[k](x[k])`` for every k: ``x`` [K, *, C] -> [K, *, C]."""
+def shared_eps(norms: Iterable[nn.LayerNorm]) -> float:
+    """The one ``eps`` of LayerNorms that are normalised together."""
     eps = {n.eps for n in norms}
     if len(eps) != 1:
-        raise ValueError(f"stacked.layer_norm: LayerNorms normalised together must share eps, got {sorted(eps)}")
+        raise ValueError(f"LayerNorms normalised together must share eps, got {sorted(eps)}")
+    return eps.pop()
+
+
+def layer_norm(norms: Sequence[nn.LayerNorm], x: Tensor) -> Tensor:
+    """``norms[k](x[k])`` for every k: ``x`` [K, *, C] -> [K, *, C]."""
     shape = (len(norms),) + (1,) * (x.dim() - 2) + (x.size(-1),)
     weight = stack(n.weight for n in norms).view(shape)                      # [K, 1.., C]
     bias = stack(n.bias for n in norms).view(shape)                          # [K, 1.., C]
-    return torch.addcmul(bias, F.layer_norm(x, x.shape[-1:], eps=eps.pop()), weight)
+    return torch.addcmul(bias, F.layer_norm(x, x.shape[-1:], eps=shared_eps(norms)), weight)
