@@ -40,3 +40,19 @@ def test_simulated_example_smoke(script, tmp_path):
     pytest.importorskip("mujoco")
     run(script, "--root", str(tmp_path / "data"), "--out", str(tmp_path / "run"))
     assert (tmp_path / "run" / "best.pt").exists()
+
+
+def test_own_simulations_example_smoke(tmp_path):
+    pytest.importorskip("mujoco")
+    done = subprocess.run([sys.executable, os.path.join(EXAMPLES, "own_simulations.py"), "--smoke",
+                           "--folder", str(tmp_path / "runs"), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    import meshio
+
+    vtm = [f for f in os.listdir(tmp_path / "out" / "vtu") if f.endswith(".vtm")]
+    assert vtm, done.stdout
+    plate = meshio.read(str(tmp_path / "out" / "vtu" / vtm[0].replace(".vtm", "_plate.vtu")))
+    assert plate.cells[0].type == "tetra" and "prediction_S" in plate.point_data
+    assert plate.points[:, 0].min() > 2.4e7                      # back at the site, in millimetres
+    assert (tmp_path / "out" / "report" / "report.md").exists()

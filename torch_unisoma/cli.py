@@ -73,7 +73,7 @@ def _print_metrics(result: dict) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from .experiment import run_evaluation
+    from .experiment import export_predictions, run_evaluation
 
     config = _config(args)
     result = run_evaluation(config, args.checkpoint, split=args.split)
@@ -81,6 +81,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
+    if args.vtu:
+        written = export_predictions(config, args.checkpoint, args.vtu, split=args.split, limit=args.vtu_limit)
+        print(f"{sum(p.endswith('.vtm') for p in written)} scenes written to {args.vtu} (open the .vtm files in ParaView)")
     return 0
 
 
@@ -174,6 +177,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--split", default="test", choices=["train", "eval", "test"])
     p.add_argument("--json", help="also write the metrics here")
+    p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
+                   "(your own runs: on their original meshes)")
+    p.add_argument("--vtu-limit", dest="vtu_limit", type=int, help="at most this many scenes in --vtu")
     p.set_defaults(run=_evaluate)
     p = sub.add_parser("rollout", help="autoregressive rollout of a checkpoint from frame 0")
     _add_config_flags(p)

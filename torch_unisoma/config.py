@@ -4,8 +4,9 @@ Sections and keys (unknown keys are errors that name the key)::
 
     out = "runs/press"           # where checkpoints, results and reports go
     [data]
-    source = "simulated"         # or "paper"
+    source = "simulated"         # or "paper", or "files" (your own runs, described by a manifest)
     scene = "press"              # a simulated family, or a paper dataset name
+    manifest = "runs.toml"       # files: the manifest of your runs (see torch_unisoma.datasets.files)
     root = "data"                # cache (simulated) or the folder of the pickles (paper)
     task = "longtime"            # or "rollout"
     num_train = 256              # simulated samples per split
@@ -39,7 +40,8 @@ __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "Con
 DEFAULTS: dict[str, Any] = {
     "out": "runs/default",
     "data": {"source": "simulated", "scene": "press", "root": "data", "task": None, "num_train": 256,
-             "num_eval": 32, "num_test": 32, "seed": 0, "k": 3, "frames": None, "ood": False},
+             "num_eval": 32, "num_test": 32, "seed": 0, "k": 3, "frames": None, "ood": False,
+             "manifest": None},
     "model": {"name": "unisoma"},
     "train": {f.name: f.default for f in dataclasses.fields(TrainConfig)},
 }
@@ -122,8 +124,10 @@ def apply_overrides(config: dict, overrides: Sequence[str]) -> dict:
 
 def validate_config(config: dict) -> dict:
     data, model, train = config["data"], config["model"], config["train"]
-    if data["source"] not in ("simulated", "paper"):
-        raise ConfigError(f"config: 'data.source' must be 'simulated' or 'paper', got {data['source']!r}")
+    if data["source"] not in ("simulated", "paper", "files"):
+        raise ConfigError(f"config: 'data.source' must be 'simulated', 'paper' or 'files', got {data['source']!r}")
+    if data["source"] == "files" and not isinstance(data["manifest"], str):
+        raise ConfigError("config: 'data.manifest' must name the manifest (TOML) of your runs for source 'files'")
     if model["name"] not in MODELS:
         raise ConfigError(f"config: 'model.name' must be one of {sorted(MODELS)}, got {model['name']!r}")
     accepted = inspect.signature(MODELS[model["name"]]).parameters

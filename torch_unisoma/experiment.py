@@ -13,11 +13,11 @@ from typing import Callable, Optional, Sequence
 import torch
 
 from .config import dumps, train_config
-from .datasets import PAPER_DATASETS, SimulatedScenes
+from .datasets import PAPER_DATASETS, FileRuns, SimulatedScenes
 from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
                        predictor_from_checkpoint)
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "run_demo", "machine_info"]
+__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "run_demo", "machine_info"]
 
 
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
@@ -28,6 +28,8 @@ def make_dataset(config: dict, split: str, task: Optional[str] = None, progress:
         kwargs = {"frames": data["frames"]} if data["frames"] else {}
         return SimulatedScenes(data["root"], data["scene"], split=split, task=task, num_samples=count,
                                seed=data["seed"], ood=data["ood"], k=data["k"], progress=progress, **kwargs)
+    if data["source"] == "files":
+        return FileRuns(data["manifest"], split=split, task=task, k=data["k"], progress=progress)
     if data["scene"] not in PAPER_DATASETS:
         raise ValueError(f"config: 'data.scene' must be one of {sorted(PAPER_DATASETS)} for source 'paper', "
                          f"got {data['scene']!r}")
@@ -111,6 +113,31 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
         out["rollout"] = rollout
         out["trivial"]["rollout"] = trivial_rollout
     return out
+
+
+def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
+                       limit: Optional[int] = None) -> list[str]:
+    r"""Writes the checkpoint's predictions on ``split`` as VTU files ParaView opens
+    (see :func:`torch_unisoma.io.export_scene`): for a dataset of your own runs
+    onto each solid's original mesh, cells and numbering; otherwise onto the scene
+    points (and the simulated scenes' tetrahedra). Returns the paths written."""
+    from .io import export_scene
+
+    device = config["train"]["device"]
+    dataset = make_dataset(config, split, progress=False)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
+    written = []
+    for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
+        data = dataset[i]
+        prediction = predictor.predict(data.to(device)).cpu()
+        data = data.cpu()
+        if hasattr(dataset, "export"):
+            written += dataset.export(data, prediction, directory)
+        else:
+            sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
+            written += export_scene(data, dataset.schema, directory, prediction, dataset.quantities,
+                                    stem=f"{split}{i:03d}", tets=sample.get("tets"))
+    return written
 
 
 DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage")

@@ -90,3 +90,16 @@ def test_validation_changes_nothing():
     for (nt, k), v in before.items():
         if (nt, k) != ("deformable", "x"):
             assert torch.equal(data[nt][k], v)
+
+
+def test_a_solid_far_from_the_origin_in_float32_is_warned_about():
+    data = scene(STAMP)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        validate_scene(data, STAMP)                                  # near the origin: no warning
+    rubber = data["deformable"].object_id == 1
+    data["deformable"].pos[rubber] += 1e5
+    with pytest.warns(UserWarning, match=r"deformable object 'rubber' lies .* times its size from the origin"):
+        validate_scene(data, STAMP)

@@ -18,7 +18,9 @@ def plate_file(path, n=27):
     tets = np.array([[0, 1, 3, 9], [1, 4, 3, 10]])
     data = {"temperature": np.linspace(0, 1, n), "u": np.arange(3 * n, dtype=float).reshape(n, 3),
             "mises": np.linspace(0, 5, n)}
-    meshio.write(str(path), meshio.Mesh(g, [("tetra", tets)], point_data=data))
+    # a point cloud with two tetrahedra among its points: vertex cells keep every point in the solid
+    cells = [("vertex", np.arange(n)[:, None]), ("tetra", tets)]
+    meshio.write(str(path), meshio.Mesh(g, cells, point_data=data))
     return g, data
 
 
@@ -28,12 +30,12 @@ def test_scene_from_a_vtu_solid_and_an_stl_tool(tmp_path):
     data = scene_from_files(SCHEMA, {"plate": str(tmp_path / "plate.vtu")}, {"punch": str(tmp_path / "punch.stl")},
                             motions={"punch": [0, 0, -0.1]}, features=["temperature"], targets=["u", "mises"])
     validate_scene(data, SCHEMA, {"deformable": 4, "rigid": 3, "load": 6}, out_channels=4)
-    torch.testing.assert_close(data["deformable"].pos, torch.from_numpy(points).float())
+    torch.testing.assert_close(data["deformable"].pos.double() + data.origin, torch.from_numpy(points))
     torch.testing.assert_close(data["deformable"].x[:, 3], torch.from_numpy(fields["temperature"]).float())
     torch.testing.assert_close(data["deformable"].y[:, :3], torch.from_numpy(fields["u"]).float())
     assert data["rigid"].num_nodes == 8 and torch.all(data["load"].x[:, 5] == -0.1)
     sampled = read_tool(str(tmp_path / "punch.stl"), num_points=50)
-    assert 0 < len(sampled) <= 50 and np.all(np.abs(sampled) <= np.array([0.25, 0.25, 0.1]) + 1e-6)
+    assert len(sampled) == 50 and np.all(np.abs(sampled) <= np.array([0.25, 0.25, 0.1]) + 1e-6)
 
 
 def test_missing_empty_and_fieldless_files_are_named(tmp_path):
@@ -43,7 +45,7 @@ def test_missing_empty_and_fieldless_files_are_named(tmp_path):
     with pytest.raises(ValueError, match="empty.vtu.*is empty"):
         read_solid(str(tmp_path / "empty.vtu"))
     plate_file(tmp_path / "plate.vtu")
-    with pytest.raises(ValueError, match="has no point field 'stress'.*mises"):
+    with pytest.raises(ValueError, match="has no point or cell field 'stress'.*mises"):
         read_solid(str(tmp_path / "plate.vtu"), ["stress"])
     with pytest.raises(ValueError, match="no motion given for the load of 'punch'"):
         scene_from_files(SCHEMA, {"plate": str(tmp_path / "plate.vtu")}, {"punch": str(tmp_path / "plate.vtu")})
@@ -59,10 +61,15 @@ def test_export_round_trips_through_meshio(tmp_path):
                          tets=[torch.tensor([[0, 1, 3, 9]])])
     assert [p.rsplit("/", 1)[1] for p in paths] == ["s0_plate.vtu", "s0_punch.vtu", "s0.vtm"]
     mesh = meshio.read(paths[0])
-    np.testing.assert_allclose(mesh.points, data["deformable"].pos.numpy(), rtol=1e-6)
+    np.testing.assert_allclose(mesh.points, (data["deformable"].pos.double() + data.origin).numpy(), rtol=1e-6)
     np.testing.assert_allclose(mesh.point_data["target_displacement"], data["deformable"].y[:, :3].numpy())
     np.testing.assert_allclose(mesh.point_data["prediction_stress"].ravel(), prediction[:, 3].numpy())
-    np.testing.assert_allclose(mesh.point_data["error_displacement"], np.full(27, np.sqrt(3 * 0.25)), rtol=1e-6)
+    np.testing.assert_allclose(mesh.point_data["error_displacement"].ravel(), np.full(27, np.sqrt(3 * 0.25)),
+                               rtol=1e-6)
     np.testing.assert_allclose(mesh.point_data["error_stress"], 0.5, rtol=1e-6)
+    # without named quantities, every column is written
+    default = meshio.read(export_scene(data, SCHEMA, str(tmp_path / "default"), prediction)[0])
+    assert {"prediction_displacement", "prediction_channel_3", "target_displacement", "error_channel_3"} <= set(
+        default.point_data)
     assert mesh.cells[0].type == "tetra"
     assert 's0_plate.vtu' in (tmp_path / "out" / "s0.vtm").read_text()

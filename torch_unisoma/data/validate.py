@@ -5,6 +5,7 @@ with the device and looks at every value, which the model's ``forward`` never do
 """
 from __future__ import annotations
 
+import warnings
 from typing import Mapping, Optional
 
 import torch
@@ -41,6 +42,29 @@ def _check_finite(name: str, value: Tensor, object_id: Optional[Tensor], schema:
         if object_id is not None:
             where = f" in {_object_label(schema, node_type, int(object_id[row]))}"
         raise ValueError(f"{name}: NaN or Inf at row {row}{where}")
+
+
+# float32 resolves about 6e-8 of a coordinate: an object whose distance from the origin is
+# this many times its size keeps its geometry only to ~1e-3 of that size.
+FAR_FROM_ORIGIN = 1e4
+
+
+def _warn_far_from_origin(pos: Tensor, object_id: Tensor, schema: SceneSchema, node_type: str) -> None:
+    if pos.dtype != torch.float32 or not pos.numel():
+        return
+    num_objects = int(object_id.max()) + 1
+    index = object_id[:, None].expand(-1, 3)
+    lo = pos.new_full((num_objects, 3), float("inf")).scatter_reduce(0, index, pos, "amin")
+    hi = pos.new_full((num_objects, 3), float("-inf")).scatter_reduce(0, index, pos, "amax")
+    extent = (hi - lo).amax(dim=1)
+    reach = torch.maximum(lo.abs(), hi.abs()).amax(dim=1)
+    far = ((extent > 0) & (reach > FAR_FROM_ORIGIN * extent)).nonzero()
+    if len(far):
+        o = int(far[0])
+        warnings.warn(f"data[{node_type!r}].pos: {_object_label(schema, node_type, o)} lies "
+                      f"{float(reach[o] / extent[o]):.2g} times its size from the origin; float32 keeps its "
+                      "geometry only coarsely. Subtract an origin first (scene_from_files and FileRuns do).",
+                      stacklevel=3)
 
 
 def validate_scene(
@@ -116,6 +140,7 @@ def validate_scene(
                     f"data[{node_type!r}].pos: expected shape [N={x.size(0)}, 3], got {list(pos.shape)}"
                 )
             _check_finite(f"data[{node_type!r}].pos", pos, object_id, schema, node_type)
+            _warn_far_from_origin(pos, object_id, schema, node_type)
 
     deformable = data["deformable"]
     if "y" in deformable:

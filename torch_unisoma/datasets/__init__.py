@@ -1,5 +1,6 @@
 r"""Datasets of multi-solid scenes in the scene contract, each with its ``.schema``."""
 from .base import SceneDataset
+from .files import FileRuns, read_manifest
 from .paper import (BilateralStamping, CavityExtruding, CavityGrasping, DeformingPlate, PaperDataset, RiceGrip,
                     TissueManipulation, UnilateralStamping)
 from .scenes import Quantity
@@ -27,5 +28,7 @@ __all__ = [
     "UnilateralStamping",
     "CavityExtruding",
     "SimulatedScenes",
+    "FileRuns",
+    "read_manifest",
     "PAPER_DATASETS",
 ]

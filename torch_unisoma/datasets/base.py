@@ -36,7 +36,7 @@ class SceneDataset(Dataset):
     tasks: tuple[str, ...] = TASKS
 
     def __init__(self, root: Optional[str], split: str, task: str, k: Optional[int] = 3,
-                 transform: Optional[Callable] = None) -> None:
+                 transform: Optional[Callable] = None, log: bool = True) -> None:
         name = type(self).__name__
         if split not in SPLITS:
             raise ValueError(f"{name}: split must be one of {SPLITS}, got {split!r}")
@@ -46,7 +46,7 @@ class SceneDataset(Dataset):
         self.knn = ObjectKNNGraph(k) if k else None
         self.samples: list[dict] = []
         self._starts: list[int] = []
-        super().__init__(root, transform)
+        super().__init__(root, transform, log=log)
 
     # -- items --------------------------------------------------------------------
     def _index(self) -> None:

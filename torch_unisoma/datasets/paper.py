@@ -289,8 +289,8 @@ class PaperDataset(SceneDataset):
         try:
             with open(path, "rb") as f:
                 samples = pickle.load(f)
-        except (pickle.UnpicklingError, EOFError) as error:
-            raise ValueError(f"{path}: not a readable pickle ({error})") from None
+        except Exception as error:  # a corrupt pickle raises anything from ValueError to KeyError
+            raise ValueError(f"{path}: not a readable pickle ({type(error).__name__}: {error})") from None
         if not hasattr(samples, "__len__") or len(samples) == 0:
             raise ValueError(f"{path}: expected a non-empty list of samples")
         if self.layout.kind == "stamping":

@@ -12,7 +12,9 @@ One *sample* is a dict of float32 tensors:
   displacement (stress, PEEQ), or ``None``;
 - ``loads``: for each load of the schema, ``[T, L_j, 3]`` positions of its points
   and optionally ``load_motion`` ``[T, L_j, 3]`` when the motion is not the
-  difference of consecutive frames (the stamping sets' ``p + c``).
+  difference of consecutive frames (the stamping sets' ``p + c``);
+- ``inputs`` (optional): list of ``[T, N_i, F]`` per-point input fields besides
+  the coordinates, appended to the features at the input frame.
 """
 from __future__ import annotations
 
@@ -59,6 +61,8 @@ def scene_from_frames(schema: SceneSchema, sample: dict, t: int, target: int,
     ``target``.
     """
     deformable = [frames[t] for frames in sample["deformable"]]
+    if sample.get("inputs") is not None:
+        deformable = [torch.cat([pos, fields[t]], dim=1) for pos, fields in zip(deformable, sample["inputs"])]
     targets = []
     extras = sample.get("extra") or [None] * len(deformable)
     for frames, extra in zip(sample["deformable"], extras):
@@ -68,7 +72,8 @@ def scene_from_frames(schema: SceneSchema, sample: dict, t: int, target: int,
         targets.append(torch.cat(parts, dim=1))
     rigid = [frames[t] for frames in sample["rigid"]]
     loads = [_load_features(sample, j, t, target) for j in range(schema.num_loads)]
-    data = make_scene(schema, deformable, rigid, loads, targets=targets)
+    positions = [frames[t] for frames in sample["deformable"]]
+    data = make_scene(schema, deformable, rigid, loads, deformable_pos=positions, targets=targets)
     return knn(data) if knn is not None else data
 
 

@@ -1,8 +1,27 @@
 r"""Scenes from the mesh files CAE users have: solids through meshio (VTU, XDMF,
-Abaqus ``.inp``, Gmsh ``.msh``, ...), rigid tools through trimesh (STL, OBJ)."""
+Abaqus ``.inp``, Gmsh ``.msh``, legacy VTK, ...), rigid tools through trimesh
+(STL, OBJ, PLY, including point clouds) or meshio.
+
+What the readers promise, whatever the file:
+
+- a file no reader understands raises a ``ValueError`` naming it (meshio's
+  ``sys.exit`` included), never ends the process;
+- Abaqus decks with parts, instances and an assembly are read whole
+  (:mod:`torch_unisoma.io.abaqus`) or refused naming the keyword;
+- points that no cell uses (orphans, reference nodes) are dropped, with a
+  warning that gives their count;
+- a requested field stored as cell data is averaged onto the points: each node
+  takes the plain mean of the values of the cells that contain it (every
+  incident cell weighs the same, whatever its size);
+- coordinates stay float64; scenes subtract a per-scene origin before they
+  become float32, and keep it (``data.origin``) so that export puts it back.
+"""
 from __future__ import annotations
 
 import os
+import urllib.parse
+import warnings
+from dataclasses import dataclass, field
 from typing import Mapping, Optional, Sequence
 
 import numpy as np
@@ -12,7 +31,11 @@ from torch_geometric.data import HeteroData
 from ..data.scene import make_scene
 from ..data.schema import SceneSchema
 
-__all__ = ["read_solid", "read_tool", "scene_from_files"]
+__all__ = ["SolidMesh", "read_mesh", "read_solid", "read_tool", "scene_from_files", "check_motion",
+           "TOOL_SURFACE_FORMATS"]
+
+# Tools in these formats are read with trimesh (surfaces and point clouds); others with meshio.
+TOOL_SURFACE_FORMATS = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf")
 
 
 def _exists(path: str, what: str) -> None:
@@ -22,88 +45,272 @@ def _exists(path: str, what: str) -> None:
         raise ValueError(f"{what}: file {path!r} is empty")
 
 
-def read_solid(path: str, fields: Sequence[str] = ()) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    r"""Points [N, 3] of a solid mesh and the named point-data fields, each [N, C]."""
+def _field_key(name: str) -> str:
+    # legacy VTK writes spaces in array names as %20 ("Nodal Stress" -> "Nodal%20Stress")
+    return urllib.parse.unquote(name).strip()
+
+
+@dataclass
+class SolidMesh:
+    r"""A solid as its file holds it: every point in the file's numbering (float64),
+    every cell block of any type, and the point and cell data.
+
+    ``used`` lists the points that some cell uses (all points of a file without
+    cells): the solid's points, in this order, are ``points[used]``.
+    """
+
+    path: str
+    points: np.ndarray
+    cells: list[tuple[str, np.ndarray]]
+    point_data: dict[str, np.ndarray] = field(default_factory=dict)
+    cell_data: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    used: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def num_orphans(self) -> int:
+        return len(self.points) - len(self.used)
+
+    def field_names(self) -> list[str]:
+        return sorted(set(map(_field_key, self.point_data)) | set(map(_field_key, self.cell_data)))
+
+    def _lookup(self, store: Mapping, name: str):
+        if name in store:
+            return store[name]
+        for key, value in store.items():
+            if _field_key(key) == _field_key(name):
+                return value
+        return None
+
+    def field(self, name: str, what: str = "read_solid") -> np.ndarray:
+        r"""Field ``name`` on the solid's points, ``[N, C]`` float64: point data as
+        stored, cell data averaged onto the points (see the module docstring)."""
+        value = self._lookup(self.point_data, name)
+        if value is not None:
+            return np.asarray(value, dtype=np.float64).reshape(len(self.points), -1)[self.used]
+        blocks = self._lookup(self.cell_data, name)
+        if blocks is None:
+            raise ValueError(f"{what}: {self.path!r} has no point or cell field {name!r} "
+                             f"(fields: {self.field_names()})")
+        width = int(np.asarray(blocks[0]).reshape(len(blocks[0]), -1).shape[1]) if len(blocks[0]) else 1
+        total = np.zeros((len(self.points), width))
+        count = np.zeros(len(self.points))
+        for (_, cells), values in zip(self.cells, blocks):
+            values = np.asarray(values, dtype=np.float64).reshape(len(cells), -1)
+            if values.shape[1] != width:
+                raise ValueError(f"{what}: {self.path!r}: cell field {name!r} has {values.shape[1]} components "
+                                 f"in one cell block and {width} in another")
+            nodes = cells.reshape(len(cells), -1)
+            np.add.at(total, nodes.reshape(-1), np.repeat(values, nodes.shape[1], axis=0))
+            np.add.at(count, nodes.reshape(-1), 1.0)
+        covered = count[self.used] > 0
+        if not covered.all():
+            raise ValueError(f"{what}: {self.path!r}: cell field {name!r} leaves {int((~covered).sum())} point(s) "
+                             "without a value")
+        return (total / np.maximum(count, 1)[:, None])[self.used]
+
+
+def _meshio_read(path: str, what: str):
     import meshio
 
-    _exists(path, "read_solid")
     try:
-        mesh = meshio.read(path)
+        return meshio.read(path)
+    except SystemExit:
+        # meshio ends the process when no reader accepts the file; a folder of runs must go on
+        raise ValueError(f"{what}: meshio cannot read {path!r} (no reader for its format accepted it)") from None
     except Exception as error:  # meshio raises many types for unreadable files
-        raise ValueError(f"read_solid: meshio cannot read {path!r}: {error}") from None
-    points = np.asarray(mesh.points, dtype=np.float32)
+        raise ValueError(f"{what}: meshio cannot read {path!r}: {error}") from None
+
+
+def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = None) -> SolidMesh:
+    r"""The whole mesh of ``path`` (see :class:`SolidMesh`). ``instance`` picks one
+    ``*Instance`` of an Abaqus deck with an assembly (default: all of them)."""
+    from .abaqus import has_assembly, read_assembly
+
+    _exists(path, what)
+    mesh = None
+    if path.lower().endswith(".inp"):
+        with open(path, errors="replace") as f:
+            text = f.read()
+        if has_assembly(text):
+            mesh = read_assembly(text, path, instance)
+    if mesh is None:
+        if instance is not None:
+            raise ValueError(f"{what}: {path!r}: instance={instance!r} applies only to Abaqus decks with an assembly")
+        mesh = _meshio_read(path, what)
+    points = np.asarray(mesh.points, dtype=np.float64)
     if points.ndim != 2 or len(points) == 0:
-        raise ValueError(f"read_solid: {path!r} has no points")
+        raise ValueError(f"{what}: {path!r} has no points")
     if points.shape[1] == 2:
-        points = np.concatenate([points, np.zeros((len(points), 1), np.float32)], axis=1)
-    out = {}
-    for name in fields:
-        if name not in mesh.point_data:
-            raise ValueError(f"read_solid: {path!r} has no point field {name!r} (fields: {sorted(mesh.point_data)})")
-        value = np.asarray(mesh.point_data[name], dtype=np.float32)
-        out[name] = value.reshape(len(points), -1)
-    return points, out
+        points = np.concatenate([points, np.zeros((len(points), 1))], axis=1)
+    elif points.shape[1] != 3:
+        raise ValueError(f"{what}: {path!r}: points have {points.shape[1]} coordinates, expected 2 or 3")
+    cells = [(block.type, np.asarray(block.data, dtype=np.int64)) for block in mesh.cells]
+    for kind, index in cells:
+        if index.size and (index.min() < 0 or index.max() >= len(points)):
+            raise ValueError(f"{what}: {path!r}: {kind} cells refer to point {int(index.max())}, "
+                             f"but the file has {len(points)} points")
+    used = (np.unique(np.concatenate([c.reshape(-1) for _, c in cells])) if any(c.size for _, c in cells)
+            else np.arange(len(points)))
+    return SolidMesh(path, points, cells, dict(mesh.point_data), dict(mesh.cell_data), used.astype(np.int64))
+
+
+def _warn_orphans(mesh: SolidMesh) -> None:
+    if mesh.num_orphans:
+        warnings.warn(f"{mesh.path}: {mesh.num_orphans} point(s) used by no cell (orphans or reference nodes) "
+                      f"dropped; the solid has {len(mesh.used)} points", stacklevel=3)
+
+
+def read_solid(path: str, fields: Sequence[str] = (), instance: Optional[str] = None
+               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    r"""Points ``[N, 3]`` (float64) of a solid mesh, orphans dropped, and the named
+    fields on them, each ``[N, C]`` (point data, or cell data averaged onto points)."""
+    mesh = read_mesh(path, "read_solid", instance)
+    _warn_orphans(mesh)
+    return mesh.points[mesh.used], {name: mesh.field(name) for name in fields}
+
+
+def _load_trimesh(path: str):
+    import trimesh
+
+    try:
+        loaded = trimesh.load(path)
+    except SystemExit:
+        raise ValueError(f"read_tool: trimesh cannot read {path!r}") from None
+    except Exception as error:
+        raise ValueError(f"read_tool: trimesh cannot read {path!r}: {error}") from None
+    if isinstance(loaded, trimesh.Scene):
+        geometries = list(loaded.dump()) if len(loaded.geometry) else []
+        meshes = [g for g in geometries if isinstance(g, trimesh.Trimesh)]
+        if meshes:
+            return trimesh.util.concatenate(meshes)
+        clouds = [np.asarray(g.vertices) for g in geometries if len(getattr(g, "vertices", ()))]
+        return trimesh.PointCloud(np.concatenate(clouds)) if clouds else trimesh.PointCloud(np.zeros((0, 3)))
+    return loaded
 
 
 def read_tool(path: str, num_points: Optional[int] = None, seed: int = 0) -> np.ndarray:
-    r"""Points [M, 3] of a rigid tool: the mesh vertices, or ``num_points`` points
-    sampled evenly on its surface."""
+    r"""Points ``[M, 3]`` (float64) of a rigid tool.
+
+    Surfaces (STL, OBJ, PLY, ...) give their vertices, or with ``num_points``
+    exactly that many points on the surface: trimesh's even sampling, topped up
+    by area-weighted sampling where it returns fewer. Point clouds (a PLY of
+    vertices only) give their points, or ``num_points`` of them drawn without
+    replacement. Other formats are read with meshio (their used points).
+    """
     import trimesh
 
     _exists(path, "read_tool")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as error:
-        raise ValueError(f"read_tool: trimesh cannot read {path!r}: {error}") from None
-    if len(mesh.vertices) == 0:
+    if num_points is not None and (not isinstance(num_points, (int, np.integer)) or num_points < 1):
+        raise ValueError(f"read_tool: {path!r}: num_points must be a positive integer, got {num_points!r}")
+    if not path.lower().endswith(TOOL_SURFACE_FORMATS):
+        mesh = read_mesh(path, "read_tool")
+        vertices = mesh.points[mesh.used]
+        faces = None
+    else:
+        loaded = _load_trimesh(path)
+        vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        faces = getattr(loaded, "faces", None)
+        if faces is not None and len(faces) == 0:
+            faces = None
+    if len(vertices) == 0:
         raise ValueError(f"read_tool: {path!r} has no vertices")
     if num_points is None:
-        return np.asarray(mesh.vertices, dtype=np.float32)
-    points, _ = trimesh.sample.sample_surface_even(mesh, num_points, seed=seed)
-    return np.asarray(points, dtype=np.float32)
+        return vertices
+    rng = np.random.default_rng(seed)
+    if faces is None:
+        if num_points > len(vertices):
+            raise ValueError(f"read_tool: {path!r} is a point cloud of {len(vertices)} points; "
+                             f"cannot take {num_points}")
+        return vertices[np.sort(rng.choice(len(vertices), num_points, replace=False))]
+    surface = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    if not surface.area > 0:
+        raise ValueError(f"read_tool: {path!r}: the surface has zero area; cannot sample points on it")
+    points, _ = trimesh.sample.sample_surface_even(surface, num_points, seed=seed)
+    points = np.asarray(points, dtype=np.float64)[:num_points]
+    if len(points) < num_points:
+        extra, _ = trimesh.sample.sample_surface(surface, num_points - len(points), seed=seed + 1)
+        points = np.concatenate([points, np.asarray(extra, dtype=np.float64)])
+    return points
+
+
+def check_motion(name: str, motion, num_points: int) -> np.ndarray:
+    r"""A tool's motion as ``[M, 3]`` float64: a vector ``[3]`` for all points, or one per point."""
+    value = np.asarray(motion, dtype=np.float64)
+    if value.shape == (3,):
+        return np.broadcast_to(value, (num_points, 3)).copy()
+    if value.shape == (num_points, 3):
+        return value
+    raise ValueError(f"motion of tool {name!r}: expected a vector [3] or one per point [{num_points}, 3], "
+                     f"got shape {list(value.shape)}")
 
 
 def scene_from_files(schema: SceneSchema, solids: Mapping[str, str], tools: Mapping[str, str] = {},
                      motions: Mapping[str, Sequence[float]] = {}, features: Sequence[str] = (),
-                     targets: Sequence[str] = (), tool_points: Optional[int] = None) -> HeteroData:
+                     targets: Sequence[str] = (), tool_points: Optional[int] = None,
+                     origin: Optional[Sequence[float]] = None, length_scale: float = 1.0,
+                     length_targets: Sequence[str] = ()) -> HeteroData:
     r"""One scene of ``schema`` from files.
+
+    Coordinates are read in float64; the scene's positions are ``(points -
+    origin) * length_scale`` in float32, and the scene keeps ``data.origin``
+    ([1, 3] float64, in file units) and ``data.length_scale`` for export.
+    ``data['deformable'].node_id`` gives each point's index in its file.
 
     Args:
         schema (SceneSchema): the scene's solids, loads, contacts.
         solids (dict): deformable name → mesh file (meshio).
         tools (dict): rigid name → surface file (trimesh) or solid mesh (meshio).
-        motions (dict): for each load's solid, its motion: a vector [3] or per point [M, 3].
-        features (list[str]): point fields appended to the coordinates as input features.
-        targets (list[str]): point fields stacked as targets ``y``.
-        tool_points (int, optional): sample this many surface points per tool instead
-            of taking its vertices.
+        motions (dict): for each load's solid, its motion (file units): a vector [3]
+            or per point [M, 3].
+        features (list[str]): fields appended to the coordinates as input features.
+        targets (list[str]): fields stacked as targets ``y``.
+        tool_points (int, optional): sample exactly this many surface points per tool
+            instead of taking its vertices.
+        origin (list[float], optional): subtracted from every coordinate; default the
+            centre of the first deformable's bounding box.
+        length_scale (float, optional): metres (or the unit you train in) per file
+            unit; it scales coordinates, motions and the ``length_targets``.
+            (default: ``1.0``)
+        length_targets (list[str], optional): the targets that are lengths
+            (a displacement field), scaled with the coordinates. (default: ``()``)
     """
     for kind, names, given in (("deformable", schema.deformable, solids), ("rigid", schema.rigid, tools)):
         missing = [n for n in names if n not in given]
         if missing:
             raise ValueError(f"scene_from_files: no file for {kind} solid(s) {missing}")
-    deformable, ys = [], []
+    meshes = {name: read_mesh(solids[name], "scene_from_files") for name in schema.deformable}
+    for mesh in meshes.values():
+        _warn_orphans(mesh)
+    first = meshes[schema.deformable[0]]
+    points0 = first.points[first.used]
+    centre = np.asarray(origin, dtype=np.float64) if origin is not None else (points0.min(0) + points0.max(0)) / 2
+    to_scene = lambda p: torch.from_numpy(((p - centre) * length_scale).astype(np.float32))  # noqa: E731
+    deformable, positions, ys, node_ids = [], [], [], []
     for name in schema.deformable:
-        points, data = read_solid(solids[name], tuple(features) + tuple(targets))
-        deformable.append(torch.from_numpy(np.concatenate([points] + [data[f] for f in features], axis=1)))
+        mesh = meshes[name]
+        pos = to_scene(mesh.points[mesh.used])
+        extra = [torch.from_numpy(mesh.field(f, "scene_from_files").astype(np.float32)) for f in features]
+        deformable.append(torch.cat([pos] + extra, dim=1))
+        positions.append(pos)
+        node_ids.append(torch.from_numpy(mesh.used))
         if targets:
-            ys.append(torch.from_numpy(np.concatenate([data[t] for t in targets], axis=1)))
+            columns = [mesh.field(t, "scene_from_files") * (length_scale if t in length_targets else 1.0)
+                       for t in targets]
+            ys.append(torch.from_numpy(np.concatenate(columns, axis=1).astype(np.float32)))
     rigid = {}
     for name in schema.rigid:
-        path = tools[name]
-        if path.lower().endswith((".stl", ".obj", ".ply", ".off", ".glb")):
-            rigid[name] = read_tool(path, tool_points)
-        else:
-            rigid[name] = read_solid(path)[0]
+        rigid[name] = read_tool(tools[name], tool_points)
     loads = []
     for name in schema.loads:
         if name not in rigid:
             raise ValueError(f"scene_from_files: load from {name!r}, which is not a rigid tool of the schema")
         if name not in motions:
             raise ValueError(f"scene_from_files: no motion given for the load of {name!r}")
-        points = rigid[name]
-        motion = np.broadcast_to(np.asarray(motions[name], dtype=np.float32), points.shape)
-        loads.append(torch.from_numpy(np.concatenate([points, motion], axis=1)))
-    positions = [d[:, :3] for d in deformable]
-    return make_scene(schema, deformable, [torch.from_numpy(rigid[n]) for n in schema.rigid], loads,
+        motion = check_motion(name, motions[name], len(rigid[name])) * length_scale
+        loads.append(torch.cat([to_scene(rigid[name]), torch.from_numpy(motion.astype(np.float32))], dim=1))
+    data = make_scene(schema, deformable, [to_scene(rigid[n]) for n in schema.rigid], loads,
                       deformable_pos=positions, targets=ys or None)
+    data["deformable"].node_id = torch.cat(node_ids)
+    data.origin = torch.from_numpy(centre).view(1, 3)
+    data.length_scale = torch.tensor([float(length_scale)], dtype=torch.float64)
+    return data

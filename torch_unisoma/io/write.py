@@ -1,86 +1,170 @@
-r"""Scenes with predictions, targets and per-point error to VTU files ParaView opens."""
+r"""Scenes with predictions, targets and per-point error to VTU files ParaView opens.
+
+With the solids' original meshes (:class:`~torch_unisoma.io.read.SolidMesh`),
+the fields go onto every original point and cell (hexahedra, wedges, quadratic
+and mixed cells alike) in the file's own numbering and coordinates; points the
+scene left out (orphans) get NaN. Without them, each solid is written as its
+scene points (vertex cells, or the tetrahedra given). Either way, the scene's
+origin and length scale (``data.origin``, ``data.length_scale``) are put back.
+"""
 from __future__ import annotations
 
 import os
-from typing import Optional, Sequence
+import re
+from typing import Mapping, Optional, Sequence
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
+from ..datasets.scenes import Quantity
 
-__all__ = ["write_vtu", "export_scene"]
+__all__ = ["write_vtu", "export_scene", "safe_name", "default_quantities"]
 
 
-def write_vtu(path: str, points: np.ndarray, point_data: dict[str, np.ndarray],
-              tets: Optional[np.ndarray] = None) -> str:
-    r"""One VTU: tetrahedra when ``tets`` is given, else one vertex cell per point."""
+def safe_name(name: str) -> str:
+    r"""A file-name-safe form of a solid's name (``'part/1'`` → ``'part_1'``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "solid"
+
+
+def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray],
+              tets: Optional[np.ndarray] = None, cells: Optional[Sequence[tuple[str, np.ndarray]]] = None) -> str:
+    r"""One VTU, written through a temporary file: ``cells`` (meshio blocks), or
+    tetrahedra ``tets``, or else one vertex cell per point."""
     import meshio
 
     points = np.asarray(points, dtype=np.float64)
-    cells = [("tetra", np.asarray(tets))] if tets is not None else [("vertex", np.arange(len(points))[:, None])]
+    if cells is None:
+        cells = [("tetra", np.asarray(tets))] if tets is not None else [("vertex", np.arange(len(points))[:, None])]
+    for kind, index in cells:
+        index = np.asarray(index)
+        if index.size and (index.min() < 0 or index.max() >= len(points)):
+            raise ValueError(f"write_vtu: {os.path.basename(path)}: {kind} cells refer to point "
+                             f"{int(index.max()) if index.max() >= len(points) else int(index.min())}, "
+                             f"but there are {len(points)} points")
     data = {k: np.asarray(v, dtype=np.float64) for k, v in point_data.items()}
     tmp = path + ".tmp.vtu"
-    meshio.write(tmp, meshio.Mesh(points, cells, point_data=data), file_format="vtu")
+    meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
     os.replace(tmp, path)
     return path
 
 
-def _named_fields(prefix: str, values: Tensor, quantities) -> dict[str, np.ndarray]:
-    out = {}
+def default_quantities(width: int) -> tuple[Quantity, ...]:
+    r"""The fields export writes when none are named: the package's convention,
+    displacement first (columns 0-2), then one field per remaining column."""
+    if width < 3:
+        return (Quantity("output", tuple(range(width))),)
+    return (Quantity("displacement", (0, 1, 2)),) + tuple(Quantity(f"channel_{c}", (c,)) for c in range(3, width))
+
+
+def _check_quantities(quantities: Sequence[Quantity], width: int) -> None:
     for q in quantities:
-        out[f"{prefix}_{q.name}"] = values[:, list(q.columns)].numpy()
-    return out
+        if not q.columns or max(q.columns) >= width or min(q.columns) < 0:
+            raise ValueError(f"export_scene: quantity {q.name!r} needs columns {list(q.columns)}, "
+                             f"but the prediction/targets have {width}")
+
+
+def _scene_frame(data: HeteroData) -> tuple[np.ndarray, float]:
+    origin = data.origin.double().view(-1, 3)[0].numpy() if "origin" in data else np.zeros(3)
+    scale = float(data.length_scale.view(-1)[0]) if "length_scale" in data else 1.0
+    return origin, scale
 
 
 def export_scene(data: HeteroData, schema: SceneSchema, directory: str, prediction: Optional[Tensor] = None,
-                 quantities: Sequence = (), stem: str = "scene", tets: Optional[Sequence[Tensor]] = None,
-                 multiblock: bool = True) -> list[str]:
-    r"""Writes one scene: per deformable a VTU of its input points with fields ``target_*``,
-    ``prediction_*`` and ``error_*`` (absolute, per quantity; the norm for
-    vectors; ParaView's *Warp By Vector* on ``target_displacement`` shows the
-    deformed solid); per rigid a VTU of its points; and with ``multiblock`` a
-    ``{stem}.vtm`` that opens them all at once. Returns the paths written.
+                 quantities: Optional[Sequence[Quantity]] = None, stem: str = "scene",
+                 tets: Optional[Sequence[Tensor]] = None, multiblock: bool = True,
+                 meshes: Optional[Mapping[str, object]] = None,
+                 length_quantities: Sequence[str] = ("displacement",)) -> list[str]:
+    r"""Writes one scene: per deformable a VTU with fields ``prediction_*`` and,
+    where the scene has targets, ``target_*`` and ``error_*`` (absolute, per
+    quantity; the norm for vectors; ParaView's *Warp By Vector* on
+    ``target_displacement`` shows the deformed solid); per rigid a VTU of its
+    points; with ``multiblock`` a ``{stem}.vtm`` that opens them all at once.
+    Returns the paths written.
+
+    Args:
+        quantities (list[Quantity], optional): which columns form which field;
+            default :func:`default_quantities` of the output width.
+        tets (list[Tensor], optional): per deformable, tetrahedra indexing its
+            points in their order within the object.
+        meshes (dict, optional): deformable name → its original
+            :class:`~torch_unisoma.io.read.SolidMesh`; the solid is then written on
+            the original points and cells, matched through
+            ``data['deformable'].node_id``.
+        length_quantities (list[str], optional): quantities that are lengths,
+            divided by the scene's length scale to go back to file units.
     """
     os.makedirs(directory, exist_ok=True)
     data = data.to("cpu")
-    written = []
     store = data["deformable"]
+    width = prediction.size(1) if prediction is not None else (store.y.size(1) if "y" in store else 0)
+    quantities = tuple(quantities) if quantities else (default_quantities(width) if width else ())
+    _check_quantities(quantities, width)
+    if prediction is not None and prediction.size(0) != store.num_nodes:
+        raise ValueError(f"export_scene: prediction has {prediction.size(0)} rows, the scene "
+                         f"{store.num_nodes} deformable points")
+    if tets is not None and len(tets) != schema.num_deformable:
+        raise ValueError(f"export_scene: tets needs one array per deformable ({schema.num_deformable}), got {len(tets)}")
+    origin, scale = _scene_frame(data)
+    unit = {q.name: (1.0 / scale if q.name in length_quantities else 1.0) for q in quantities}
+    written = []
     for o, name in enumerate(schema.deformable):
         mask = store.object_id == o
-        pos = store.pos[mask].double()
-        fields: dict[str, np.ndarray] = {}
-        if "y" in store:
-            y = store.y[mask].double()
-            fields.update(_named_fields("target", y, quantities))
-        if prediction is not None:
-            p = prediction.detach().cpu()[mask].double()
-            fields.update(_named_fields("prediction", p, quantities))
-            if "y" in store:
-                for q in quantities:
-                    diff = (p[:, list(q.columns)] - y[:, list(q.columns)]).norm(dim=1)
-                    fields[f"error_{q.name}"] = diff.numpy()
-        cells = None
-        if tets is not None:
-            # tets index the object's points in their order within the object
-            cells = tets[o].cpu().numpy()
-        path = os.path.join(directory, f"{stem}_{name}.vtu")
-        written.append(write_vtu(path, pos.numpy(), fields, cells))
+        count = int(mask.sum())
+        fields: dict[str, Tensor] = {}
+        y = store.y[mask].double() if "y" in store else None
+        p = prediction.detach().cpu()[mask].double() if prediction is not None else None
+        for q in quantities:
+            cols = list(q.columns)
+            if y is not None:
+                fields[f"target_{q.name}"] = y[:, cols] * unit[q.name]
+            if p is not None:
+                fields[f"prediction_{q.name}"] = p[:, cols] * unit[q.name]
+                if y is not None:
+                    fields[f"error_{q.name}"] = (p[:, cols] - y[:, cols]).norm(dim=1, keepdim=True) * unit[q.name]
+        mesh = meshes.get(name) if meshes else None
+        path = os.path.join(directory, f"{safe_name(stem)}_{safe_name(name)}.vtu")
+        if mesh is not None:
+            node_id = store.node_id[mask].numpy() if "node_id" in store else np.arange(count)
+            total = len(mesh.points)
+            if node_id.size and (node_id.min() < 0 or node_id.max() >= total):
+                raise ValueError(f"export_scene: solid {name!r}: node ids reach {int(node_id.max())}, "
+                                 f"but its mesh {mesh.path!r} has {total} points")
+            full = {}
+            for key, value in fields.items():
+                out = np.full((total, value.size(1)), np.nan)
+                out[node_id] = value.numpy()
+                full[key] = out
+            written.append(write_vtu(path, mesh.points, full, cells=mesh.cells))
+        else:
+            cells = None
+            if tets is not None:
+                index = torch.as_tensor(tets[o]).cpu().numpy()
+                if index.size and (index.min() < 0 or index.max() >= count):
+                    raise ValueError(f"export_scene: solid {name!r}: tets refer to point "
+                                     f"{int(index.max() if index.max() >= count else index.min())}, "
+                                     f"but the solid has {count} points")
+                cells = [("tetra", index)]
+            points = store.pos[mask].double().numpy() / scale + origin
+            written.append(write_vtu(path, points, {k: v.numpy() for k, v in fields.items()}, cells=cells))
     if schema.num_rigid:
         rigid = data["rigid"]
         for r, name in enumerate(schema.rigid):
             mask = rigid.object_id == r
-            path = os.path.join(directory, f"{stem}_{name}.vtu")
-            written.append(write_vtu(path, rigid.pos[mask].numpy(), {}))
+            path = os.path.join(directory, f"{safe_name(stem)}_{safe_name(name)}.vtu")
+            written.append(write_vtu(path, rigid.pos[mask].double().numpy() / scale + origin, {}))
     if multiblock:
-        blocks = "".join(
-            f'<DataSet index="{i}" name={quoteattr(os.path.basename(p)[len(stem) + 1:-4])} '
-            f'file={quoteattr(os.path.basename(p))}/>' for i, p in enumerate(written))
-        vtm = os.path.join(directory, f"{stem}.vtm")
-        with open(vtm, "w") as f:
+        names = list(schema.deformable) + (list(schema.rigid) if schema.num_rigid else [])
+        blocks = "".join(f'<DataSet index="{i}" name={quoteattr(n)} file={quoteattr(os.path.basename(p))}/>'
+                         for i, (n, p) in enumerate(zip(names, written)))
+        vtm = os.path.join(directory, f"{safe_name(stem)}.vtm")
+        tmp = vtm + ".tmp"
+        with open(tmp, "w") as f:
             f.write('<?xml version="1.0"?>\n<VTKFile type="vtkMultiBlockDataSet" version="1.0">'
                     f"<vtkMultiBlockDataSet>{blocks}</vtkMultiBlockDataSet></VTKFile>\n")
+        os.replace(tmp, vtm)
         written.append(vtm)
     return written

@@ -43,7 +43,11 @@ def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.o
 def load_checkpoint(path: str, map_location: str = "cpu") -> dict:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"checkpoint {path!r} does not exist")
-    payload = torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as error:  # a truncated or foreign file fails deep inside torch's unpickler
+        raise ValueError(f"checkpoint {path!r} cannot be read ({type(error).__name__}: {error}); "
+                         "it may be truncated: use last.pt or train again") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path!r} is not a torch_unisoma checkpoint (format {CHECKPOINT_FORMAT})")
     return payload

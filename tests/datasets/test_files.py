@@ -1,0 +1,139 @@
+r"""FileRuns: a folder of FE runs, described by a manifest, as a dataset."""
+import os
+
+import meshio
+import numpy as np
+import pytest
+import torch
+
+from cae_runs import SITE, write_run, write_runs
+from torch_unisoma import validate_scene
+from torch_unisoma.datasets import FileRuns, read_manifest
+
+
+def test_runs_become_scenes_in_metres_about_a_local_origin(tmp_path):
+    manifest = write_runs(str(tmp_path), count=4, frames=4)
+    train = FileRuns(manifest, "train", progress=False)
+    assert train.run_names == ["run_000", "run_001"] and len(train) == 2
+    assert [q.name for q in train.quantities] == ["displacement", "S"]
+    assert train.in_channels == {"deformable": 3, "rigid": 3, "load": 6} and train.out_channels == 4
+    written = write_run(str(tmp_path / "check"), 1, 4)
+    data = train[1]
+    validate_scene(data, train.schema, train.in_channels, train.out_channels, require_edges=True)
+    # positions: (file points - origin) * 1e-3, the origin kept in float64 and in file units
+    restored = data["deformable"].pos.double() / 1e-3 + data.origin
+    np.testing.assert_allclose(restored.numpy(), written["points"], atol=1e-3)
+    assert np.abs(data.origin.numpy() - SITE).max() < 20
+    # target frame of largest load is the last; displacement in metres, stress averaged onto points
+    np.testing.assert_allclose(data["deformable"].y[:, :3].numpy(), written["U"][-1] * 1e-3, atol=1e-7)
+    s_cells = written["S"][-1]
+    counts = np.bincount(written["hexes"].ravel(), minlength=len(written["points"]))
+    s_points = np.bincount(written["hexes"].ravel(), np.repeat(s_cells, 8), len(written["points"])) / counts
+    np.testing.assert_allclose(data["deformable"].y[:, 3].numpy(), s_points, rtol=1e-6)
+    np.testing.assert_allclose(data["load"].x[:, 5].numpy(), written["translation"][-1, 2] * 1e-3, rtol=1e-6)
+    rollout = FileRuns(manifest, "test", task="rollout", progress=False)
+    assert len(rollout) == 3 and len(rollout.trajectory(0)) == 3
+
+
+def test_export_goes_back_onto_the_original_cells_numbering_and_site(tmp_path):
+    manifest = write_runs(str(tmp_path), count=4, frames=3)
+    test = FileRuns(manifest, "test", progress=False)
+    data = test[0]
+    prediction = data["deformable"].y + 1e-4
+    paths = test.export(data, prediction, str(tmp_path / "vtu"))
+    plate = meshio.read(paths[0])
+    original = meshio.read(str(tmp_path / "run_003" / "plate_000.vtu"))
+    np.testing.assert_array_equal(plate.points, original.points)
+    assert [c.type for c in plate.cells] == ["hexahedron"]
+    np.testing.assert_array_equal(plate.cells[0].data, original.cells[0].data)
+    # displacement back in mm, the error of a 1e-4 m offset per component
+    target = meshio.read(str(tmp_path / "run_003" / "plate_002.vtu"))
+    np.testing.assert_allclose(plate.point_data["target_displacement"], target.point_data["U"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(plate.point_data["error_displacement"], np.sqrt(3) * 0.1, rtol=1e-4)
+    assert {"prediction_S", "target_S", "error_S"} <= set(plate.point_data)
+    assert paths[-1].endswith(".vtm") and "run_003" in os.path.basename(paths[-1])
+
+
+@pytest.mark.parametrize("form", ["pvd", "vtm", "xdmf"])
+def test_time_series_forms_give_the_same_scenes(tmp_path, form):
+    if form == "xdmf":
+        pytest.importorskip("h5py")
+    reference = FileRuns(write_runs(str(tmp_path / "pattern"), 4, 3), "train", progress=False)
+    other = FileRuns(write_runs(str(tmp_path / form), 4, 3, form=form), "train", progress=False)
+    for a, b in zip(reference, other):
+        torch.testing.assert_close(a["deformable"].x, b["deformable"].x)
+        torch.testing.assert_close(a["deformable"].y, b["deformable"].y)
+        torch.testing.assert_close(a["load"].x, b["load"].x)
+
+
+def test_processed_once_and_rebuilt_when_a_run_changes(tmp_path, monkeypatch):
+    manifest = write_runs(str(tmp_path), 4, 3)
+    first = FileRuns(manifest, "train", progress=False)
+
+    def fail(*args, **kwargs):
+        raise AssertionError("processed again")
+
+    monkeypatch.setattr(FileRuns, "_read_run_unchecked", fail)
+    assert len(FileRuns(manifest, "eval", progress=False)) == 1          # from processed/
+    monkeypatch.undo()
+    write_run(str(tmp_path / "run_000"), 7, 3)                           # the run changes on disk
+    changed = FileRuns(manifest, "train", progress=False)
+    assert changed.processed_dir != first.processed_dir
+    assert not torch.equal(changed[0]["deformable"].y, first[0]["deformable"].y)
+
+
+def test_tools_as_frame_files_and_as_rigid_transforms(tmp_path):
+    manifest = write_runs(str(tmp_path), 4, 3)
+    reference = FileRuns(manifest, "train", progress=False)
+    import trimesh
+
+    for i in range(4):
+        run = tmp_path / f"run_{i:03d}"
+        surface = trimesh.load(str(run / "punch.stl"))
+        offsets = np.loadtxt(run / "punch.csv", delimiter=",")
+        rows = []
+        for t, offset in enumerate(offsets):
+            moved = surface.copy()
+            moved.apply_translation(offset)
+            moved.export(str(run / f"punch_{t:02d}.stl"))
+            rows.append(np.concatenate([np.eye(3), offset[:, None]], axis=1).ravel())
+        np.save(run / "punch_rt.npy", np.stack(rows))
+    text = open(manifest).read()
+    (tmp_path / "frames.toml").write_text(text.replace('file = "punch.stl"\ntranslation = "punch.csv"',
+                                                       'file = "punch_{frame:02d}.stl"'))
+    (tmp_path / "rt.toml").write_text(text.replace('translation = "punch.csv"', 'transform = "punch_rt.npy"'))
+    for name in ("frames.toml", "rt.toml"):
+        other = FileRuns(str(tmp_path / name), "train", progress=False)
+        for a, b in zip(reference, other):
+            torch.testing.assert_close(a["rigid"].pos, b["rigid"].pos)
+            torch.testing.assert_close(a["load"].x, b["load"].x)
+
+
+def test_bad_runs_name_the_run_the_file_and_the_field(tmp_path):
+    manifest = write_runs(str(tmp_path), 4, 3)
+    text = open(manifest).read()
+    (tmp_path / "field.toml").write_text(text.replace('targets = ["S"]', 'targets = ["PEEQ"]'))
+    with pytest.raises(ValueError, match=r"run 'run_000'.*plate_000\.vtu.*'PEEQ'.*fields: \['S', 'U'\]"):
+        FileRuns(str(tmp_path / "field.toml"), progress=False)
+    os.remove(tmp_path / "run_002" / "plate_002.vtu")
+    np.savetxt(tmp_path / "run_001" / "punch.csv", np.zeros((2, 3)), delimiter=",")
+    (tmp_path / "ok.toml").write_text(text)
+    with pytest.raises(ValueError, match=r"run 'run_001': tool 'punch': 2 frames .* solids have 3"):
+        FileRuns(str(tmp_path / "ok.toml"), progress=False)
+    (tmp_path / "key.toml").write_text(text.replace("displacement =", "displacment ="))
+    with pytest.raises(ValueError, match=r"unknown key 'solids.plate.displacment' \(did you mean "
+                                         r"'solids.plate.displacement'\?\)"):
+        read_manifest(str(tmp_path / "key.toml"))
+    (tmp_path / "split.toml").write_text(text.replace('test = ["run_003"]', 'test = ["run_009"]'))
+    with pytest.raises(ValueError, match=r"runs.test names unknown run\(s\) \['run_009'\]"):
+        FileRuns(str(tmp_path / "split.toml"), progress=False)
+
+
+def test_fraction_splits_are_disjoint_and_seeded(tmp_path):
+    manifest = write_runs(str(tmp_path), 8, 3)
+    text = open(manifest).read().replace('eval = ["run_002"]', "eval = 0.25").replace('test = ["run_003"]',
+                                                                                       "test = 0.25")
+    (tmp_path / "frac.toml").write_text(text)
+    splits = {s: FileRuns(str(tmp_path / "frac.toml"), s, progress=False).run_names for s in ("train", "eval", "test")}
+    assert [len(splits[s]) for s in ("train", "eval", "test")] == [4, 2, 2]
+    assert sorted(sum(splits.values(), [])) == [f"run_{i:03d}" for i in range(8)]

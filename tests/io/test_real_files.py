@@ -1,0 +1,175 @@
+r"""torch_unisoma.io on files other projects publish (tests/data/meshes, with their licences)."""
+import os
+
+import meshio
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torch_unisoma import SceneSchema, validate_scene
+from torch_unisoma.datasets import Quantity
+from torch_unisoma.io import export_scene, read_mesh, read_solid, read_tool, scene_from_files
+
+MESHES = os.path.join(os.path.dirname(__file__), "..", "data", "meshes")
+SCHEMA = SceneSchema(deformable=["part/1"], rigid=["punch"], loads=["punch"], contacts=[("part/1", "punch")])
+
+
+def mesh(*parts):
+    return os.path.join(MESHES, *parts)
+
+
+def test_a_file_no_reader_accepts_is_an_error_naming_it_not_an_exit(tmp_path):
+    bad = tmp_path / "notes.vtu"
+    bad.write_text("these are my notes, not a mesh\n")
+    with pytest.raises(ValueError, match="meshio cannot read .*notes.vtu"):
+        read_solid(str(bad))
+    text = tmp_path / "tool.stl"
+    text.write_text("solid broken\n facet normal 0 0 1\n  outer loop\n")
+    with pytest.raises(ValueError, match="tool.stl"):
+        read_tool(str(text), num_points=10)
+
+
+def test_legacy_polydata_meshio_gives_up_on_is_an_error_not_an_exit():
+    # meshio prints "Couldn't read file" and calls sys.exit(1) on VTK's own polyEx.vtk
+    with pytest.raises(ValueError, match=r"read_solid: meshio cannot read .*polyEx\.vtk"):
+        read_solid(mesh("vtk", "polyEx.vtk"))
+    with pytest.raises(ValueError, match=r"read_tool: meshio cannot read .*polyEx\.vtk"):
+        read_tool(mesh("vtk", "polyEx.vtk"))
+    # and a bare KeyError (cell type 6, triangle strips) on uGridEx.vtk
+    with pytest.raises(ValueError, match=r"meshio cannot read .*uGridEx\.vtk"):
+        read_solid(mesh("vtk", "uGridEx.vtk"))
+
+
+def test_orphan_nodes_are_dropped_and_counted_and_escaped_names_found():
+    with pytest.warns(UserWarning, match="1 point\\(s\\) used by no cell"):
+        points, fields = read_solid(mesh("handmade", "orphan_node.vtk"), ["Nodal Stress"])
+    assert len(points) == 5 and not np.any(np.all(points == 9.0, axis=1))
+    # cell values 1 and 3: nodes of the first cell only get 1, shared nodes 2, the last node 3
+    np.testing.assert_allclose(fields["Nodal Stress"].ravel(), [1, 2, 2, 2, 3])
+
+
+def test_abaqus_assembly_is_read_whole_with_instance_placements():
+    with pytest.warns(UserWarning, match="1 point\\(s\\) used by no cell"):
+        points, _ = read_solid(mesh("handmade", "two_parts_assembly.inp"))
+    assert len(points) == 8 + 8 + 5                      # meshio alone keeps the last *Node block: 1 point
+    assert len(meshio.read(mesh("handmade", "two_parts_assembly.inp")).points) == 1
+    full = read_mesh(mesh("handmade", "two_parts_assembly.inp"))
+    assert sorted(t for t, _ in full.cells) == ["hexahedron", "tetra"]
+    np.testing.assert_allclose(full.points[8 + 1], [11, 0, 0])        # Block-2 node 2, translated by 10 in x
+    np.testing.assert_allclose(full.points[16 + 1], [0, 21, 0], atol=1e-12)  # Pair-1 node 2: +20 y, 90° about z
+    block2 = read_mesh(mesh("handmade", "two_parts_assembly.inp"), instance="block-2")
+    assert len(block2.points) == 8 and block2.points[:, 0].min() == 10
+
+
+def test_abaqus_keywords_that_cannot_be_honoured_are_refused(tmp_path):
+    deck = open(mesh("handmade", "two_parts_assembly.inp")).read()
+    inline = deck.replace("*Instance, name=Block-1, part=Block\n", "*Instance, name=Block-1, part=Block\n*Node\n1, 0, 0, 0\n")
+    (tmp_path / "inline.inp").write_text(inline)
+    with pytest.raises(ValueError, match=r"inline.inp: line \d+: \*Node inside \*Instance"):
+        read_solid(str(tmp_path / "inline.inp"))
+    (tmp_path / "other.inp").write_text(deck.replace("part=Block\n*End", "part=Block, instance=X\n*End", 1))
+    with pytest.raises(ValueError, match="another model"):
+        read_solid(str(tmp_path / "other.inp"))
+    # flat decks are meshio's, unchanged
+    points, _ = read_solid(mesh("sfepy", "abaqus_tet.inp"))
+    assert len(points) == 13
+
+
+@pytest.mark.parametrize("name,types", [
+    (("sfepy", "beam_h7.mesh"), ["hexahedron"]),
+    (("sfepy", "beam_h5t12.mesh"), ["hexahedron", "tetra"]),
+    (("sfepy", "beam_w14.vtk"), ["wedge"]),
+    (("vtk", "quadraticTetra01.vtu"), ["tetra10", "triangle6"]),
+    (("sfepy", "abaqus_hex.inp"), ["hexahedron"]),
+])
+def test_export_onto_the_original_cells_of_any_type(tmp_path, name, types):
+    original = read_mesh(mesh(*name))
+    assert sorted({t for t, _ in original.cells}) == types
+    data = scene_from_files(SCHEMA, {"part/1": mesh(*name)}, {"punch": mesh("trimesh", "unit_cube.STL")},
+                            motions={"punch": [0, 0, -1.0]})
+    n = data["deformable"].num_nodes
+    prediction = torch.arange(4 * n, dtype=torch.float32).view(n, 4)
+    paths = export_scene(data, SCHEMA, str(tmp_path), prediction, stem="s/0", meshes={"part/1": original})
+    assert [os.path.basename(p) for p in paths] == ["s_0_part_1.vtu", "s_0_punch.vtu", "s_0.vtm"]
+    back = meshio.read(paths[0])
+    np.testing.assert_allclose(back.points, original.points)
+    assert [c.type for c in back.cells] == [t for t, _ in original.cells]
+    for written, (_, cells) in zip(back.cells, original.cells):
+        np.testing.assert_array_equal(written.data, cells)
+    node_id = data["deformable"].node_id.numpy()
+    np.testing.assert_allclose(back.point_data["prediction_displacement"][node_id], prediction[:, :3].numpy())
+    np.testing.assert_allclose(back.point_data["prediction_channel_3"][node_id].ravel(), prediction[:, 3].numpy())
+
+
+def test_coordinates_far_from_the_origin_keep_their_precision(tmp_path):
+    base = read_mesh(mesh("sfepy", "beam_h7.mesh"))
+    far = base.points * 0.01 + np.array([1e5, 0, 0])             # 1 mm spacing, 100 km east
+    assert len(np.unique(far.astype(np.float32), axis=0)) < len(far)   # float32 on reading would merge nodes
+    path = str(tmp_path / "far.vtu")
+    meshio.write(path, meshio.Mesh(far, base.cells))
+    data = scene_from_files(SCHEMA, {"part/1": path}, {"punch": mesh("trimesh", "unit_cube.STL")},
+                            motions={"punch": [0, 0, -1.0]})
+    pos = data["deformable"].pos
+    assert len(torch.unique(pos, dim=0)) == len(far)
+    restored = pos.double() + data.origin
+    np.testing.assert_allclose(restored.numpy(), far, rtol=0, atol=1e-9 * 1e5 + 1e-6)
+    on_mesh = export_scene(data, SCHEMA, str(tmp_path / "a"), data["deformable"].pos, meshes={"part/1": read_mesh(path)})
+    np.testing.assert_array_equal(meshio.read(on_mesh[0]).points, far)
+    on_points = export_scene(data, SCHEMA, str(tmp_path / "b"), data["deformable"].pos)
+    np.testing.assert_allclose(meshio.read(on_points[0]).points, far, rtol=0, atol=1e-6)
+
+
+def test_tools_binary_ascii_open_surfaces_and_point_clouds():
+    cube = read_tool(mesh("trimesh", "unit_cube.STL"))
+    assert cube.shape == (8, 3) and cube.dtype == np.float64
+    for name in ("unit_cube.STL", "soup.stl", "7_8ths_cube.stl", "two_objects_mixed_case_names.stl"):
+        sampled = read_tool(mesh("trimesh", name), num_points=37)
+        assert sampled.shape == (37, 3)
+    assert not trimesh.load(mesh("trimesh", "soup.stl")).is_watertight
+    two = read_tool(mesh("trimesh", "two_objects_mixed_case_names.stl"))
+    assert len(two) == 16                                        # both solids of the ASCII file
+    cloud = read_tool(mesh("trimesh", "points_ascii.ply"))
+    assert cloud.shape == (5, 3)
+    subset = read_tool(mesh("trimesh", "points_ascii.ply"), num_points=3)
+    assert len(subset) == 3 and all(any(np.allclose(p, q) for q in cloud) for p in subset)
+    with pytest.raises(ValueError, match="point cloud of 5 points; cannot take 9"):
+        read_tool(mesh("trimesh", "points_ascii.ply"), num_points=9)
+
+
+def test_motion_widths_are_checked_naming_the_tool():
+    kwargs = dict(solids={"part/1": mesh("sfepy", "beam_h7.mesh")}, tools={"punch": mesh("trimesh", "unit_cube.STL")})
+    with pytest.raises(ValueError, match=r"motion of tool 'punch': expected a vector \[3\].*got shape \[2\]"):
+        scene_from_files(SCHEMA, motions={"punch": [0, -1.0]}, **kwargs)
+    with pytest.raises(ValueError, match=r"motion of tool 'punch'.*\[8, 3\].*got shape \[5, 3\]"):
+        scene_from_files(SCHEMA, motions={"punch": np.zeros((5, 3))}, tool_points=None, **kwargs)
+    data = scene_from_files(SCHEMA, motions={"punch": np.ones((40, 3))}, tool_points=40, **kwargs)
+    validate_scene(data, SCHEMA, {"deformable": 3, "rigid": 3, "load": 6})
+    assert data["rigid"].num_nodes == 40
+
+
+def test_export_checks_cells_and_quantities(tmp_path):
+    data = scene_from_files(SCHEMA, {"part/1": mesh("sfepy", "beam_h7.mesh")},
+                            {"punch": mesh("trimesh", "unit_cube.STL")}, motions={"punch": [0, 0, -1.0]})
+    n = data["deformable"].num_nodes
+    with pytest.raises(ValueError, match="quantity 'stress' needs columns \\[3\\], but the prediction/targets have 3"):
+        export_scene(data, SCHEMA, str(tmp_path), torch.zeros(n, 3), [Quantity("stress", (3,))])
+    with pytest.raises(ValueError, match="solid 'part/1': tets refer to point 99"):
+        export_scene(data, SCHEMA, str(tmp_path), torch.zeros(n, 3), tets=[torch.tensor([[0, 1, 2, 99]])])
+    assert not os.path.exists(tmp_path / "scene_part_1.vtu")
+
+
+@pytest.mark.parametrize("extension,module", [(".xdmf", "h5py"), (".e", "netCDF4")])
+def test_xdmf_and_exodus_read_with_the_io_extra(tmp_path, extension, module):
+    pytest.importorskip(module)
+    base = read_mesh(mesh("sfepy", "beam_h7.mesh"))
+    path = str(tmp_path / f"beam{extension}")
+    here = os.getcwd()
+    os.chdir(tmp_path)                      # meshio's XDMF writer puts its .h5 in the working directory
+    try:
+        meshio.write(path, meshio.Mesh(base.points, base.cells, point_data={"T": base.points[:, 0]}))
+    finally:
+        os.chdir(here)
+    points, fields = read_solid(path, ["T"])
+    np.testing.assert_allclose(points, base.points)
+    np.testing.assert_allclose(fields["T"].ravel(), base.points[:, 0])

@@ -1,0 +1,68 @@
+r"""The command line on a folder of your own runs, and the one-line errors for every file it reads."""
+import json
+import os
+import pickle
+
+import meshio
+import pytest
+
+from cae_runs import write_runs
+from torch_unisoma.cli import main
+
+
+def config(tmp_path, manifest):
+    path = tmp_path / "run.toml"
+    path.write_text(f'out = "{tmp_path / "run"}"\n[data]\nsource = "files"\nmanifest = "{manifest}"\n'
+                    '[model]\nname = "unisoma"\nhidden_channels = 16\nnum_slices = 4\nheads = 2\n'
+                    '[train]\nepochs = 2\nbatch_size = 2\nprogress = false\n')
+    return str(path)
+
+
+def test_train_evaluate_export_and_report_from_a_manifest(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg]) == 0
+    run = tmp_path / "run"
+    result = json.loads((run / "result.json").read_text())
+    assert set(result["metrics"]["plate"]) >= {"geometry", "S"}
+    vtu = tmp_path / "vtu"
+    assert main(["evaluate", "--config", cfg, "--checkpoint", str(run / "best.pt"), "--vtu", str(vtu)]) == 0
+    assert "1 scenes written" in capsys.readouterr().out
+    plate = meshio.read(str(vtu / "run_003_frame000_plate.vtu"))
+    assert plate.cells[0].type == "hexahedron" and "prediction_S" in plate.point_data
+    assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
+    assert (tmp_path / "report" / "report.md").exists()
+
+
+def test_a_bad_run_is_one_error_line_and_leaves_no_run_folder(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    text = open(manifest).read().replace('targets = ["S"]', 'targets = ["PEEQ"]')
+    open(manifest, "w").write(text)
+    assert main(["train", "--config", config(tmp_path, manifest)]) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "reading runs" not in line]
+    assert len(err) == 1 and err[0].startswith("error: run 'run_000': solid 'plate':")   # beside the progress bar
+    assert "plate_000.vtu" in err[0] and "'PEEQ'" in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_truncated_checkpoint_is_one_error_line(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg]) == 0
+    best = tmp_path / "run" / "best.pt"
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(best.read_bytes()[: os.path.getsize(best) // 2])
+    capsys.readouterr()
+    assert main(["evaluate", "--config", cfg, "--checkpoint", str(cut), "--json", str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: checkpoint") and "cut.pt" in err and "truncated" in err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_a_corrupt_paper_pickle_names_the_file(tmp_path, capsys):
+    from torch_unisoma.datasets import DeformingPlate
+
+    good = pickle.dumps([{"a": 1}] * 3)
+    (tmp_path / "deforming_plate_dataset_train.pkl").write_bytes(good[:-7] + b"I12x\n." + good[-1:])
+    with pytest.raises(ValueError, match=r"deforming_plate_dataset_train.pkl: not a readable pickle"):
+        DeformingPlate(str(tmp_path))

@@ -1,0 +1,535 @@
+r"""A dataset of your own FE runs: a folder of runs described by one TOML manifest.
+
+Each run is a folder holding, for every solid, its frames (one file per frame,
+a ``.pvd``, an XDMF time series or a ``.vtm``; see
+:mod:`torch_unisoma.io.series`) and, for every tool, its surface and motion.
+The manifest says once how to read them all::
+
+    [schema]
+    deformable = ["plate"]
+    rigid = ["punch"]
+    loads = ["punch"]
+    contacts = [["plate", "punch"]]
+
+    [runs]
+    folders = "run_*"            # run folders, relative to the manifest (a glob or a list)
+    eval = 0.125                 # a fraction of the runs, or a list of run names
+    test = ["run_007"]
+    seed = 0                     # for fractions
+    length_scale = 1e-3          # metres per file unit (the files are in mm)
+
+    [samples]
+    task = "longtime"            # or "rollout"; or a list of both
+    input_frame = 0
+    target_frame = "max_load"    # "last", "max_load" (tools furthest from the input) or a frame number
+
+    [solids.plate]
+    file = "plate_{frame:03d}.vtu"   # in each run folder
+    displacement = "U"           # point positions of frame t = mesh points + U(t)
+    targets = ["S"]              # further targets (point data, or cell data averaged onto points)
+    inputs = []                  # further input fields, read at the input frame
+    # block = "plate"            # the block of a .vtm; instance = "PLATE-1" for an Abaqus assembly
+
+    [tools.punch]
+    file = "punch.stl"           # a surface (trimesh) or mesh (meshio), or a {frame} pattern
+    points = 200                 # exactly this many surface points (default: its vertices)
+    translation = "punch.csv"    # per frame [T, 3]: a CSV/NPY in the run folder, or an inline list
+    # transform = "punch_rt.npy" # per frame rigid transforms [T, 4, 4] (or [T, 12] / [T, 16] in a CSV)
+    # displacement = "U"         # for a tool given as a mesh series with a displacement field
+
+Unknown keys are errors naming the key; a bad run names the run, the file and
+the field. Runs process once into ``processed/`` next to the manifest (one file
+per run, written atomically: an interrupted processing resumes), keyed by the
+manifest and the size and time of every file in the run folders.
+
+Coordinates are read in float64, and each run's origin (the centre of its
+first solid's bounding box at the input frame) is subtracted before the
+float32 scene is built; :meth:`FileRuns.export` writes predictions back onto
+each solid's original mesh, cells and numbering, in file units and
+coordinates.
+"""
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import os.path as osp
+import sys
+import warnings
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+from torch_geometric.data import HeteroData
+
+from ..data.schema import SceneSchema
+from ..data.validate import validate_scene
+from ..io.read import SolidMesh, read_tool
+from ..io.series import read_frames
+from .base import SceneDataset, TASKS
+from .scenes import Quantity, scene_from_frames, trajectory_length
+
+__all__ = ["FileRuns", "read_manifest"]
+
+_SECTIONS = {"schema", "runs", "samples", "solids", "tools"}
+_RUNS = {"folders": None, "eval": 0.0, "test": 0.0, "seed": 0, "length_scale": 1.0}
+_SAMPLES = {"task": "longtime", "input_frame": 0, "target_frame": "last"}
+_SOLID = {"file": None, "displacement": None, "targets": [], "inputs": [], "block": None, "instance": None}
+_TOOL = {"file": None, "points": None, "translation": None, "transform": None, "displacement": None,
+         "block": None, "seed": 0}
+
+
+def _toml(path: str) -> dict:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    if not osp.isfile(path):
+        raise FileNotFoundError(f"manifest {path!r} does not exist")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"manifest {path!r}: not valid TOML: {error}") from None
+
+
+def _section(path: str, where: str, given: Any, defaults: dict) -> dict:
+    import difflib
+
+    if not isinstance(given, dict):
+        raise ValueError(f"manifest {path!r}: '{where}' must be a table, got {given!r}")
+    for key in given:
+        if key not in defaults:
+            close = difflib.get_close_matches(key, list(defaults), n=1)
+            hint = f" (did you mean '{where}.{close[0]}'?)" if close else ""
+            raise ValueError(f"manifest {path!r}: unknown key '{where}.{key}'{hint}")
+    return {**defaults, **given}
+
+
+def read_manifest(path: str) -> dict:
+    r"""The manifest at ``path``, defaults filled in and every key checked."""
+    raw = _toml(path)
+    for key in raw:
+        if key not in _SECTIONS:
+            raise ValueError(f"manifest {path!r}: unknown section '{key}' (sections: {sorted(_SECTIONS)})")
+    if "schema" not in raw:
+        raise ValueError(f"manifest {path!r}: missing section 'schema'")
+    try:
+        schema = SceneSchema.from_dict(raw["schema"])
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"manifest {path!r}: [schema]: {error}") from None
+    runs = _section(path, "runs", raw.get("runs", {}), _RUNS)
+    if runs["folders"] is None:
+        raise ValueError(f"manifest {path!r}: 'runs.folders' is required (a glob such as \"run_*\" or a list)")
+    samples = _section(path, "samples", raw.get("samples", {}), _SAMPLES)
+    tasks = [samples["task"]] if isinstance(samples["task"], str) else list(samples["task"])
+    for task in tasks:
+        if task not in TASKS:
+            raise ValueError(f"manifest {path!r}: 'samples.task' must be 'longtime' or 'rollout' (or a list), "
+                             f"got {task!r}")
+    samples["task"] = tuple(tasks)
+    target = samples["target_frame"]
+    if not (isinstance(target, int) or target in ("last", "max_load")):
+        raise ValueError(f"manifest {path!r}: 'samples.target_frame' must be 'last', 'max_load' or a frame "
+                         f"number, got {target!r}")
+    solids, tools = raw.get("solids", {}), raw.get("tools", {})
+    out_solids, out_tools = {}, {}
+    for name in schema.deformable:
+        if name not in solids:
+            raise ValueError(f"manifest {path!r}: no [solids.{name}] for deformable solid {name!r}")
+        out_solids[name] = _section(path, f"solids.{name}", solids[name], _SOLID)
+        if not out_solids[name]["file"]:
+            raise ValueError(f"manifest {path!r}: 'solids.{name}.file' is required")
+    for name in schema.rigid:
+        if name not in tools:
+            raise ValueError(f"manifest {path!r}: no [tools.{name}] for rigid solid {name!r}")
+        tool = out_tools[name] = _section(path, f"tools.{name}", tools[name], _TOOL)
+        if not tool["file"]:
+            raise ValueError(f"manifest {path!r}: 'tools.{name}.file' is required")
+        motions = [k for k in ("translation", "transform", "displacement") if tool[k] is not None]
+        if len(motions) > 1:
+            raise ValueError(f"manifest {path!r}: tools.{name} gives {motions}; give one motion")
+    for where, table, known in (("solids", solids, schema.deformable), ("tools", tools, schema.rigid)):
+        for name in table:
+            if name not in known:
+                raise ValueError(f"manifest {path!r}: [{where}.{name}] is not a {'deformable' if where == 'solids' else 'rigid'} "
+                                 f"solid of the schema ({list(known)})")
+    return {"path": osp.abspath(path), "folder": osp.dirname(osp.abspath(path)), "schema": schema, "runs": runs,
+            "samples": samples, "solids": out_solids, "tools": out_tools}
+
+
+def _run_folders(manifest: dict) -> list[str]:
+    folders = manifest["runs"]["folders"]
+    base = manifest["folder"]
+    if isinstance(folders, str):
+        found = sorted(p for p in glob.glob(osp.join(base, folders)) if osp.isdir(p))
+        if not found:
+            raise FileNotFoundError(f"manifest {manifest['path']!r}: no run folder matches "
+                                    f"{osp.join(base, folders)!r}")
+        return found
+    out = []
+    for name in folders:
+        path = osp.join(base, name)
+        if not osp.isdir(path):
+            raise FileNotFoundError(f"manifest {manifest['path']!r}: run folder {path!r} does not exist")
+        out.append(path)
+    return out
+
+
+def _split(manifest: dict, names: list[str]) -> dict[str, list[str]]:
+    runs = manifest["runs"]
+    order = np.random.default_rng(runs["seed"]).permutation(len(names))
+    taken: dict[str, list[str]] = {}
+    shuffled = [names[i] for i in order]
+    for split in ("test", "eval"):
+        value = runs[split]
+        if isinstance(value, (list, tuple)):
+            unknown = [v for v in value if v not in names]
+            if unknown:
+                raise ValueError(f"manifest {manifest['path']!r}: runs.{split} names unknown run(s) {unknown} "
+                                 f"(runs: {names})")
+            taken[split] = [v for v in names if v in value]
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value < 1:
+            claimed = set(sum(taken.values(), []))
+            taken[split] = [v for v in shuffled if v not in claimed][:int(round(value * len(names)))]
+        else:
+            raise ValueError(f"manifest {manifest['path']!r}: runs.{split} must be a fraction in [0, 1) or a "
+                             f"list of run names, got {value!r}")
+    overlap = set(taken["test"]) & set(taken["eval"])
+    if overlap:
+        raise ValueError(f"manifest {manifest['path']!r}: run(s) {sorted(overlap)} are in both eval and test")
+    used = set(taken["test"]) | set(taken["eval"])
+    taken["train"] = [n for n in names if n not in used]
+    for split in ("train", "eval", "test"):
+        taken[split] = sorted(taken[split])
+    return taken
+
+
+def _table(value, folder: str, width: Sequence[int], what: str) -> np.ndarray:
+    r"""Per-frame numbers from an inline list or a CSV / NPY file in the run folder."""
+    if isinstance(value, str):
+        path = osp.join(folder, value)
+        if not osp.isfile(path):
+            raise FileNotFoundError(f"{what}: file {path!r} does not exist")
+        try:
+            array = np.load(path) if path.endswith(".npy") else np.loadtxt(path, delimiter=",", ndmin=2,
+                                                                            comments="#")
+        except Exception as error:
+            raise ValueError(f"{what}: cannot read {path!r}: {error}") from None
+        source = path
+    else:
+        array, source = value, "the manifest"
+    array = np.asarray(array, dtype=np.float64)
+    if array.ndim == 1:
+        array = array[None]
+    flat = array.reshape(len(array), -1)
+    if flat.shape[1] not in width:
+        raise ValueError(f"{what}: {source} gives {flat.shape[1]} numbers per frame, expected "
+                         f"{' or '.join(map(str, width))}")
+    return flat
+
+
+def _transforms(flat: np.ndarray, what: str) -> np.ndarray:
+    r"""[T, 12] or [T, 16] rows → [T, 3, 4] rigid transforms (rotation checked)."""
+    matrices = flat.reshape(len(flat), -1, 4)[:, :3, :]
+    rotation = matrices[:, :, :3]
+    error = np.abs(rotation @ rotation.transpose(0, 2, 1) - np.eye(3)).max()
+    if error > 1e-4:
+        raise ValueError(f"{what}: the transforms' 3 x 3 parts are not rotations (R R^T differs from I by {error:.2g})")
+    return matrices
+
+
+class FileRuns(SceneDataset):
+    r"""Scenes from a folder of your own FE runs, described by a TOML manifest
+    (see the module docstring for its keys).
+
+    Items follow the scene contract. Targets are the displacement from the
+    input frame to the target frame (or the next frame, for rollouts) and the
+    manifest's ``targets`` fields; inputs are the coordinates and its ``inputs``
+    fields. Items also carry ``origin`` and ``length_scale``, and
+    ``data['deformable'].node_id`` (each point's index in its file), which
+    :meth:`export` uses.
+
+    Args:
+        manifest (str): the TOML manifest.
+        split (str, optional): ``'train'``, ``'eval'`` or ``'test'``. (default: ``'train'``)
+        task (str, optional): ``'longtime'`` or ``'rollout'``; ``None`` takes the
+            manifest's first. (default: ``None``)
+        k (int, optional): kNN neighbours of the mesh edges. (default: ``3``)
+        root (str, optional): where ``processed/`` goes. (default: the manifest's folder)
+        progress (bool, optional): show a progress bar while processing. (default: ``True``)
+        transform (callable, optional): applied to every item.
+    """
+
+    def __init__(self, manifest: str, split: str = "train", task: Optional[str] = None, k: Optional[int] = 3,
+                 root: Optional[str] = None, progress: bool = True, transform: Optional[Callable] = None) -> None:
+        self.manifest = read_manifest(manifest)
+        self.schema = self.manifest["schema"]
+        self.tasks = self.manifest["samples"]["task"]
+        self.progress = progress
+        self._runs = _run_folders(self.manifest)
+        self._names = [osp.basename(p) for p in self._runs]
+        if len(set(self._names)) != len(self._names):
+            raise ValueError(f"manifest {self.manifest['path']!r}: run folders must have distinct names")
+        self._key = self._fingerprint()        # the manifest and every file's size and time
+        self._split_runs = _split(self.manifest, self._names)[split] if split in ("train", "eval", "test") else []
+        # PyG processes when a run's file is missing; process() then reads only the missing runs
+        super().__init__(root or self.manifest["folder"], split, task or self.tasks[0], k, transform, log=False)
+        if not self._split_runs:
+            raise ValueError(f"manifest {self.manifest['path']!r}: the {split} split has no runs "
+                             f"(runs: {self._names}; set runs.eval / runs.test)")
+        loaded = [torch.load(self._run_path(n), weights_only=True) for n in self._split_runs]
+        self.samples = [item["sample"] for item in loaded]
+        self._meshes = [item["meshes"] for item in loaded]
+        info = loaded[0]["info"]
+        self.quantities = tuple(Quantity(name, tuple(cols)) for name, cols in info["quantities"])
+        self._in_channels = info["in_channels"]
+        self._index()
+
+    # -- PyG's raw / processed pattern ---------------------------------------------
+    def _fingerprint(self) -> str:
+        digest = hashlib.sha1(open(self.manifest["path"], "rb").read())
+        for folder in self._runs:
+            for dirpath, _, files in sorted(os.walk(folder)):
+                for name in sorted(files):
+                    stat = os.stat(osp.join(dirpath, name))
+                    digest.update(f"{osp.relpath(osp.join(dirpath, name), folder)}:{stat.st_size}:"
+                                  f"{stat.st_mtime_ns};".encode())
+        return digest.hexdigest()[:12]
+
+    @property
+    def processed_dir(self) -> str:
+        return osp.join(self.root, "processed", f"files_{self._key}")
+
+    @property
+    def raw_file_names(self) -> list[str]:
+        return []
+
+    @property
+    def processed_file_names(self) -> list[str]:
+        return [f"{name}.pt" for name in self._names]
+
+    def _run_path(self, name: str) -> str:
+        return osp.join(self.processed_dir, f"{name}.pt")
+
+    def download(self) -> None:
+        pass
+
+    def process(self) -> None:
+        from tqdm.auto import tqdm
+
+        os.makedirs(self.processed_dir, exist_ok=True)
+        todo = [(n, p) for n, p in zip(self._names, self._runs) if not osp.exists(self._run_path(n))]
+        info = None
+        for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
+            item = self._read_run(name, folder)
+            if info is not None and item["info"] != info:
+                raise ValueError(f"run {name!r}: its fields give {item['info']}, but other runs give {info}")
+            info = item["info"]
+            tmp = f"{self._run_path(name)}.tmp{os.getpid()}"
+            torch.save(item, tmp)
+            os.replace(tmp, self._run_path(name))
+        with open(osp.join(self.processed_dir, "manifest.json"), "w") as f:
+            json.dump({k: v for k, v in self.manifest.items() if k != "schema"} | {"schema": self.schema.to_dict()},
+                      f, indent=1, default=str)
+
+    # -- reading one run -----------------------------------------------------------
+    def _read_run(self, name: str, folder: str) -> dict:
+        try:
+            return self._read_run_unchecked(name, folder)
+        except FileNotFoundError as error:
+            raise FileNotFoundError(f"run {name!r}: {error}") from None
+        except ValueError as error:
+            raise ValueError(f"run {name!r}: {error}") from None
+
+    def _read_run_unchecked(self, name: str, folder: str) -> dict:
+        m = self.manifest
+        scale = float(m["runs"]["length_scale"])
+        first = m["samples"]["input_frame"]
+        solids, meshes, quantities, in_width = {}, {}, None, None
+        for solid in self.schema.deformable:
+            spec = m["solids"][solid]
+            what = f"solid {solid!r}"
+            frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"])
+            if len(frames) <= first + 1:
+                raise ValueError(f"{what}: {spec['file']!r} gives {len(frames)} frame(s); a sample needs "
+                                 f"frames {first} and later")
+            frames = frames[first:]
+            base = frames[0]
+            for t, frame in enumerate(frames):
+                if len(frame.points) != len(base.points) or not np.array_equal(frame.used, base.used):
+                    raise ValueError(f"{what}: {frame.path!r} (frame {first + t}) has {len(frame.used)} points, "
+                                     f"but frame {first} has {len(base.used)}: every frame needs the same mesh")
+            if base.num_orphans:
+                warnings.warn(f"run {name!r}: {base.path}: {base.num_orphans} point(s) used by no cell dropped")
+
+            def field(frame, key):
+                value = frame.field(key, what)
+                if not np.all(np.isfinite(value)):
+                    raise ValueError(f"{what}: {frame.path!r}: field {key!r} has NaN or Inf")
+                return value
+
+            if spec["displacement"]:
+                positions = np.stack([f.points[f.used] + field(f, spec["displacement"]) for f in frames])
+            else:
+                positions = np.stack([f.points[f.used] for f in frames])
+            if positions.shape[-1] != 3:
+                raise ValueError(f"{what}: displacement field {spec['displacement']!r} must have 3 components")
+            extra = [np.stack([field(f, key) for f in frames]) for key in spec["targets"]]
+            inputs = [np.stack([field(f, key) for f in frames]) for key in spec["inputs"]]
+            q = [("displacement", [0, 1, 2])]
+            column = 3
+            for key, value in zip(spec["targets"], extra):
+                q.append((key, list(range(column, column + value.shape[-1]))))
+                column += value.shape[-1]
+            if quantities is None:
+                quantities = q
+            elif [cols for _, cols in q] != [cols for _, cols in quantities]:
+                raise ValueError(f"{what}: its targets {spec['targets']} give columns {q}, but the first solid's "
+                                 f"give {quantities}: every solid needs the same target widths")
+            width = 3 + sum(v.shape[-1] for v in inputs)
+            if in_width is not None and width != in_width:
+                raise ValueError(f"{what}: its inputs give {width} channels, the first solid's {in_width}")
+            in_width = width
+            solids[solid] = (positions, extra, inputs, base)
+        first_positions = solids[self.schema.deformable[0]][0]            # [T, N, 3]
+        centre = (first_positions[0].min(0) + first_positions[0].max(0)) / 2
+        to_scene = lambda p: torch.from_numpy(((p - centre) * scale).astype(np.float32))  # noqa: E731
+        num_frames = len(first_positions)
+        for solid, (positions, *_) in solids.items():
+            if len(positions) != num_frames:
+                raise ValueError(f"solid {solid!r}: {len(positions)} frames, but solid "
+                                 f"{self.schema.deformable[0]!r} has {num_frames}")
+        rigid = {}
+        for tool in self.schema.rigid:
+            rigid[tool] = self._read_tool(tool, folder, num_frames, first)
+        sample = {
+            "deformable": [to_scene(solids[s][0]) for s in self.schema.deformable],
+            "rigid": [to_scene(rigid[t]) for t in self.schema.rigid],
+            "extra": ([torch.from_numpy(np.concatenate(solids[s][1], axis=-1).astype(np.float32))
+                       for s in self.schema.deformable] if quantities and len(quantities) > 1 else None),
+            "inputs": ([torch.from_numpy(np.concatenate(solids[s][2], axis=-1).astype(np.float32))
+                        for s in self.schema.deformable] if in_width > 3 else None),
+            "node_id": [torch.from_numpy(solids[s][3].used) for s in self.schema.deformable],
+            "origin": torch.from_numpy(centre),
+            "name": name,
+        }
+        sample["loads"] = [sample["rigid"][self.schema.rigid.index(n)] for n in self.schema.loads]
+        for solid in self.schema.deformable:
+            base = solids[solid][3]
+            meshes[solid] = {"path": base.path, "points": torch.from_numpy(base.points),
+                             "cells": [(kind, torch.from_numpy(index)) for kind, index in base.cells]}
+        info = {"quantities": quantities, "in_channels": {"deformable": in_width, "rigid": 3, "load": 6}}
+        item = {"sample": sample, "meshes": meshes, "info": info}
+        self._check(item, name)
+        return item
+
+    def _read_tool(self, tool: str, folder: str, num_frames: int, first: int) -> np.ndarray:
+        spec = self.manifest["tools"][tool]
+        what = f"tool {tool!r}"
+        per_frame = "{frame" in spec["file"] or spec["file"].lower().endswith((".pvd", ".xdmf", ".xmf"))
+        if per_frame:
+            if spec["points"] is not None:
+                raise ValueError(f"{what}: 'points' samples a single surface; frames from files give their own points")
+            frames = read_frames(spec["file"], folder, what, spec["block"])[first:]
+            if spec["displacement"]:
+                points = np.stack([f.points[f.used] + f.field(spec["displacement"], what) for f in frames])
+            else:
+                points = np.stack([f.points[f.used] for f in frames])
+        else:
+            path = osp.join(folder, spec["file"])
+            surface = read_tool(path, spec["points"], seed=spec["seed"])
+            if spec["translation"] is not None:
+                offsets = _table(spec["translation"], folder, (3,), what)[first:]
+                points = surface[None] + offsets[:, None, :]
+            elif spec["transform"] is not None:
+                matrices = _transforms(_table(spec["transform"], folder, (12, 16), what), what)[first:]
+                points = np.einsum("tij,nj->tni", matrices[:, :, :3], surface) + matrices[:, None, :, 3]
+            elif spec["displacement"]:
+                raise ValueError(f"{what}: 'displacement' needs the tool's frames as files (a {{frame}} pattern, "
+                                 ".pvd or XDMF)")
+            else:
+                points = np.broadcast_to(surface, (num_frames,) + surface.shape)   # a static tool
+        if len(points) != num_frames:
+            raise ValueError(f"{what}: {len(points)} frames (from {spec['file']!r}"
+                             + (" and its motion" if not per_frame else "") + f"), but the solids have {num_frames}")
+        return points
+
+    def _check(self, item: dict, name: str) -> None:
+        info = item["info"]
+        sample = item["sample"]
+        quantities = [Quantity(n, tuple(c)) for n, c in info["quantities"]]
+        out_channels = 1 + max(c for q in quantities for c in q.columns)
+        target = self._target(sample)
+        data = scene_from_frames(self.schema, sample, 0, target)
+        try:
+            validate_scene(data, self.schema, info["in_channels"], out_channels)
+        except ValueError as error:
+            raise ValueError(f"the scene at frames 0 -> {target}: {error}") from None
+
+    # -- items -------------------------------------------------------------------
+    def _target(self, sample: dict) -> int:
+        setting = self.manifest["samples"]["target_frame"]
+        length = trajectory_length(sample)
+        if setting == "last":
+            return length - 1
+        if setting == "max_load":
+            if not sample["loads"]:
+                return length - 1
+            moved = torch.stack([(p - p[:1]).norm(dim=-1).mean(dim=-1) for p in sample["loads"]]).sum(0)
+            return int(torch.argmax(moved))
+        frame = setting - self.manifest["samples"]["input_frame"]
+        if not 0 < frame < length:
+            raise ValueError(f"run {sample['name']!r}: target_frame {setting} is outside frames "
+                             f"{self.manifest['samples']['input_frame'] + 1}..{self.manifest['samples']['input_frame'] + length - 1}")
+        return frame
+
+    def target_frame(self, sample: dict) -> int:
+        return self._target(sample)
+
+    @property
+    def in_channels(self) -> dict[str, int]:
+        return dict(self._in_channels)
+
+    def _decorate(self, data: HeteroData, i: int) -> HeteroData:
+        sample = self.samples[i]
+        data["deformable"].node_id = torch.cat(sample["node_id"])
+        data.origin = sample["origin"].view(1, 3)
+        data.length_scale = torch.tensor([float(self.manifest["runs"]["length_scale"])], dtype=torch.float64)
+        return data
+
+    def get(self, idx: int) -> HeteroData:
+        data = super().get(idx)
+        return self._decorate(data, int(data.trajectory))
+
+    def trajectory(self, i: int) -> list[HeteroData]:
+        return [self._decorate(d, i) for d in super().trajectory(i)]
+
+    @property
+    def run_names(self) -> list[str]:
+        return list(self._split_runs)
+
+    def meshes(self, i: int) -> dict:
+        r"""The original meshes (:class:`~torch_unisoma.io.read.SolidMesh`) of run ``i`` of this split."""
+        out = {}
+        for solid, m in self._meshes[i].items():
+            cells = [(kind, index.numpy()) for kind, index in m["cells"]]
+            used = self.samples[i]["node_id"][self.schema.deformable.index(solid)].numpy()
+            out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used)
+        return out
+
+    def export(self, data: HeteroData, prediction: torch.Tensor, directory: str, stem: Optional[str] = None) -> list[str]:
+        r"""Writes ``prediction`` for item ``data`` onto its run's original meshes
+        (every cell, the file's numbering, coordinates and units); see
+        :func:`~torch_unisoma.io.export_scene`."""
+        from ..io.write import export_scene
+
+        i = int(data.trajectory)
+        stem = stem or f"{self.samples[i]['name']}_frame{int(data.frame):03d}"
+        return export_scene(data, self.schema, directory, prediction, self.quantities, stem=stem,
+                            meshes=self.meshes(i))
+
+    def __repr__(self) -> str:
+        return (f"FileRuns({osp.basename(self.manifest['path'])!r}, split={self.split!r}, task={self.task!r}, "
+                f"{len(self.samples)} runs, {len(self)} items)")
