@@ -13,6 +13,7 @@ SETTINGS = [
     "data.task=longtime",
     "train.epochs=200",
     "train.batch_size=20",
+    "train.optimizer=adam",          # the authors' Adam: weight decay coupled into the gradient
     "train.weight_decay=1e-5",
     "train.min_lr_ratio=0.1",
 ]

@@ -30,6 +30,8 @@ def test_train_evaluate_export_and_report_from_a_manifest(tmp_path, capsys):
     assert "1 scenes written" in capsys.readouterr().out
     plate = meshio.read(str(vtu / "run_003_frame000_plate.vtu"))
     assert plate.cells[0].type == "hexahedron" and "prediction_S" in plate.point_data
+    assert main(["rollout", "--config", cfg, "--checkpoint", str(run / "best.pt")]) in (0, 1)
+    assert "RMSE per step" in capsys.readouterr().out
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "report.md").exists()
 
@@ -66,3 +68,22 @@ def test_a_corrupt_paper_pickle_names_the_file(tmp_path, capsys):
     (tmp_path / "deforming_plate_dataset_train.pkl").write_bytes(good[:-7] + b"I12x\n." + good[-1:])
     with pytest.raises(ValueError, match=r"deforming_plate_dataset_train.pkl: not a readable pickle"):
         DeformingPlate(str(tmp_path))
+
+
+def test_a_corrupt_processed_run_or_result_is_one_error_line_naming_it(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    from torch_unisoma.datasets import FileRuns
+
+    processed = FileRuns(manifest, progress=False).processed_dir
+    victim = os.path.join(processed, "run_000.pt")
+    with open(victim, "r+b") as f:
+        f.truncate(100)
+    assert main(["train", "--config", cfg]) == 2
+    err = capsys.readouterr().err
+    assert "error: processed file" in err and "run_000.pt" in err and "delete it" in err
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "result.json").write_text("{not json")
+    assert main(["report", str(tmp_path / "bad"), "--out", str(tmp_path / "rep")]) == 2
+    assert "result.json is not a readable result" in capsys.readouterr().err
+    assert not (tmp_path / "rep").exists()

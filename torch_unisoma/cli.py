@@ -114,9 +114,12 @@ def _report(args: argparse.Namespace) -> int:
     for run in args.runs:
         path = os.path.join(run, "result.json")
         if not os.path.isfile(path):
-            raise SystemExit(f"report: {path} does not exist (train the run first)")
-        with open(path) as f:
-            results.append(json.load(f))
+            raise FileNotFoundError(f"report: {path} does not exist (train the run first)")
+        try:
+            with open(path) as f:
+                results.append(json.load(f))
+        except (OSError, ValueError) as error:
+            raise ValueError(f"report: {path} is not a readable result ({error})") from None
     write_report(results, args.out, args.dataset or ", ".join(args.runs), machine_info(args.device))
     print(f"report written to {os.path.join(args.out, 'report.md')}")
     return 0

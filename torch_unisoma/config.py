@@ -141,6 +141,8 @@ def validate_config(config: dict) -> dict:
             raise ConfigError(f"config: 'train.{f.name}' must be a positive integer, got {value!r}")
         if f.name in ("lr", "min_lr_ratio", "noise_std", "weight_decay") and not isinstance(value, (int, float)):
             raise ConfigError(f"config: 'train.{f.name}' must be a number, got {value!r}")
+        if f.name == "optimizer" and value not in ("adamw", "adam"):
+            raise ConfigError(f"config: 'train.optimizer' must be 'adamw' or 'adam', got {value!r}")
     for key in ("num_train", "num_eval", "num_test"):
         if not isinstance(data[key], int) or data[key] < 1:
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")

@@ -41,6 +41,39 @@ def test_batch_matches_each_alone(name, device):
         assert_batch_matches_alone(model, scenes)
 
 
+def scaled(data, factor):
+    r"""The same scene in other units: every length times ``factor``."""
+    out = data.clone()
+    for node_type in ("deformable", "rigid", "load"):
+        store = out[node_type]
+        store.x = store.x * factor
+        store.pos = store.pos * factor
+    out["deformable"].y = out["deformable"].y * factor
+    return ObjectKNNGraph(3)(out)
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_dense_scenes_of_different_scales_batch_exactly(name):
+    # 2-deformable, 3-rigid schema; a small neighbour cap that dense scenes reach
+    from torch_unisoma import SceneSchema, random_scene
+
+    schema = SceneSchema(deformable=["a", "b"], rigid=["r1", "r2", "r3"], loads=["r1", "r2"],
+                         contacts=[("a", "b"), ("a", "r1"), ("b", "r2"), ("b", "r3")])
+    torch.manual_seed(0)
+    model = BASELINES[name](schema, max_world_neighbors=4, world_radius_factor=6.0).eval()
+    scenes = []
+    for seed, factor in ((0, 1.0), (1, 1e-3), (2, 30.0)):
+        g = torch.Generator().manual_seed(seed)
+        scenes.append(scaled(random_scene(schema, [120, 90], [30, 25, 20], generator=g), factor))
+    with pytest.warns(UserWarning, match="the search was widened so that no edge is dropped"):
+        with torch.no_grad():
+            assert_batch_matches_alone(model, scenes)
+    graph = model.graph(scenes[1])
+    # a cap of 4 would have allowed at most 4 senders per deformable receiver: the widened search has more
+    deformable_receivers = graph.world_index[1][graph.world_index[1] < graph.num_deformable]
+    assert int(torch.bincount(deformable_receivers).max()) > 4
+
+
 @pytest.mark.parametrize("name", BASELINES)
 def test_permuting_points_permutes_output(name):
     with torch.no_grad():
@@ -67,9 +100,31 @@ def test_float64_agrees_with_float32(device):
 
 def test_parameter_counts_match_the_docstrings():
     count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
-    assert count(MeshGraphNet(PLATE, IN_CHANNELS, 4)) == 3_851_140
-    assert count(MeshGraphNet(PLATE, IN_CHANNELS, 4, world_edges=False)) == 2_333_060
+    assert count(MeshGraphNet(PLATE, IN_CHANNELS, 4)) == 2_333_188                 # the paper's 2.32 M
+    assert count(MeshGraphNet(PLATE, IN_CHANNELS, 4, world_edges="separate")) == 3_851_140
+    assert count(MeshGraphNet(PLATE, IN_CHANNELS, 4, world_edges="none")) == 2_333_060
+    # checkpoints written before the modes say True / False
+    assert MeshGraphNet(PLATE, IN_CHANNELS, 4, world_edges=True).world_edges == "separate"
+    assert MeshGraphNet(PLATE, IN_CHANNELS, 4, world_edges=False).world_edges == "none"
     assert count(GraphSAGE(PLATE, IN_CHANNELS, 4)) == 1_185_796
+
+
+@pytest.mark.parametrize("mode", ["shared", "separate"])
+def test_meshgraphnet_sees_the_tool_through_world_edges(mode):
+    # moving the tool changes the prediction (through contact edges) unless world edges are off
+    torch.manual_seed(0)
+    model = MeshGraphNet(PLATE, IN_CHANNELS, 3, hidden_channels=16, num_layers=2, world_edges=mode,
+                         world_radius=10.0).eval()
+    data = scene(PLATE)
+    moved = data.clone()
+    moved["rigid"].pos = moved["rigid"].pos + 0.05
+    moved["rigid"].x = moved["rigid"].x + 0.05
+    with torch.no_grad():
+        assert not torch.allclose(model(data), model(moved))
+    blind = MeshGraphNet(PLATE, IN_CHANNELS, 3, hidden_channels=16, num_layers=2, world_edges="none").eval()
+    with torch.no_grad():
+        # without world edges the tool's own features still enter only its own (disconnected) nodes
+        torch.testing.assert_close(blind(data), blind(moved))
 
 
 def solid_of_nodes(data, schema):

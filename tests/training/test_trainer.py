@@ -134,3 +134,31 @@ def test_bad_input_is_named_and_leaves_nothing_behind(press, tmp_path):
     poisoned.__dict__.update(train.__dict__)
     with pytest.raises(ValueError, match=r"item 2: data\['load'\].x: NaN or Inf at row 1 in load 0 \(from 'indenter'\)"):
         build_predictor("unisoma", poisoned, SMALL)
+
+
+def test_the_authors_adam_couples_weight_decay_into_the_gradient(press):
+    train, evaluation = press
+    runs = {}
+    for name in ("adam", "adamw"):
+        predictor = small(train)
+        trainer = Trainer(predictor, train, None, TrainConfig(epochs=1, optimizer=name, weight_decay=0.1, **CONFIG))
+        assert type(trainer.optimizer) is {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}[name]
+        trainer.train()
+        runs[name] = weights(predictor)
+    # the same data and seed: only the place of the decay differs
+    assert any(not torch.allclose(runs["adam"][k], runs["adamw"][k]) for k in runs["adam"])
+    with pytest.raises(ValueError, match="optimizer must be one of"):
+        Trainer(small(train), train, None, TrainConfig(epochs=1, optimizer="sgd", **CONFIG))
+
+
+def test_flushing_denormals_changes_weights_only_at_float_rounding(press):
+    train, _ = press
+    runs = {}
+    for flush in (True, False):
+        predictor = small(train)
+        Trainer(predictor, train, None, TrainConfig(epochs=2, flush_denormal=flush, **CONFIG)).train()
+        runs[flush] = weights(predictor)
+    for key, value in runs[True].items():
+        torch.testing.assert_close(value, runs[False][key], rtol=1e-4, atol=1e-6, msg=key)
+    # switched off again after training: a denormal survives a multiplication
+    assert float(torch.tensor([1e-40]) * 1.0) != 0.0

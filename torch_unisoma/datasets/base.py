@@ -12,10 +12,19 @@ from ..data.schema import SceneSchema
 from ..transforms.knn import ObjectKNNGraph
 from .scenes import Quantity, scene_from_frames, trajectory_length
 
-__all__ = ["SceneDataset"]
+__all__ = ["SceneDataset", "load_processed"]
 
 SPLITS = ("train", "eval", "test")
 TASKS = ("longtime", "rollout")
+
+
+def load_processed(path: str):
+    r"""A processed file of a dataset; an unreadable one is a ``ValueError`` naming it."""
+    try:
+        return torch.load(path, weights_only=True)
+    except Exception as error:  # truncated, foreign or from an incompatible version
+        raise ValueError(f"processed file {path!r} cannot be read ({type(error).__name__}: {error}); "
+                         "delete it and it is rebuilt from the raw files") from None
 
 
 class SceneDataset(Dataset):

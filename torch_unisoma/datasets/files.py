@@ -67,7 +67,7 @@ from ..data.schema import SceneSchema
 from ..data.validate import validate_scene
 from ..io.read import SolidMesh, read_tool
 from ..io.series import read_frames
-from .base import SceneDataset, TASKS
+from .base import TASKS, SceneDataset, load_processed
 from .scenes import Quantity, scene_from_frames, trajectory_length
 
 __all__ = ["FileRuns", "read_manifest"]
@@ -279,7 +279,7 @@ class FileRuns(SceneDataset):
         if not self._split_runs:
             raise ValueError(f"manifest {self.manifest['path']!r}: the {split} split has no runs "
                              f"(runs: {self._names}; set runs.eval / runs.test)")
-        loaded = [torch.load(self._run_path(n), weights_only=True) for n in self._split_runs]
+        loaded = [load_processed(self._run_path(n)) for n in self._split_runs]
         self.samples = [item["sample"] for item in loaded]
         self._meshes = [item["meshes"] for item in loaded]
         info = loaded[0]["info"]

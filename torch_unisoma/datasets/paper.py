@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..data.schema import SceneSchema
-from .base import SceneDataset
+from .base import SceneDataset, load_processed
 from .scenes import Quantity
 
 __all__ = [
@@ -250,7 +250,7 @@ class PaperDataset(SceneDataset):
         self.frames = frames
         self._split_name = split
         super().__init__(root, split, task or self.layout.tasks[0], k, transform)
-        self.samples = torch.load(self.processed_paths[0], weights_only=True)
+        self.samples = load_processed(self.processed_paths[0])
         self._index()
 
     @property

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .base import SceneDataset
+from .base import SceneDataset, load_processed
 from .scenes import Quantity
 from .simulation.families import FAMILIES, tool_points
 from .simulation.mujoco_run import run_scene  # imports MuJoCo on the first run only
@@ -113,7 +113,7 @@ class SimulatedScenes(SceneDataset):
         self.num_samples, self.cell, self.steps, self.frames = num_samples, cell, steps, frames
         self.workers, self.progress = workers, progress
         super().__init__(root, split, task or family.tasks[0], k, transform)
-        self.samples = [torch.load(p, weights_only=True) for p in self.sample_paths]
+        self.samples = [load_processed(p) for p in self.sample_paths]
         self._index()
 
     @property

@@ -41,8 +41,9 @@ class GraphSAGE(ImplicitGraphModel):
             (default: ``None``)
         world_radius_factor (float, optional): see ``world_radius``. (default: ``2.0``)
         k (int, optional): kNN neighbours for rigid and load mesh edges. (default: ``3``)
-        max_world_neighbors (int, optional): world edges per receiving point at
-            most. (default: ``64``)
+        max_world_neighbors (int, optional): the neighbour cap of the world-edge
+            search; where a point reaches it the search is widened (with a
+            warning), so no edge within the radius is dropped. (default: ``64``)
 
     Shapes:
         - **input:** ``data`` a ``HeteroData`` scene or batch

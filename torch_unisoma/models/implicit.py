@@ -6,6 +6,7 @@ points, then load points, so a model's output is its first ``N_d`` rows.
 """
 from __future__ import annotations
 
+import warnings
 from typing import Any, Mapping, NamedTuple, Optional
 
 import torch
@@ -61,6 +62,33 @@ def _world_radius(pos: Tensor, mesh_index: Tensor, scene: Tensor, num_scenes: in
     return factor * total / count.clamp(min=1)
 
 
+def _within_radius(pos: Tensor, queries: Tensor, candidates: Tensor, scene: Tensor, r: Tensor,
+                   max_num_neighbors: int) -> tuple[Tensor, Tensor]:
+    r"""(receiver, sender): every candidate closer to a query than its scene's radius.
+
+    Positions are divided by their scene's radius, so one search at radius 1
+    gives each scene exactly its own neighbourhood, whatever the other scenes of
+    a batch. Where a point has ``max_num_neighbors`` neighbours or more, the cap
+    could cut true edges: the search is repeated with the cap doubled until none
+    is cut (and a warning says so), never dropping an edge silently.
+    """
+    unit = pos / r[scene].clamp(min=torch.finfo(pos.dtype).tiny)[:, None]
+    cap = max_num_neighbors
+    while True:
+        pair = radius(unit[candidates], unit[queries], 1.0, scene[candidates], scene[queries], cap)
+        most = int(torch.bincount(pair[0], minlength=1).max()) if pair.size(1) else 0
+        if most < cap or cap >= candidates.numel():
+            break
+        cap *= 2
+    if cap != max_num_neighbors:
+        warnings.warn("world edges: some point has max_world_neighbors or more neighbours within the world radius; "
+                      "the search was widened so that no edge is dropped (raise max_world_neighbors to save the "
+                      "repeated search)", stacklevel=4)
+    receiver, sender = queries[pair[0]], candidates[pair[1]]
+    close = (pos[receiver] - pos[sender]).norm(dim=-1) < r[scene[receiver]]    # in the scene's own units
+    return receiver[close], sender[close]
+
+
 def _world_edges(pos: Tensor, solid: Tensor, scene: Tensor, num_deformable_nodes: int, num_deformable: int,
                  r: Tensor, max_num_neighbors: int) -> Tensor:
     """Edges sender → receiver between points of different solids closer than ``r[scene]``.
@@ -69,21 +97,16 @@ def _world_edges(pos: Tensor, solid: Tensor, scene: Tensor, num_deformable_nodes
     rigid or load point also receives from the deformable points near it.
     """
     edges = []
-    r_max = float(r.max()) if r.numel() else 0.0
-    if r_max <= 0:
-        return torch.empty(2, 0, dtype=torch.long, device=pos.device)
+    searched = r[scene] > 0                           # a scene with radius 0 has no world edges
     for d in range(num_deformable):
-        queries = (solid[:num_deformable_nodes] == d).nonzero().view(-1)
-        candidates = (solid != d).nonzero().view(-1)
+        queries = ((solid[:num_deformable_nodes] == d) & searched[:num_deformable_nodes]).nonzero().view(-1)
+        candidates = ((solid != d) & searched).nonzero().view(-1)
         if queries.numel() == 0 or candidates.numel() == 0:
             continue
         # torch_cluster wants both sides sorted by scene.
         queries = queries[torch.argsort(scene[queries], stable=True)]
         candidates = candidates[torch.argsort(scene[candidates], stable=True)]
-        pair = radius(pos[candidates], pos[queries], r_max, scene[candidates], scene[queries], max_num_neighbors)
-        receiver, sender = queries[pair[0]], candidates[pair[1]]
-        close = (pos[receiver] - pos[sender]).norm(dim=-1) < r[scene[receiver]]
-        receiver, sender = receiver[close], sender[close]
+        receiver, sender = _within_radius(pos, queries, candidates, scene, r, max_num_neighbors)
         edges.append(torch.stack([sender, receiver]))
         # Deformable-deformable pairs are found again from the other side.
         tool = sender >= num_deformable_nodes

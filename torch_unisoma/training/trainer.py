@@ -44,7 +44,18 @@ class TrainConfig:
         batch_size (int): scenes per step. (default: ``1``, the paper's)
         lr (float): peak learning rate; cosine-annealed to ``lr * min_lr_ratio``. (default: ``3e-4``)
         min_lr_ratio (float): (default: ``0.1``)
-        weight_decay (float): AdamW's decoupled decay; 0 is Adam. (default: ``0``)
+        weight_decay (float): weight decay: decoupled under ``'adamw'``, an L2 term
+            added to the gradient under ``'adam'``. (default: ``0``)
+        optimizer (str): ``'adamw'`` (decoupled decay) or ``'adam'`` (PyTorch's
+            Adam, decay coupled into the gradient: the authors' optimizer). The two
+            differ once ``weight_decay > 0``; with the authors' ``1e-5`` coupled
+            decay their trained attention query/key weights shrink towards zero
+            (to 1e-13 and below), which AdamW's decoupled decay does not do.
+            (default: ``'adamw'``)
+        flush_denormal (bool): on CPU, flush denormal floats to zero while training,
+            where weights decayed towards zero would otherwise slow every kernel
+            that touches them; results change only at float rounding.
+            (default: ``True``)
         clip (float, optional): gradient-norm clip. (default: ``None``)
         bf16 (bool): bf16 autocast for forward and loss. (default: ``False``)
         noise_std (float): rollout training noise on the input positions, in
@@ -65,6 +76,8 @@ class TrainConfig:
     lr: float = 3e-4
     min_lr_ratio: float = 0.1
     weight_decay: float = 0.0
+    optimizer: str = "adamw"
+    flush_denormal: bool = True
     clip: Optional[float] = None
     bf16: bool = False
     noise_std: float = 1e-3
@@ -75,6 +88,9 @@ class TrainConfig:
     device: str = "cpu"
     progress: bool = True
     balance_points: bool = False
+
+
+OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
 
 
 @dataclass
@@ -129,7 +145,10 @@ class Trainer:
             self.network = DistributedDataParallel(self.predictor, device_ids=device_ids)
         params = [p for p in predictor.parameters() if p.requires_grad]
         fused = config.device.startswith("cuda") or config.device == "cpu"
-        self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, fused=fused)
+        if config.optimizer not in OPTIMIZERS:
+            raise ValueError(f"Trainer: optimizer must be one of {sorted(OPTIMIZERS)}, got {config.optimizer!r}")
+        self.optimizer = OPTIMIZERS[config.optimizer](params, lr=config.lr, weight_decay=config.weight_decay,
+                                                      fused=fused)
         self.steps_per_epoch = len(self.sampler)
 
     # -- schedule -------------------------------------------------------------------
@@ -176,6 +195,16 @@ class Trainer:
 
     # -- the loop --------------------------------------------------------------------
     def train(self) -> TrainState:
+        # set_flush_denormal is process-wide and returns only whether the CPU supports it:
+        # it is switched on for the loop and back off (torch's default) after it
+        flush = self.config.flush_denormal and self.config.device == "cpu" and torch.set_flush_denormal(True)
+        try:
+            return self._train()
+        finally:
+            if flush:
+                torch.set_flush_denormal(False)
+
+    def _train(self) -> TrainState:
         from tqdm.auto import tqdm
 
         c = self.config
