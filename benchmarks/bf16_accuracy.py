@@ -12,7 +12,7 @@ import json
 import os
 
 from torch_unisoma.config import load_config
-from torch_unisoma.experiment import DEMO_OVERRIDES, run_training
+from torch_unisoma.experiment import demo_overrides, run_training
 
 
 def main() -> None:
@@ -22,7 +22,7 @@ def main() -> None:
     parser.add_argument("--runs", default="runs/bf16", help="where the two training runs (checkpoints) go")
     parser.add_argument("--set", action="append", default=[])
     args = parser.parse_args()
-    base = load_config(None, list(DEMO_OVERRIDES) + ["train.progress=false"] + args.set)
+    base = load_config(None, list(demo_overrides("press")) + ["train.progress=false"] + args.set)
     results = {}
     for name, bf16 in (("fp32", False), ("bf16", True)):
         config = copy.deepcopy(base)

@@ -31,10 +31,16 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     assert "plate: geometry" in capsys.readouterr().out
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     report = json.loads((tmp_path / "report" / "report.json").read_text())
-    assert [m["model"] for m in report["models"]] == ["unisoma", "trivial"]
-    assert set(report["models"][0]) >= {"model", "params", "train_seconds", "step_ms", "infer_ms", "metrics",
-                                        "curve"}
-    assert os.path.getsize(tmp_path / "report" / "error_vs_time.png") > 1000
+    assert [(m["model"], m["checkpoint"]) for m in report["models"]] == [
+        ("unisoma", "best"), ("unisoma", "last"), ("trivial", None)]
+    assert set(report["models"][0]) >= {"model", "params", "wall_seconds", "train_seconds", "step_ms", "infer_ms",
+                                        "metrics", "curve", "clocks"}
+    assert set(report["models"][0]["clocks"]) >= {"cpu_share", "others_share", "starved", "load_start"}
+    assert "smoothed" in report["selection"] and isinstance(report["comparable"], bool)
+    for plot in ("error_vs_time.png", "error_vs_steps.png", "validation_curves.png"):
+        assert os.path.getsize(tmp_path / "report" / plot) > 1000
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "unisoma (best)" in text and "unisoma (last)" in text and "Checkpoints: best.pt" in text
 
 
 def test_rollout_command(tmp_path, capsys):
@@ -51,12 +57,19 @@ def test_a_config_error_is_reported_with_its_key(tmp_path, capsys):
 
 def test_demo_writes_the_whole_report(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--budget", "1", "--out", str(out), "--set", f"data.root={tmp_path / 'data'}",
+    assert main(["demo", "--budget", "1", "--seeds", "2", "--scene", "press", "--out", str(out),
+                 "--set", f"data.root={tmp_path / 'data'}",
                  "--set", "data.num_train=4", "--set", "data.num_eval=2", "--set", "data.num_test=3",
                  "--set", "data.frames=5", "--set", "train.progress=false"]) == 0
     report = json.loads((out / "report.json").read_text())
-    assert [m["model"] for m in report["models"]] == ["unisoma", "meshgraphnet", "graphsage", "trivial"]
-    for name in ("report.md", "error_vs_time.png", "error_map.png", "vtu/unisoma/test000_plate.vtu",
+    assert [m["model"] for m in report["models"] if m["checkpoint"] != "last"] == [
+        "unisoma", "meshgraphnet", "graphsage", "trivial"]
+    unisoma = report["models"][0]
+    assert unisoma["seeds"] == [0, 1] and len(unisoma["curves"]) == 2 and unisoma["metrics_std"] is not None
+    assert (out / "unisoma" / "seed1" / "best.pt").exists()
+    assert " ± " in (out / "report.md").read_text()
+    for name in ("report.md", "error_vs_time.png", "validation_curves.png", "error_map.png",
+                 "vtu/unisoma/test000_plate.vtu",
                  "vtu/graphsage/test002.vtm"):
         assert (out / name).exists(), name
 

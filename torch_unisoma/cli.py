@@ -127,13 +127,15 @@ def _report(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from .config import load_config
-    from .experiment import DEMO_OVERRIDES, run_demo
+    from .experiment import demo_overrides, run_demo
 
-    overrides = list(DEMO_OVERRIDES) + [f"out={args.out!r}"] + list(args.set or [])
+    overrides = list(demo_overrides(args.scene)) + [f"out={args.out!r}"] + list(args.set or [])
     if args.device:
         overrides.append(f"train.device={args.device!r}")
+    if args.seeds < 1:
+        raise ValueError(f"demo: --seeds must be at least 1, got {args.seeds}")
     config = load_config(args.config, overrides)
-    run_demo(config["out"], args.budget, config)
+    run_demo(config["out"], args.budget, config, seeds=tuple(range(args.seeds)))
     return 0
 
 
@@ -154,7 +156,7 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. train.epochs=5")
     p.add_argument("--model", help="unisoma, meshgraphnet or graphsage")
     p.add_argument("--epochs", type=int)
-    p.add_argument("--budget", type=float, help="seconds of training")
+    p.add_argument("--budget", type=float, help="wall-clock seconds of the training loop")
     p.add_argument("--batch-size", dest="batch_size", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--seed", type=int)
@@ -197,7 +199,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--device", default="cpu")
     p.set_defaults(run=_report)
     p = sub.add_parser("demo", help="the main job: simulate scenes, train the three models, write the report")
-    p.add_argument("--budget", type=float, default=200.0, help="seconds of training per model (default 200)")
+    p.add_argument("--budget", type=float, default=50.0,
+                   help="wall-clock seconds of training per model and seed (default 50)")
+    p.add_argument("--scene", default="stamp", choices=["stamp", "press"],
+                   help="stamp: 2 deformable solids, 2 dies, 5 contacts (default); press: one plate, one indenter")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per model (default 3)")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--config", help="a configuration to start from (the demo's data settings still apply)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE")

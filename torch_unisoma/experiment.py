@@ -17,7 +17,8 @@ from .datasets import PAPER_DATASETS, FileRuns, SimulatedScenes
 from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
                        predictor_from_checkpoint)
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "run_demo", "machine_info"]
+__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "run_demo", "demo_overrides",
+           "machine_info"]
 
 
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
@@ -75,17 +76,33 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     state = trainer.train()
     if not main:
         return {"rank": rank}
+    from .training.clock import starvation
+    from .training.trainer import SELECTION_RULE
+
+    clocks = {"wall_seconds": state.wall_seconds, "train_seconds": state.seconds, "cpu_seconds": state.cpu_seconds,
+              "others_seconds": state.others_seconds, "threads": state.threads, "cpus": state.cpus,
+              "load_start": state.load_start, "load_end": state.load_end}
+    clocks.update(starvation(state.wall_seconds, state.cpu_seconds, state.others_seconds, state.threads,
+                             state.cpus, device.split(":")[0]))
     result = {
         "model": config["model"]["name"],
         "params": sum(p.numel() for p in predictor.model.parameters()),
         "train_seconds": state.seconds,
+        "wall_seconds": state.wall_seconds,
         "steps": state.step,
         "epochs": state.epoch,
         "step_ms": 1e3 * state.seconds / max(state.step, 1),
+        "clocks": clocks,
+        "selection": SELECTION_RULE,
+        "best_epoch": state.best_epoch,
         "curve": state.curve,
         "world_size": world_size,
     }
-    result.update(run_evaluation(config, os.path.join(out, "best.pt")))
+    best = os.path.join(out, "best.pt")
+    result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))
+    # best.pt from the final evaluation holds the final weights: no second test pass
+    last = result if state.best_epoch == state.epoch else run_evaluation(config, os.path.join(out, "last.pt"))
+    result["last"] = {k: last[k] for k in ("metrics", "error") + (("rollout",) if "rollout" in last else ())}
     with open(os.path.join(out, "result.json"), "w") as f:
         json.dump(result, f, indent=2)
     return result
@@ -141,39 +158,51 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
 
 
 DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage")
+DEMO_SEEDS = (0, 1, 2)
 
 
-def run_demo(out: str = "runs/demo", budget: float = 200.0, config: Optional[dict] = None,
-             models: Sequence[str] = DEMO_MODELS, num_maps: int = 3, log: Callable[[str], None] = print) -> dict:
-    r"""The main job on the built-in default: generate (or reuse) the simulated
-    scenes, train each model under the same wall-clock ``budget`` (seconds of
-    training), evaluate on the test split, and write the report, error maps and
-    VTU files of a few test predictions into ``out``. An interrupted demo picks
-    up where it stopped (finished samples and checkpoints are kept)."""
+def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict] = None,
+             models: Sequence[str] = DEMO_MODELS, seeds: Sequence[int] = DEMO_SEEDS, num_maps: int = 3,
+             log: Callable[[str], None] = print) -> dict:
+    r"""The main job: generate (or reuse) the simulated scenes, train each model
+    for every seed under the same wall-clock ``budget`` (seconds of the whole
+    training loop, evaluation included), evaluate best and last checkpoints on
+    the test split, and write the report (mean ± standard deviation over seeds,
+    every seed's curve), error maps and VTU files of a few test predictions
+    (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
+    stopped (finished samples and runs are kept)."""
     from .config import load_config
     from .io import export_scene
     from .report import plot_error_maps, write_report
 
-    base = copy.deepcopy(config) if config is not None else load_config(overrides=DEMO_OVERRIDES)
+    base = copy.deepcopy(config) if config is not None else load_config(overrides=demo_overrides())
     for split in ("train", "eval", "test"):
         make_dataset(base, split)                      # generation happens once, before any timing
     results = []
     for name in models:
-        cfg = copy.deepcopy(base)
-        cfg["model"] = {"name": name}
-        cfg["out"] = os.path.join(out, name)
-        cfg["train"]["budget"] = float(budget)
-        cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
-        log(f"== {name}: training for {budget:.0f} s")
-        results.append(run_training(cfg, resume=True, log=log))
+        for seed in seeds:
+            cfg = copy.deepcopy(base)
+            cfg["model"] = {"name": name}
+            cfg["out"] = os.path.join(out, name, f"seed{seed}")
+            cfg["train"]["seed"] = int(seed)
+            cfg["train"]["budget"] = float(budget)
+            cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
+            done = os.path.join(cfg["out"], "result.json")
+            if os.path.exists(done):                   # a finished run of an interrupted demo
+                with open(done) as f:
+                    results.append(dict(json.load(f), seed=int(seed)))
+                continue
+            log(f"== {name}, seed {seed}: training for {budget:.0f} s of wall-clock")
+            results.append(dict(run_training(cfg, resume=True, log=log), seed=int(seed)))
     test_set = make_dataset(base, "test", progress=False)
     device = base["train"]["device"]
-    dataset_name = f"{base['data']['source']} {base['data']['scene']} ({test_set.task})"
+    dataset_name = f"{base['data']['source']} {base['data']['scene']} ({test_set.task}), {len(seeds)} seed(s)"
     report = write_report(results, out, dataset_name, machine_info(device))
     scenes = [test_set[i] for i in range(min(num_maps, len(test_set)))]
     predictions = {}
     for name in models:
-        predictor, _ = predictor_from_checkpoint(os.path.join(out, name, "best.pt"), map_location=device)
+        predictor, _ = predictor_from_checkpoint(os.path.join(out, name, f"seed{seeds[0]}", "best.pt"),
+                                                 map_location=device)
         predictions[name] = [predictor.predict(s.to(device)).cpu() for s in scenes]
         for i, s in enumerate(scenes):
             tets = test_set.samples[int(s.trajectory)].get("tets") if hasattr(test_set, "samples") else None
@@ -184,7 +213,15 @@ def run_demo(out: str = "runs/demo", budget: float = 200.0, config: Optional[dic
     return report
 
 
-# The demo's data and settings: small press scenes, batches of 4, evaluation every 2 epochs.
-DEMO_OVERRIDES = ("data.source=simulated", "data.scene=press", "data.task=longtime", "data.num_train=256",
-                  "data.num_eval=16", "data.num_test=32", "train.batch_size=4", "train.eval_every=2",
-                  "out=runs/demo")
+# The demo's scenes: 'stamp' (an elasto-plastic tube and a soft insert between two dies: 2 deformable,
+# 2 rigid, 5 contacts, displacement, von Mises stress and PEEQ), where the paper says explicit modelling
+# matters; 'press' (one plate, one indenter) is the quick option. 64 validation scenes rank checkpoints.
+DEMO_SCENES = ("stamp", "press")
+
+
+def demo_overrides(scene: str = "stamp") -> tuple[str, ...]:
+    if scene not in DEMO_SCENES:
+        raise ValueError(f"demo: scene must be one of {DEMO_SCENES}, got {scene!r}")
+    return ("data.source=simulated", f"data.scene={scene}", "data.task=longtime", "data.num_train=256",
+            "data.num_eval=64", "data.num_test=32", "train.batch_size=4", "train.eval_every=2",
+            "out=runs/demo")

@@ -1,16 +1,22 @@
 r"""Reports a person can look at: ``report.md``, ``report.json``,
-``error_vs_time.png``, ``rollout_error.png`` (rollout runs) and ``error_map.png``.
+``error_vs_time.png`` (validation error against wall-clock), ``error_vs_steps.png``,
+``validation_curves.png`` (per solid and quantity), ``rollout_error.png``
+(rollout runs) and ``error_map.png``.
 
-``report.json`` has the shape ``{"models": [{"model", "params", "train_seconds",
-"step_ms", "infer_ms", "metrics": {solid: {quantity: value}}, "curve": [[seconds,
-error], ...]}], "dataset", "machine"}``; a row ``"model": "trivial"`` (no motion,
-mean stress) shows what doing nothing scores.
+``report.json`` has the shape ``{"models": [{"model", "checkpoint" ('best' or
+'last'), "params", "wall_seconds", "train_seconds", "step_ms", "infer_ms",
+"metrics": {solid: {quantity: value}}, "clocks": {...}, "curve": [{step,
+seconds, wall_seconds, error, smoothed, metrics}, ...]}], "selection",
+"comparable", "dataset", "machine"}``; a row ``"model": "trivial"`` (no motion,
+mean stress) shows what doing nothing scores. ``clocks`` holds the run's CPU
+share and whether it was starved by other work (see
+:mod:`torch_unisoma.training.clock`).
 """
 from __future__ import annotations
 
 import json
 import os
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 
@@ -26,22 +32,100 @@ def _plt():
     return plt
 
 
+def _curve(r: dict) -> list[dict]:
+    # result files written before the two clocks hold [[seconds, error], ...]
+    return [c if isinstance(c, dict) else {"seconds": c[0], "wall_seconds": c[0], "step": None, "error": c[1],
+                                            "metrics": {}} for c in (r.get("curve") or [])]
+
+
+def _mean_std(values: list[float]) -> tuple[float, Optional[float]]:
+    mean = sum(values) / len(values)
+    if len(values) < 2:
+        return mean, None
+    return mean, (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5
+
+
+def _merge_metrics(runs: list[dict]) -> tuple[dict, Optional[dict]]:
+    r"""Mean and standard deviation over seeds of {solid: {quantity: value}}."""
+    if len(runs) == 1:
+        return runs[0], None
+    mean, std = {}, {}
+    for solid, quantities in runs[0].items():
+        mean[solid], std[solid] = {}, {}
+        for q in quantities:
+            values = [r[solid][q] for r in runs if q in r.get(solid, {})]
+            mean[solid][q], std[solid][q] = _mean_std(values)
+    return mean, std
+
+
+def _merge_clocks(runs: list[Optional[dict]]) -> Optional[dict]:
+    if any(c is None for c in runs):
+        return None
+    out = dict(runs[0])
+    for key in ("cpu_share", "others_share", "wall_seconds", "train_seconds"):
+        if all(key in c for c in runs):
+            out[key] = _mean_std([c[key] for c in runs])[0]
+    out["starved"] = any(c.get("starved") for c in runs)
+    out["starved_reason"] = "; ".join(f"seed {i}: {c['starved_reason']}" for i, c in enumerate(runs)
+                                      if c.get("starved"))
+    return out
+
+
+def _group(results: Sequence[dict]) -> list[list[dict]]:
+    r"""Results of one model (its seeds) together, in first-seen order."""
+    groups: dict[str, list[dict]] = {}
+    for r in results:
+        groups.setdefault(r["model"], []).append(r)
+    return list(groups.values())
+
+
 def _rows(results: Sequence[dict]) -> list[dict]:
     rows = []
-    for r in results:
-        row = {k: r.get(k) for k in ("model", "params", "train_seconds", "step_ms", "infer_ms", "metrics", "curve")}
-        if "rollout" in r:
-            row["rollout"] = {"rmse_all": r["rollout"]["rmse_all"], "rmse_per_step": r["rollout"]["rmse_per_step"]}
+    for runs in _group(results):
+        first = runs[0]
+        base = {"model": first["model"], "params": first.get("params"),
+                "seeds": [r.get("seed") for r in runs] if len(runs) > 1 else None,
+                "clocks": _merge_clocks([r.get("clocks") for r in runs])}
+        for key in ("wall_seconds", "train_seconds", "step_ms", "infer_ms"):
+            values = [r.get(key) for r in runs]
+            base[key] = None if any(v is None for v in values) else _mean_std(values)[0]
+        base["best_epoch"] = [r.get("best_epoch") for r in runs] if len(runs) > 1 else first.get("best_epoch")
+        metrics, std = _merge_metrics([r["metrics"] for r in runs])
+        row = dict(base, checkpoint="best", metrics=metrics, metrics_std=std, curve=_curve(first),
+                   curves=[_curve(r) for r in runs])
+        if "rollout" in first:
+            values = [r["rollout"]["rmse_all"] for r in runs]
+            row["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
+                              "rmse_per_step": first["rollout"]["rmse_per_step"]}
         rows.append(row)
+        if all("last" in r for r in runs):
+            metrics, std = _merge_metrics([r["last"]["metrics"] for r in runs])
+            last = dict(base, checkpoint="last", metrics=metrics, metrics_std=std, curve=[], curves=[])
+            if "rollout" in first["last"]:
+                values = [r["last"]["rollout"]["rmse_all"] for r in runs]
+                last["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
+                                   "rmse_per_step": first["last"]["rollout"]["rmse_per_step"]}
+            rows.append(last)
     if results and "trivial" in results[0]:
         trivial = results[0]["trivial"]
-        row = {"model": "trivial", "params": 0, "train_seconds": 0.0, "step_ms": None, "infer_ms": None,
-               "metrics": trivial["metrics"], "curve": []}
+        row = {"model": "trivial", "checkpoint": None, "params": 0, "wall_seconds": 0.0, "train_seconds": 0.0,
+               "step_ms": None, "infer_ms": None, "clocks": None, "metrics": trivial["metrics"],
+               "metrics_std": None, "curve": [], "curves": []}
         if "rollout" in trivial:
             row["rollout"] = {"rmse_all": trivial["rollout"]["rmse_all"],
                               "rmse_per_step": trivial["rollout"]["rmse_per_step"]}
         rows.append(row)
     return rows
+
+
+def _comparable(rows: list[dict]) -> tuple[Optional[bool], list[str]]:
+    r"""Whether the runs' timings can be compared (``None``: a run did not record its clocks)."""
+    trained = [r for r in rows if r.get("checkpoint") == "best"]
+    starved = [f"{r['model']}: {r['clocks']['starved_reason']}" for r in trained
+               if r.get("clocks") and r["clocks"].get("starved")]
+    if starved:
+        return False, starved
+    return (None if any(not r.get("clocks") for r in trained) else True), []
 
 
 def _fmt(value, digits: int = 4) -> str:
@@ -52,26 +136,62 @@ def _fmt(value, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
 
-def _markdown(rows: list[dict], dataset: str, machine: dict) -> str:
+def _pm(value, std) -> str:
+    r"""``mean ± std`` over seeds, or the value alone."""
+    if std is None or value is None:
+        return _fmt(value)
+    return f"{_fmt(value, 3)} ± {std:.2g}"
+
+
+def _label(r: dict) -> str:
+    return r["model"] if not r.get("checkpoint") else f"{r['model']} ({r['checkpoint']})"
+
+
+def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str]) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
-    head = ["model", "params", "train s", "ms/step", "infer ms/scene"] + [f"{s} {q}" for s, q in columns]
+    head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
+        f"{s} {q}" for s, q in columns]
     has_rollout = any("rollout" in r for r in rows)
     if has_rollout:
         head.append("rollout RMSE-all")
+    comparable, starved = _comparable(rows)
     lines = [f"# Report: {dataset}", "",
              f"Machine: {machine.get('platform')}, {machine.get('cpus')} CPUs, torch {machine.get('torch')}, "
              f"device {machine.get('device')}" + (f" ({machine['gpu']})" if machine.get("gpu") else ""), "",
              "Test error: relative L2 per solid and quantity in physical units (geometry on absolute "
              "positions); lower is better. `trivial` predicts no motion and the training mean of every "
-             "other quantity.", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+             "other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
+             "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
+             "asked for.", ""]
+    if selection:
+        lines += [f"Checkpoints: {selection}.", ""]
+    seeds = next((r["seeds"] for r in rows if r.get("seeds")), None)
+    if seeds:
+        lines += [f"Every number is the mean ± standard deviation over seeds {seeds} (training seed: "
+                  "initialisation, data order); every seed's curve is plotted.", ""]
+    if comparable:
+        lines += ["Timings: no run was starved by other work on the machine; its timings are comparable.", ""]
+    elif comparable is None:
+        lines += ["Timings: some runs did not record their CPU share (older result files); whether they "
+                  "were starved by other work is unknown.", ""]
+    else:
+        lines += ["**Timings are not comparable across models:** " + "; ".join(starved) +
+                  ". Rerun on a quiet machine before reading the ranking.", ""]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["model"], _fmt(r["params"]), _fmt(r["train_seconds"], 3), _fmt(r["step_ms"], 3),
-                 _fmt(r["infer_ms"], 3)] + [_fmt(r["metrics"].get(s, {}).get(q)) for s, q in columns]
+        clocks = r.get("clocks") or {}
+        share = _fmt(clocks.get("cpu_share"), 2) + (" ⚠ starved" if clocks.get("starved") else "")
+        std = r.get("metrics_std") or {}
+        cells = [_label(r), _fmt(r["params"]), _fmt(r.get("wall_seconds"), 3), _fmt(r["train_seconds"], 3),
+                 _fmt(r["step_ms"], 3), share if clocks else "–", _fmt(r["infer_ms"], 3)] + [
+            _pm(r["metrics"].get(s, {}).get(q), std.get(s, {}).get(q)) for s, q in columns]
         if has_rollout:
-            cells.append(_fmt(r.get("rollout", {}).get("rmse_all")))
+            rollout = r.get("rollout", {})
+            cells.append(_pm(rollout.get("rmse_all"), rollout.get("rmse_all_std")))
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "![test error against training time](error_vs_time.png)", ""]
+    lines += ["", "![validation error against wall-clock](error_vs_time.png)",
+              "![validation error against steps](error_vs_steps.png)",
+              "![validation error per solid and quantity](validation_curves.png)", ""]
     if has_rollout:
         lines += ["![rollout error against step](rollout_error.png)", ""]
     lines += ["![error maps](error_map.png)", ""]
@@ -83,29 +203,71 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     :func:`torch_unisoma.experiment.run_training` returns) into ``out_dir``."""
     os.makedirs(out_dir, exist_ok=True)
     rows = _rows(results)
-    report = {"models": rows, "dataset": dataset, "machine": machine}
+    selection = next((r.get("selection") for r in results if r.get("selection")), None)
+    comparable, starved = _comparable(rows)
+    report = {"models": rows, "selection": selection, "comparable": comparable, "starved": starved,
+              "dataset": dataset, "machine": machine}
     with open(os.path.join(out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     with open(os.path.join(out_dir, "report.md"), "w") as f:
-        f.write(_markdown(rows, dataset, machine))
+        f.write(_markdown(rows, dataset, machine, selection))
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for r in rows:
-        if r["curve"]:
-            seconds, error = zip(*r["curve"])
-            ax.plot(seconds, error, marker="o", ms=3, label=r["model"])
-        elif r["model"] == "trivial" and any(x["curve"] for x in rows):
-            ax.axhline(_mean_error(r["metrics"]), color="grey", ls="--", label="trivial (test)")
+    trained = [r for r in rows if r["curve"]]
     ylabel = "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error"
-    _finish(plt, fig, ax, "training time (s)", ylabel, os.path.join(out_dir, "error_vs_time.png"))
+    for key, xlabel, name in (("wall_seconds", "wall-clock of training (s)", "error_vs_time.png"),
+                              ("step", "training steps", "error_vs_steps.png")):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for i, r in enumerate(trained):
+            for k, curve in enumerate(r.get("curves") or [r["curve"]]):
+                points = [(c[key], c["error"]) for c in curve if c.get(key) is not None]
+                if points:
+                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", alpha=0.8,
+                            label=r["model"] if k == 0 else None)
+        trivial = next((r for r in rows if r["model"] == "trivial"), None)
+        if trivial is not None and trained:
+            ax.axhline(_mean_error(trivial["metrics"]), color="grey", ls="--", label="trivial (test)")
+        _finish(plt, fig, ax, xlabel, ylabel, os.path.join(out_dir, name))
+    _plot_quantities(plt, trained, os.path.join(out_dir, "validation_curves.png"))
     if any("rollout" in r for r in rows):
         fig, ax = plt.subplots(figsize=(6, 4))
         for r in rows:
             if "rollout" in r:
                 ax.plot(range(1, len(r["rollout"]["rmse_per_step"]) + 1), r["rollout"]["rmse_per_step"],
-                        label=r["model"], ls="--" if r["model"] == "trivial" else "-")
+                        label=_label(r), ls="--" if r["model"] == "trivial" else "-")
         _finish(plt, fig, ax, "rollout step", "RMSE of positions", os.path.join(out_dir, "rollout_error.png"))
     return report
+
+
+def _plot_quantities(plt, rows: list[dict], path: str) -> None:
+    r"""One panel per solid and quantity: the validation error along training, so that a
+    quantity whose error rises while the mean falls (stress, often) is seen."""
+    keys = []
+    for r in rows:
+        for c in r["curve"]:
+            for solid, metrics in (c.get("metrics") or {}).items():
+                keys += [(solid, q) for q in metrics if (solid, q) not in keys]
+    if not keys:
+        keys = [("all", "error")]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.4), squeeze=False)
+    for ax, (solid, q) in zip(axes[0], keys):
+        for i, r in enumerate(rows):
+            for k, curve in enumerate(r.get("curves") or [r["curve"]]):
+                if keys == [("all", "error")]:
+                    points = [(c["wall_seconds"], c["error"]) for c in curve]
+                else:
+                    points = [(c["wall_seconds"], c["metrics"][solid][q]) for c in curve
+                              if solid in (c.get("metrics") or {}) and q in c["metrics"][solid]]
+                if points:
+                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r["model"] if k == 0 else None)
+        ax.set_title(f"{solid} {q}", fontsize=9)
+        ax.set_xlabel("wall-clock (s)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("validation rel. L2")
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _finish(plt, fig, ax, xlabel: str, ylabel: str, path: str) -> None:

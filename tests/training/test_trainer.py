@@ -91,7 +91,36 @@ def test_trivial_predictor_is_no_motion_and_mean_stress(press):
 def test_a_wall_clock_budget_stops_training(press):
     train, evaluation = press
     state = Trainer(small(train), train, evaluation, TrainConfig(epochs=10**6, budget=0.5, **CONFIG)).train()
-    assert 0.5 <= state.seconds < 5
+    # the budget is wall-clock (evaluation and checkpoints included); steps take only part of it
+    assert 0.5 <= state.wall_seconds < 5 and state.seconds < state.wall_seconds
+    assert state.cpu_seconds > 0 and state.threads >= 1 and state.cpus >= 1
+    assert [set(c) >= {"step", "seconds", "wall_seconds", "error", "smoothed", "metrics"} for c in state.curve]
+    assert "plate" in state.curve[-1]["metrics"]
+
+
+def test_best_is_chosen_on_the_smoothed_validation_curve(press, monkeypatch):
+    train, evaluation = press
+    errors = iter([1.0, 0.2, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5])        # one lucky evaluation at epoch 2
+    monkeypatch.setattr(Trainer, "evaluate_error", lambda self: (next(errors), {}))
+    trainer = Trainer(small(train), train, evaluation, TrainConfig(epochs=8, **CONFIG))
+    state = trainer.train()
+    smoothed = [c["smoothed"] for c in state.curve]
+    assert state.best_epoch == 1 + smoothed.index(min(smoothed)) and state.best_epoch != 2
+    assert state.best == min(smoothed)
+
+
+def test_a_run_starved_by_other_work_is_said_to_be():
+    from torch_unisoma.training.clock import machine_busy_seconds, starvation
+
+    quiet = starvation(wall_seconds=100, cpu_seconds=150, others_seconds=5, threads=2, cpus=2)
+    assert not quiet["starved"] and quiet["cpu_share"] == 0.75
+    busy = starvation(wall_seconds=100, cpu_seconds=60, others_seconds=120, threads=2, cpus=2)
+    assert busy["starved"] and "other processes used 60%" in busy["starved_reason"]
+    assert "got 30% of the CPU time" in busy["starved_reason"]
+    gpu = starvation(wall_seconds=100, cpu_seconds=10, others_seconds=0, threads=16, cpus=16, device="cuda")
+    assert not gpu["starved"]                         # on a GPU the CPU threads mostly wait
+    busy_seconds = machine_busy_seconds()
+    assert busy_seconds is None or busy_seconds > 0
 
 
 def test_rollout_training_and_evaluation(grasp_rollout):

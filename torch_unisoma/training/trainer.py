@@ -15,11 +15,12 @@ from torch_geometric.loader import DataLoader
 
 from . import distributed
 from .checkpoint import load_checkpoint, save_checkpoint
+from .clock import RunClock
 from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
 
-__all__ = ["TrainConfig", "Trainer", "NonFiniteLossError"]
+__all__ = ["TrainConfig", "Trainer", "NonFiniteLossError", "SELECTION_RULE"]
 
 
 def _item_sizes(dataset) -> list[int]:
@@ -63,8 +64,10 @@ class TrainConfig:
         seed (int): data order, noise and initialisation. (default: ``0``)
         eval_every (int): epochs between evaluations. (default: ``1``)
         eval_items (int, optional): evaluate on at most this many items. (default: ``None``)
-        budget (float, optional): wall-clock seconds of training; the schedule
-            then follows the elapsed fraction of the budget. (default: ``None``)
+        budget (float, optional): wall-clock seconds of the whole training loop
+            (data loading, evaluation and checkpoints included: the time you
+            wait); the schedule then follows the elapsed fraction of the budget.
+            (default: ``None``)
         device (str): (default: ``'cpu'``)
         progress (bool): show a progress bar (rank 0 only). (default: ``True``)
         balance_points (bool): under ``torchrun``, split each global batch across
@@ -93,13 +96,29 @@ class TrainConfig:
 OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
 
 
+# best.pt is chosen on the validation error smoothed by an exponential moving average
+# over evaluations, which a few lucky scenes of a small validation split cannot move much.
+SMOOTHING = 0.3
+SELECTION_RULE = (f"best.pt: the lowest validation error smoothed by an exponential moving average over "
+                  f"evaluations (weight {SMOOTHING} on the newest); last.pt: the final weights")
+
+
 @dataclass
 class TrainState:
     epoch: int = 0                 # epochs finished
     step: int = 0
-    seconds: float = 0.0           # training time so far (evaluation excluded)
-    best: float = math.inf
-    curve: list = field(default_factory=list)       # [[seconds, eval error], ...]
+    seconds: float = 0.0           # compute: time inside training steps
+    wall_seconds: float = 0.0      # wall-clock of the training loop (what train.budget counts)
+    cpu_seconds: float = 0.0       # this process's CPU time over the loop
+    others_seconds: float = 0.0    # CPU time other processes used meanwhile (Linux)
+    threads: int = 0
+    cpus: int = 0
+    load_start: Optional[float] = None
+    load_end: Optional[float] = None
+    best: float = math.inf         # the lowest smoothed validation error
+    smoothed: Optional[float] = None
+    best_epoch: int = 0
+    curve: list = field(default_factory=list)       # per evaluation: {step, seconds, wall_seconds, error, metrics}
     history: list = field(default_factory=list)     # per epoch: mean train loss
 
 
@@ -153,11 +172,11 @@ class Trainer:
 
     # -- schedule -------------------------------------------------------------------
     def progress(self) -> float:
-        """Fraction of the run done, by steps or, with a budget, by training time."""
+        """Fraction of the run done, by steps or, with a budget, by wall-clock."""
         total = self.config.epochs * self.steps_per_epoch
         fraction = self.state.step / max(total, 1)
         if self.config.budget:
-            fraction = max(fraction, self.state.seconds / self.config.budget)
+            fraction = max(fraction, self.state.wall_seconds / self.config.budget)
         return min(1.0, fraction)
 
     def lr(self) -> float:
@@ -209,9 +228,10 @@ class Trainer:
 
         c = self.config
         device = c.device
-        # one bar for the run: steps when epoch-bound, seconds of training under a budget
+        self.clock = RunClock(self.state)
+        # one bar for the run: steps when epoch-bound, wall-clock seconds under a budget
         total = c.budget if c.budget else c.epochs * self.steps_per_epoch
-        bar = tqdm(total=total, initial=min(total, self.state.seconds if c.budget else self.state.step),
+        bar = tqdm(total=total, initial=min(total, self.state.wall_seconds if c.budget else self.state.step),
                    desc="training", unit="s" if c.budget else "step",
                    disable=None if c.progress and self.main else True,
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
@@ -242,11 +262,11 @@ class Trainer:
                 self.optimizer.step()
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
-                seconds = self._agreed(time.perf_counter() - start)
-                self.state.seconds += seconds
+                self.state.seconds += time.perf_counter() - start
+                self.state.wall_seconds = self._agreed(self.clock.wall())
                 self.state.step += 1
                 losses.append(float(loss.detach()))
-                bar.update(min(seconds, max(0.0, total - bar.n)) if c.budget else 1)
+                bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
                 speed = self.state.step / max(self.state.seconds, 1e-9)
                 bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}, "
                                     f"{speed:.1f} steps/s", refresh=False)
@@ -254,34 +274,42 @@ class Trainer:
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
             if self.main and self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
-                error = self.evaluate_error()
-                self.state.curve.append([self.state.seconds, error])
-                self.log(f"epoch {self.state.epoch}: train loss {self.state.history[-1]:.4g}, "
-                         f"eval error {error:.4g}, {self.state.seconds:.0f} s")
-                if error < self.state.best:
-                    self.state.best = error
+                error, metrics = self.evaluate_error()
+                s = self.state
+                s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
+                s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
+                                "error": error, "smoothed": s.smoothed, "metrics": metrics})
+                self.log(f"epoch {s.epoch}: train loss {s.history[-1]:.4g}, eval error {error:.4g} "
+                         f"(smoothed {s.smoothed:.4g}), {s.wall_seconds:.0f} s wall, {s.seconds:.0f} s in steps")
+                if s.smoothed < s.best:
+                    s.best, s.best_epoch = s.smoothed, s.epoch
+                    self.clock.update()
                     self._save("best.pt")
+            self.clock.update()
             self._save("last.pt")
             distributed.barrier()          # the other ranks wait for rank 0's evaluation and checkpoint
         bar.close()
+        self.clock.update()
         return self.state
 
     def _agreed(self, seconds: float) -> float:
-        """Under a budget every rank must stop at the same step: they all take rank 0's clock."""
+        """Under a budget every rank must stop at the same step: they all take rank 0's wall-clock."""
         if self.world_size == 1 or not self.config.budget:
             return seconds
         value = torch.tensor([seconds if self.main else 0.0], dtype=torch.float64)
         return float(distributed.all_reduce_sum(value))
 
     def _out_of_budget(self) -> bool:
-        return bool(self.config.budget) and self.state.seconds >= self.config.budget
+        return bool(self.config.budget) and self.state.wall_seconds >= self.config.budget
 
-    def evaluate_error(self) -> float:
+    def evaluate_error(self) -> tuple[float, dict]:
+        r"""The validation error and, for long-time runs, the metrics per solid and quantity."""
         if self.task == "rollout":
             result = evaluate_rollout(self.predictor, self.eval_set, self.config.device,
                                       max_trajectories=self.config.eval_items)
-            return result["rmse_all"]
-        return evaluate(self.predictor, self.eval_set, self.config.device, max_items=self.config.eval_items)["error"]
+            return result["rmse_all"], {}
+        result = evaluate(self.predictor, self.eval_set, self.config.device, max_items=self.config.eval_items)
+        return result["error"], result["metrics"]
 
     # -- checkpoints ---------------------------------------------------------------------
     def _path(self, name: str) -> Optional[str]:
