@@ -39,9 +39,9 @@ def main() -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, r in results.items():
-        seconds, error = zip(*r["curve"])
+        seconds, error = zip(*[(c["wall_seconds"], c["error"]) for c in r["curve"]])
         ax.plot(seconds, error, marker="o", ms=3, label=f"{name} ({r['step_ms']:.0f} ms/step)")
-    ax.set_xlabel("training time (s)")
+    ax.set_xlabel("wall-clock of training (s)")
     ax.set_ylabel("validation error (mean relative L2)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
