@@ -194,3 +194,24 @@ def test_every_paper_dataset_has_a_consistent_schema():
         layout = cls.layout
         assert layout.name == name
         assert set(layout.keys) == set(layout.schema.solids)
+
+
+def test_samples_written_as_a_deforming_plate_pickle_read_back_the_same(tmp_path):
+    from torch_unisoma.datasets.paper import LAYOUTS, write_frames_pickle
+    from torch_unisoma.datasets.scenes import scene_from_frames
+
+    g = torch.Generator().manual_seed(0)
+    samples = []
+    for i in range(3):
+        frames = 5
+        tool = torch.rand(1, 7, 3, generator=g) + torch.linspace(0, -0.1 * (i + 1), frames)[:, None, None] * \
+            torch.tensor([0.0, 0.0, 1.0])
+        tool[3] += 0.5                                                   # frame 3 is the largest load
+        samples.append({"deformable": [torch.rand(frames, 20, 3, generator=g)], "rigid": [tool], "loads": [tool],
+                        "extra": [torch.rand(frames, 20, 1, generator=g) * 1e5]})
+    write_frames_pickle(LAYOUTS["deforming_plate"], samples, str(tmp_path / "deforming_plate_dataset_train.pkl"))
+    dataset = DeformingPlate(str(tmp_path))
+    for sample, item in zip(samples, dataset):
+        expected = scene_from_frames(dataset.schema, sample, 0, 3)
+        for node_type, key in (("deformable", "x"), ("deformable", "y"), ("load", "x"), ("rigid", "x")):
+            torch.testing.assert_close(item[node_type][key], expected[node_type][key], rtol=1e-5, atol=1e-5)

@@ -33,6 +33,7 @@ __all__ = [
     "BilateralStamping",
     "UnilateralStamping",
     "CavityExtruding",
+    "write_frames_pickle",
 ]
 
 DISPLACEMENT = Quantity("displacement", (0, 1, 2))
@@ -182,6 +183,38 @@ def read_frames_sample(layout: Layout, sample, path: str, i: int, task: str, fra
     if stress is not None:
         out["extra"] = [tensor(stress[keep][:, :, None])]
     return out
+
+
+def write_frames_pickle(layout: Layout, samples, path: str) -> str:
+    r"""Writes samples of this package (``{'deformable', 'rigid', 'extra'}`` lists of
+    per-frame tensors, as :class:`~torch_unisoma.datasets.SimulatedScenes` holds
+    them) as a published pickle of a ``'frames'`` layout: the inverse of
+    :func:`read_frames_sample`. A deforming-plate pickle gets the plate's positions,
+    the actuator's and the first extra quantity as its stress (divided by the
+    layout's scale, so that reading it back gives the same numbers). Written
+    through a temporary file."""
+    if layout.kind != "frames":
+        raise ValueError(f"write_frames_pickle: layout {layout.name!r} is {layout.kind!r}, not 'frames'")
+    schema = layout.schema
+    raw = []
+    for i, sample in enumerate(samples):
+        item = {}
+        for j, solid in enumerate(schema.deformable):
+            item[layout.keys[solid]] = np.asarray(sample["deformable"][j], dtype=np.float32)
+        for j, solid in enumerate(schema.rigid):
+            frames = np.asarray(sample["rigid"][j], dtype=np.float32)
+            item[layout.keys[solid]] = frames[:1].reshape(-1, 3) if solid in layout.static else frames
+        if layout.stress is not None:
+            if not sample.get("extra"):
+                raise ValueError(f"write_frames_pickle: sample {i} has no extra quantity for {layout.stress[0]!r}")
+            key, scale = layout.stress
+            item[key] = np.asarray(sample["extra"][0][..., 0], dtype=np.float64) / scale
+        raw.append(item)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        pickle.dump(raw, f)
+    os.replace(tmp, path)
+    return path
 
 
 def read_stamping_sample(layout: Layout, sample, path: str, i: int) -> dict:

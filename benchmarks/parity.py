@@ -1,0 +1,196 @@
+r"""Error at equal wall-clock: this package and, with ``--reference``, the authors'
+code, trained on the same scenes for the same wall-clock, at two or more budgets.
+
+The scenes are the demo's press scenes (MuJoCo, seed 0), written as the authors'
+deforming-plate pickles by the package's own writer
+(:func:`torch_unisoma.datasets.paper.write_frames_pickle`), so that both codes read
+the same files: ours through :class:`~torch_unisoma.datasets.DeformingPlate`, theirs
+through their ``DataLoader_Deforming_Plate_LongTime``. Both train the paper's
+deforming-plate recipe (batch 1, Adam with coupled L2 ``1e-5``, lr 3e-4 cosine to
+3e-5, Unisoma 128 / 32 slices / 8 heads / 2 layers, k = 3) and report the test
+geometry (relative L2 of absolute positions) and stress (relative L2) of their best
+and their last weights.
+
+Their code is not vendored: give a local clone with ``--reference PATH``; it needs
+``pip install toml einops``. Run in this process, their script is patched, not
+edited: ``torch_geometric.nn.knn_graph`` (which needs pyg-lib) becomes this
+package's ``ops.knn_graph``; their device becomes the CPU; their seed is set
+before their network is built (their script builds it first); their evaluation
+runs every epoch (with ``eval_per_epoch = 10`` a run shorter than 10 epochs saves
+no checkpoint and their ``test()`` fails). Their loop counts epochs, not seconds:
+each budget becomes the number of epochs that fits it, from a one-epoch
+calibration, and the wall-clock they actually took is reported beside it.
+
+    python benchmarks/parity.py --budgets 120 300 --out benchmarks/results/parity
+    python benchmarks/parity.py --budgets 120 300 --reference ../Unisoma --out benchmarks/results/parity
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import io
+import json
+import os
+import re
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def write_scenes(root: str, counts: dict, seed: int) -> str:
+    from torch_unisoma.datasets import SimulatedScenes
+    from torch_unisoma.datasets.paper import LAYOUTS, write_frames_pickle
+
+    folder = os.path.join(root, "pickles")
+    os.makedirs(folder, exist_ok=True)
+    for split, count in counts.items():
+        path = os.path.join(folder, f"deforming_plate_dataset_{split}.pkl")
+        if not os.path.exists(path):
+            scenes = SimulatedScenes(os.path.join(root, "simulated"), "press", split=split, task="rollout",
+                                     num_samples=count, seed=seed)
+            write_frames_pickle(LAYOUTS["deforming_plate"], scenes.samples, path)
+    return folder
+
+
+def ours(pickles: str, budget: float, out: str, seed: int) -> dict:
+    from torch_unisoma.config import load_config
+    from torch_unisoma.experiment import run_training
+
+    config = load_config(None, [
+        "data.source=paper", "data.scene=deforming_plate", f"data.root={pickles!r}", "data.task=longtime",
+        "train.batch_size=1", "train.lr=3e-4", "train.min_lr_ratio=0.1", "train.optimizer=adam",
+        "train.weight_decay=1e-5", f"train.budget={budget}", "train.epochs=1000000", f"train.seed={seed}",
+        "train.progress=false", f"out={out!r}"])
+    result = run_training(config, log=lambda message: None)
+    plate = result["metrics"]["plate"]
+    last = result["last"]["metrics"]["plate"]
+    return {"code": "torch_unisoma", "budget": budget, "wall_seconds": result["wall_seconds"],
+            "steps": result["steps"], "cpu_share": result["clocks"]["cpu_share"],
+            "starved": result["clocks"]["starved"],
+            "best": {"geometry": plate["geometry"], "stress": plate["stress"]},
+            "last": {"geometry": last["geometry"], "stress": last["stress"]}}
+
+
+class Theirs:
+    r"""The authors' deforming-plate script, imported and configured in this process."""
+
+    def __init__(self, reference: str) -> None:
+        import toml
+        import torch_geometric.nn
+
+        from torch_unisoma import ops
+
+        sys.path.insert(0, os.path.abspath(reference))
+        torch_geometric.nn.knn_graph = ops.knn_graph          # their edge builder's call, without pyg-lib
+        import exp_deforming_plate_longtime as script
+
+        self.script = script
+        with open(os.path.join(reference, "configs", "deforming_plate.toml")) as f:
+            self.config = toml.load(f)
+
+    def _setup(self, folder: str, epochs: int, seed: int):
+        import torch
+
+        s = self.script
+        config = copy.deepcopy(self.config)
+        config["longtime"]["hyperparameter"].update(epochs=int(epochs), eval_per_epoch=1, seed=seed, device="cpu")
+        for sub in ("assets/normalizers", "assets/checkpoints", "data/ret"):
+            os.makedirs(os.path.join(folder, sub), exist_ok=True)
+        s.config, s.device = config, "cpu"
+        s.assets_root, s.data_root = os.path.join(folder, "assets"), os.path.join(folder, "data")
+        s.model_name, s.version = "Unisoma", "parity"
+        p = config["longtime"]["unisoma"]
+        torch.manual_seed(seed)                                # their script builds the network unseeded
+        net = s.Unisoma(emb_dim=p["emb_dim"], slice_num=p["slice_num"], use_edge=p["use_edge"],
+                        load_dim=p["load_dim"], rigid_dim=p["rigid_dim"],
+                        input_deformable_dim=p["input_deformable_dim"],
+                        output_deformable_dim=p["output_deformable_dim"], load_num=p["load_num"],
+                        rigid_num=p["rigid_num"], deformable_num=p["deformable_num"], contact_id=p["contact_id"],
+                        processor_num=p["processor_num"], attention_heads_num=p["attention_heads_num"],
+                        mlp_ratio=p["mlp_ratio"], dropout=p["dropout"], bias=p["bias"], act=p["act"])
+        normalizers = {"points": {}, "edges": {}}
+        sizes = {"load": p["load_dim"], "rigid": p["rigid_dim"], "init_deformable": p["input_deformable_dim"],
+                 "target_deformable": p["output_deformable_dim"]}
+        counts = {"load": p["load_num"], "rigid": p["rigid_num"], "init_deformable": p["deformable_num"],
+                  "target_deformable": p["deformable_num"]}
+        for obj, size in sizes.items():
+            for i in range(counts[obj]):
+                normalizers["points"][f"{obj}_{i}"] = s.Normalizer(size=size, name=f"{obj}_{i}_points_normalizer",
+                                                                   device="cpu")
+        for i in range(p["deformable_num"]):
+            normalizers["edges"][f"init_deformable_{i}"] = s.Normalizer(size=1, name=f"init_deformable_{i}_edges",
+                                                                        device="cpu")
+        return net, normalizers, s.relative_l2_loss
+
+    def _test(self, pickles: str, net, normalizers, criterion, log) -> dict:
+        with contextlib.redirect_stdout(log):
+            self.script.test(pickles, net, self.script.config, normalizers, criterion)
+        line = [row for row in log.getvalue().splitlines() if row.startswith("mean_test_loss")][-1]
+        value = lambda key: float(re.search(key + r": (?:tensor\()?([-0-9.e+]+)", line).group(1))  # noqa: E731
+        return {"geometry": value("mean_test_pos_loss"), "stress": value("mean_test_stress_loss")}
+
+    def run(self, pickles: str, epochs: int, folder: str, seed: int) -> dict:
+        import torch
+
+        net, normalizers, criterion = self._setup(folder, epochs, seed)
+        log = io.StringIO()
+        start = time.perf_counter()
+        with contextlib.redirect_stdout(log):
+            self.script.train(pickles, net, self.script.config, normalizers, criterion)
+        seconds = time.perf_counter() - start
+        steps = sum(1 for row in log.getvalue().splitlines() if ", batch: " in row and "train_loss" in row)
+        last_weights = copy.deepcopy(net.state_dict())
+        best = self._test(pickles, net, normalizers, criterion, io.StringIO())
+        path = os.path.join(self.script.assets_root, "checkpoints", "Unisoma_longtime_best_model_parity.pth")
+        torch.save(last_weights, path)                         # their test() reads this file: now the last weights
+        last = self._test(pickles, net, normalizers, criterion, io.StringIO())
+        return {"code": "authors", "epochs": epochs, "wall_seconds": seconds, "steps": steps, "best": best,
+                "last": last}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budgets", type=float, nargs="+", default=[120.0, 300.0], help="wall-clock seconds")
+    parser.add_argument("--reference", help="a local clone of the authors' repository")
+    parser.add_argument("--out", default="benchmarks/results/parity")
+    parser.add_argument("--num-train", dest="num_train", type=int, default=256)
+    parser.add_argument("--num-eval", dest="num_eval", type=int, default=64)
+    parser.add_argument("--num-test", dest="num_test", type=int, default=32)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    out = os.path.abspath(args.out)
+    pickles = write_scenes(out, {"train": args.num_train, "eval": args.num_eval, "test": args.num_test}, args.seed)
+    theirs = Theirs(args.reference) if args.reference else None
+    epoch_seconds = None
+    if theirs is not None:
+        calibration = theirs.run(pickles, 1, os.path.join(out, "authors_calibration"), args.seed)
+        epoch_seconds = calibration["wall_seconds"]
+        print(f"authors: one epoch (with normalisation, evaluation and checkpoint) takes {epoch_seconds:.1f} s",
+              flush=True)
+    rows = []
+    for budget in args.budgets:
+        row = ours(pickles, budget, os.path.join(out, f"ours_{budget:g}"), args.seed)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if theirs is not None:
+            epochs = max(1, int(budget // epoch_seconds))
+            row = theirs.run(pickles, epochs, os.path.join(out, f"authors_{budget:g}"), args.seed)
+            row["budget"] = budget
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    with open(os.path.join(out, "parity.json"), "w") as f:
+        json.dump({"rows": rows, "epoch_seconds_authors": epoch_seconds}, f, indent=2)
+    print("\n| code | budget s | wall s | steps | best geometry | best stress | last geometry | last stress |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['code']} | {r['budget']:g} | {r['wall_seconds']:.0f} | {r['steps']} | "
+              f"{r['best']['geometry']:.4f} | {r['best']['stress']:.3f} | {r['last']['geometry']:.4f} | "
+              f"{r['last']['stress']:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
