@@ -81,7 +81,9 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
 
     clocks = {"wall_seconds": state.wall_seconds, "train_seconds": state.seconds, "cpu_seconds": state.cpu_seconds,
               "others_seconds": state.others_seconds, "threads": state.threads, "cpus": state.cpus,
-              "load_start": state.load_start, "load_end": state.load_end}
+              "load_start": state.load_start, "load_end": state.load_end,
+              "gpu_utilisation": (sum(state.gpu_utilisation) / len(state.gpu_utilisation)
+                                  if state.gpu_utilisation else None)}
     clocks.update(starvation(state.wall_seconds, state.cpu_seconds, state.others_seconds, state.threads,
                              state.cpus, device.split(":")[0]))
     result = {

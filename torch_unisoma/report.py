@@ -162,7 +162,7 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
              "positions); lower is better. `trivial` predicts no motion and the training mean of every "
              "other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
              "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
-             "asked for.", ""]
+             "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
     if selection:
         lines += [f"Checkpoints: {selection}.", ""]
     seeds = next((r["seeds"] for r in rows if r.get("seeds")), None)
@@ -181,6 +181,8 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
     for r in rows:
         clocks = r.get("clocks") or {}
         share = _fmt(clocks.get("cpu_share"), 2) + (" ⚠ starved" if clocks.get("starved") else "")
+        if clocks.get("gpu_utilisation") is not None:
+            share += f" (GPU {clocks['gpu_utilisation']:.0f} %)"
         std = r.get("metrics_std") or {}
         cells = [_label(r), _fmt(r["params"]), _fmt(r.get("wall_seconds"), 3), _fmt(r["train_seconds"], 3),
                  _fmt(r["step_ms"], 3), share if clocks else "–", _fmt(r["infer_ms"], 3)] + [

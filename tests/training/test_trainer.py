@@ -121,6 +121,9 @@ def test_a_run_starved_by_other_work_is_said_to_be():
     assert not gpu["starved"]                         # on a GPU the CPU threads mostly wait
     busy_seconds = machine_busy_seconds()
     assert busy_seconds is None or busy_seconds > 0
+    from torch_unisoma.training.clock import gpu_utilisation
+
+    assert gpu_utilisation("cpu") is None
 
 
 def test_rollout_training_and_evaluation(grasp_rollout):

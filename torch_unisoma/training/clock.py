@@ -15,7 +15,7 @@ from typing import Optional
 
 import torch
 
-__all__ = ["RunClock", "machine_busy_seconds", "starvation"]
+__all__ = ["RunClock", "machine_busy_seconds", "gpu_utilisation", "starvation"]
 
 # A run counts as starved when other processes used this share of the machine's CPU
 # time while it ran, or when it got less than this share of the CPU time its threads
@@ -40,13 +40,26 @@ def _process_seconds() -> float:
     return times.user + times.system
 
 
+def gpu_utilisation(device: str) -> Optional[float]:
+    r"""The GPU's utilisation in percent over the driver's last sample period, where
+    the device is a CUDA GPU and NVML answers (``pynvml``); otherwise ``None``."""
+    if not device.startswith("cuda") or not torch.cuda.is_available():
+        return None
+    try:
+        return float(torch.cuda.utilization(torch.device(device)))
+    except Exception:  # no NVML bindings, or a device NVML does not report
+        return None
+
+
 class RunClock:
     r"""Accumulates wall-clock, process CPU and other processes' CPU seconds from
     the moment it is made, on top of what an earlier part of the run (before a
-    resume) recorded in ``state``."""
+    resume) recorded in ``state``; on a GPU also samples its utilisation at every
+    :meth:`update`."""
 
-    def __init__(self, state) -> None:
+    def __init__(self, state, device: str = "cpu") -> None:
         self.state = state
+        self.device = device
         self._base = (state.wall_seconds, state.cpu_seconds, state.others_seconds)
         self._wall0 = time.perf_counter()
         self._cpu0 = _process_seconds()
@@ -71,6 +84,9 @@ class RunClock:
             s.others_seconds = self._base[2] + max(0.0, busy - self._busy0 - cpu)
         if hasattr(os, "getloadavg"):
             s.load_end = os.getloadavg()[0]
+        gpu = gpu_utilisation(self.device)
+        if gpu is not None:
+            s.gpu_utilisation.append(gpu)
 
 
 def starvation(wall_seconds: float, cpu_seconds: float, others_seconds: float, threads: int,

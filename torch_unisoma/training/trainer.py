@@ -115,6 +115,7 @@ class TrainState:
     cpus: int = 0
     load_start: Optional[float] = None
     load_end: Optional[float] = None
+    gpu_utilisation: list = field(default_factory=list)   # percent, sampled at epoch ends (CUDA with NVML)
     best: float = math.inf         # the lowest smoothed validation error
     smoothed: Optional[float] = None
     best_epoch: int = 0
@@ -228,7 +229,7 @@ class Trainer:
 
         c = self.config
         device = c.device
-        self.clock = RunClock(self.state)
+        self.clock = RunClock(self.state, c.device)
         # one bar for the run: steps when epoch-bound, wall-clock seconds under a budget
         total = c.budget if c.budget else c.epochs * self.steps_per_epoch
         bar = tqdm(total=total, initial=min(total, self.state.wall_seconds if c.budget else self.state.step),
