@@ -69,6 +69,7 @@ from ..io.read import SolidMesh, read_tool
 from ..io.series import read_frames
 from .base import TASKS, SceneDataset, load_processed
 from .scenes import Quantity, scene_from_frames, trajectory_length
+from ..utils.atomic import atomic_path
 
 __all__ = ["FileRuns", "read_manifest"]
 
@@ -327,9 +328,8 @@ class FileRuns(SceneDataset):
             if info is not None and item["info"] != info:
                 raise ValueError(f"run {name!r}: its fields give {item['info']}, but other runs give {info}")
             info = item["info"]
-            tmp = f"{self._run_path(name)}.tmp{os.getpid()}"
-            torch.save(item, tmp)
-            os.replace(tmp, self._run_path(name))
+            with atomic_path(self._run_path(name)) as tmp:
+                torch.save(item, tmp)
         with open(osp.join(self.processed_dir, "manifest.json"), "w") as f:
             json.dump({k: v for k, v in self.manifest.items() if k != "schema"} | {"schema": self.schema.to_dict()},
                       f, indent=1, default=str)

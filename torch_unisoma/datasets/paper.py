@@ -22,6 +22,7 @@ import torch
 from ..data.schema import SceneSchema
 from .base import SceneDataset, load_processed
 from .scenes import Quantity
+from ..utils.atomic import atomic_path
 
 __all__ = [
     "Layout",
@@ -210,10 +211,8 @@ def write_frames_pickle(layout: Layout, samples, path: str) -> str:
             key, scale = layout.stress
             item[key] = np.asarray(sample["extra"][0][..., 0], dtype=np.float64) / scale
         raw.append(item)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         pickle.dump(raw, f)
-    os.replace(tmp, path)
     return path
 
 
@@ -331,9 +330,8 @@ class PaperDataset(SceneDataset):
         else:
             out = [read_frames_sample(self.layout, s, path, i, self.task, self.frames) for i, s in enumerate(samples)]
         os.makedirs(self.processed_dir, exist_ok=True)
-        tmp = self.processed_paths[0] + ".tmp"
-        torch.save(out, tmp)
-        os.replace(tmp, self.processed_paths[0])
+        with atomic_path(self.processed_paths[0]) as tmp:
+            torch.save(out, tmp)
 
 
 def _schema(deformable, rigid, loads, contacts) -> SceneSchema:

@@ -20,6 +20,7 @@ from .base import SceneDataset, load_processed
 from .scenes import Quantity
 from .simulation.families import FAMILIES, tool_points
 from .simulation.mujoco_run import run_scene  # imports MuJoCo on the first run only
+from ..utils.atomic import atomic_path
 
 __all__ = ["SimulatedScenes", "simulate_sample"]
 
@@ -53,9 +54,8 @@ def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, 
 
 
 def _write_atomic(obj, path: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
 
 
 def _generate_one(args) -> str:

@@ -21,6 +21,7 @@ from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..datasets.scenes import Quantity
+from ..utils.atomic import atomic_path
 
 __all__ = ["write_vtu", "export_scene", "safe_name", "default_quantities"]
 
@@ -46,9 +47,8 @@ def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray
                              f"{int(index.max()) if index.max() >= len(points) else int(index.min())}, "
                              f"but there are {len(points)} points")
     data = {k: np.asarray(v, dtype=np.float64) for k, v in point_data.items()}
-    tmp = path + ".tmp.vtu"
-    meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".vtu") as tmp:
+        meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
     return path
 
 
@@ -161,10 +161,8 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
         blocks = "".join(f'<DataSet index="{i}" name={quoteattr(n)} file={quoteattr(os.path.basename(p))}/>'
                          for i, (n, p) in enumerate(zip(names, written)))
         vtm = os.path.join(directory, f"{safe_name(stem)}.vtm")
-        tmp = vtm + ".tmp"
-        with open(tmp, "w") as f:
+        with atomic_path(vtm) as tmp, open(tmp, "w") as f:
             f.write('<?xml version="1.0"?>\n<VTKFile type="vtkMultiBlockDataSet" version="1.0">'
                     f"<vtkMultiBlockDataSet>{blocks}</vtkMultiBlockDataSet></VTKFile>\n")
-        os.replace(tmp, vtm)
         written.append(vtm)
     return written

@@ -11,6 +11,7 @@ from ..data.schema import SceneSchema
 from ..models import MODELS
 from .normalize import SceneNormalizer
 from .predictor import Predictor
+from ..utils.atomic import atomic_path
 
 __all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "CHECKPOINT_FORMAT"]
 
@@ -34,9 +35,8 @@ def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.o
     }
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 
