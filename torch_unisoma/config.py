@@ -33,7 +33,7 @@ import sys
 from typing import Any, Mapping, Optional, Sequence
 
 from .models import MODELS
-from .training.trainer import TrainConfig
+from .training.trainer import OPTIMIZERS, TrainConfig
 
 __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "ConfigError"]
 
@@ -141,8 +141,8 @@ def validate_config(config: dict) -> dict:
             raise ConfigError(f"config: 'train.{f.name}' must be a positive integer, got {value!r}")
         if f.name in ("lr", "min_lr_ratio", "noise_std", "weight_decay") and not isinstance(value, (int, float)):
             raise ConfigError(f"config: 'train.{f.name}' must be a number, got {value!r}")
-        if f.name == "optimizer" and value not in ("adamw", "adam"):
-            raise ConfigError(f"config: 'train.optimizer' must be 'adamw' or 'adam', got {value!r}")
+        if f.name == "optimizer" and value not in OPTIMIZERS:
+            raise ConfigError(f"config: 'train.optimizer' must be one of {sorted(OPTIMIZERS)}, got {value!r}")
     for key in ("num_train", "num_eval", "num_test"):
         if not isinstance(data[key], int) or data[key] < 1:
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")

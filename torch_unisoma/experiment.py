@@ -134,14 +134,25 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     return out
 
 
+def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
+    r"""One item's prediction as VTU: a dataset that knows its original meshes
+    (:class:`~torch_unisoma.datasets.FileRuns`) writes onto them; others write their
+    scene points, with the simulated scenes' tetrahedra where the sample has them."""
+    from .io import export_scene
+
+    if hasattr(dataset, "export"):
+        return dataset.export(data, prediction, directory)
+    sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
+    return export_scene(data, dataset.schema, directory, prediction, dataset.quantities, stem=stem,
+                        tets=sample.get("tets"))
+
+
 def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
                        limit: Optional[int] = None) -> list[str]:
     r"""Writes the checkpoint's predictions on ``split`` as VTU files ParaView opens
     (see :func:`torch_unisoma.io.export_scene`): for a dataset of your own runs
     onto each solid's original mesh, cells and numbering; otherwise onto the scene
     points (and the simulated scenes' tetrahedra). Returns the paths written."""
-    from .io import export_scene
-
     device = config["train"]["device"]
     dataset = make_dataset(config, split, progress=False)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
@@ -149,13 +160,7 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
         data = dataset[i]
         prediction = predictor.predict(data.to(device)).cpu()
-        data = data.cpu()
-        if hasattr(dataset, "export"):
-            written += dataset.export(data, prediction, directory)
-        else:
-            sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
-            written += export_scene(data, dataset.schema, directory, prediction, dataset.quantities,
-                                    stem=f"{split}{i:03d}", tets=sample.get("tets"))
+        written += export_item(dataset, data.cpu(), prediction, directory, f"{split}{i:03d}")
     return written
 
 
@@ -174,7 +179,6 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
     (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
     stopped (finished samples and runs are kept)."""
     from .config import load_config
-    from .io import export_scene
     from .report import plot_error_maps, write_report
 
     base = copy.deepcopy(config) if config is not None else load_config(overrides=demo_overrides())
@@ -207,9 +211,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
                                                  map_location=device)
         predictions[name] = [predictor.predict(s.to(device)).cpu() for s in scenes]
         for i, s in enumerate(scenes):
-            tets = test_set.samples[int(s.trajectory)].get("tets") if hasattr(test_set, "samples") else None
-            export_scene(s.cpu(), test_set.schema, os.path.join(out, "vtu", name), predictions[name][i],
-                         test_set.quantities, stem=f"test{i:03d}", tets=tets)
+            export_item(test_set, s.cpu(), predictions[name][i], os.path.join(out, "vtu", name), f"test{i:03d}")
     plot_error_maps(scenes, predictions, test_set.schema, os.path.join(out, "error_map.png"))
     log(f"report written to {os.path.join(out, 'report.md')}")
     return report

@@ -231,6 +231,27 @@ def _table(value, folder: str, width: Sequence[int], what: str) -> np.ndarray:
     return flat
 
 
+def _finite_field(frame: SolidMesh, key: str, what: str) -> np.ndarray:
+    value = frame.field(key, what)
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{what}: {frame.path!r}: field {key!r} has NaN or Inf")
+    return value
+
+
+def _frame_positions(frames: Sequence[SolidMesh], displacement: Optional[str], what: str) -> np.ndarray:
+    r"""[T, N, 3] positions of a series: each frame's points, plus its ``displacement`` field if named."""
+    if not displacement:
+        return np.stack([f.points[f.used] for f in frames])
+    out = []
+    for frame in frames:
+        value = _finite_field(frame, displacement, what)
+        if value.shape[1] != 3:
+            raise ValueError(f"{what}: {frame.path!r}: displacement field {displacement!r} has "
+                             f"{value.shape[1]} components, expected 3")
+        out.append(frame.points[frame.used] + value)
+    return np.stack(out)
+
+
 def _transforms(flat: np.ndarray, what: str) -> np.ndarray:
     r"""[T, 12] or [T, 16] rows → [T, 3, 4] rigid transforms (rotation checked)."""
     matrices = flat.reshape(len(flat), -1, 4)[:, :3, :]
@@ -364,20 +385,9 @@ class FileRuns(SceneDataset):
             if base.num_orphans:
                 warnings.warn(f"run {name!r}: {base.path}: {base.num_orphans} point(s) used by no cell dropped")
 
-            def field(frame, key):
-                value = frame.field(key, what)
-                if not np.all(np.isfinite(value)):
-                    raise ValueError(f"{what}: {frame.path!r}: field {key!r} has NaN or Inf")
-                return value
-
-            if spec["displacement"]:
-                positions = np.stack([f.points[f.used] + field(f, spec["displacement"]) for f in frames])
-            else:
-                positions = np.stack([f.points[f.used] for f in frames])
-            if positions.shape[-1] != 3:
-                raise ValueError(f"{what}: displacement field {spec['displacement']!r} must have 3 components")
-            extra = [np.stack([field(f, key) for f in frames]) for key in spec["targets"]]
-            inputs = [np.stack([field(f, key) for f in frames]) for key in spec["inputs"]]
+            positions = _frame_positions(frames, spec["displacement"], what)
+            extra = [np.stack([_finite_field(f, key, what) for f in frames]) for key in spec["targets"]]
+            inputs = [np.stack([_finite_field(f, key, what) for f in frames]) for key in spec["inputs"]]
             q = [("displacement", [0, 1, 2])]
             column = 3
             for key, value in zip(spec["targets"], extra):
@@ -433,10 +443,7 @@ class FileRuns(SceneDataset):
             if spec["points"] is not None:
                 raise ValueError(f"{what}: 'points' samples a single surface; frames from files give their own points")
             frames = read_frames(spec["file"], folder, what, spec["block"])[first:]
-            if spec["displacement"]:
-                points = np.stack([f.points[f.used] + f.field(spec["displacement"], what) for f in frames])
-            else:
-                points = np.stack([f.points[f.used] for f in frames])
+            points = _frame_positions(frames, spec["displacement"], what)
         else:
             path = osp.join(folder, spec["file"])
             surface = read_tool(path, spec["points"], seed=spec["seed"])

@@ -103,7 +103,8 @@ def _pvd(path: str, block: Optional[str], what: str, instance: Optional[str]) ->
 def _xdmf(path: str, what: str) -> list[SolidMesh]:
     import meshio
 
-    text = open(path, errors="replace").read()
+    with open(path, errors="replace") as f:
+        text = f.read()
     if 'CollectionType="Temporal"' not in text and "CollectionType='Temporal'" not in text:
         return [read_mesh(path, what)]
     try:
