@@ -12,12 +12,14 @@ code there. Views and allocations are not counted: they launch no kernel.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import speed
+from torch_unisoma.nn import FFN
 
 # operators that only re-view or allocate memory: no kernel on a GPU
 NO_KERNEL = {"view", "_unsafe_view", "t", "transpose", "permute", "unsqueeze", "squeeze", "expand", "as_strided",
@@ -36,10 +38,19 @@ class OperatorCount(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def count(impl: str, scene: str, reference: str | None) -> dict:
+def accelerator_blocks(model) -> None:
+    """Every FFN's CPU row blocks at their GPU size (a FastPath field)."""
+    for module in model.modules():
+        if isinstance(module, FFN) and module.fast is not None:
+            module.fast = dataclasses.replace(module.fast, ffn_block_elements=module.fast.ffn_block_elements_accelerator)
+
+
+def count(impl: str, scene: str, reference: str | None, gpu_blocks: bool = False) -> dict:
     """Operators of the forward (with the loss) and of the backward pass, after one warm-up step
     (the optimizer step is left out: ours uses fused Adam, the authors' scripts plain Adam)."""
     model, loss_fn, _, step = speed.training_step(impl, scene, "fp32", "cpu", reference)
+    if gpu_blocks and impl == "ours":
+        accelerator_blocks(model)
     step()
     model.zero_grad(set_to_none=True)  # as in a step: gradients are assigned, not added to
     with OperatorCount() as forward:
@@ -58,14 +69,10 @@ def main() -> None:
                         help="our FFN blocks at their GPU size (the count a GPU would see)")
     parser.add_argument("--json", help="write the counts here")
     args = parser.parse_args()
-    if args.accelerator_blocks:
-        from torch_unisoma.nn import mlp
-
-        mlp.BLOCK_ELEMENTS = mlp.ACCELERATOR_BLOCK_ELEMENTS
     rows = []
     for scene in args.scenes:
         for impl in ["ours"] + (["reference"] if args.reference else []):
-            rows.append(count(impl, scene, args.reference))
+            rows.append(count(impl, scene, args.reference, args.accelerator_blocks))
             r = rows[-1]
             print(f"{scene:10s} {impl:9s} forward {r['forward']:5d}  backward {r['backward']:5d}  total {r['total']:5d}",
                   flush=True)

@@ -9,8 +9,8 @@ from torch_geometric.data import Batch
 CASES = load_cases()
 
 
-def reference_model(case, device="cpu"):
-    model = unisoma_from_reference_kwargs(case["reference_kwargs"])
+def reference_model(case, device="cpu", fast=True):
+    model = unisoma_from_reference_kwargs(case["reference_kwargs"], fast=fast)
     return load_reference_state_dict(model, case["state_dict"]).to(device).eval()
 
 
@@ -18,11 +18,12 @@ def relative_error(a, b):
     return float((a - b).norm() / b.norm())
 
 
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "readable"])
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_reproduces_authors_output(name, device):
+def test_reproduces_authors_output(name, device, fast):
     case = CASES[name]
-    model = reference_model(case, device)
+    model = reference_model(case, device, fast)
     batch = case_batch(case).to(device)
     with torch.no_grad():
         out = model(batch)

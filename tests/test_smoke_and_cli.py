@@ -17,6 +17,16 @@ def test_info_command_reports_the_ops_path(capsys):
     assert main(["info"]) == 0
     out = capsys.readouterr().out
     assert "torch_scatter" in out and "torch_cluster" in out
+    with ops.use_pure_torch():
+        assert main(["info"]) == 0
+    assert "ops path: pure torch (forced" in capsys.readouterr().out
+
+
+def test_ops_path_names_the_missing_extension_and_the_extra(monkeypatch):
+    monkeypatch.setattr(ops, "HAS_TORCH_CLUSTER", False)
+    with ops.use_pure_torch(False):
+        path = ops.active_path()
+    assert "pure torch for torch-cluster" in path and "[fast]" in path
 
 
 @pytest.mark.skipif(os.environ.get("TORCH_UNISOMA_REQUIRE_EXTENSIONS") != "1",

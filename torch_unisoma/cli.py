@@ -20,8 +20,9 @@ def _info(_: argparse.Namespace) -> int:
 
     print(f"torch_unisoma {__version__}")
     print(f"python {platform.python_version()}, torch {torch.__version__}, torch_geometric {torch_geometric.__version__}")
-    print(f"torch_scatter: {'yes' if ops.HAS_TORCH_SCATTER else 'no (pure-torch fallback)'}")
-    print(f"torch_cluster: {'yes' if ops.HAS_TORCH_CLUSTER else 'no (pure-torch fallback)'}")
+    print(f"torch_scatter: {'yes' if ops.HAS_TORCH_SCATTER else 'no'}")
+    print(f"torch_cluster: {'yes' if ops.HAS_TORCH_CLUSTER else 'no'}")
+    print(f"ops path: {ops.active_path()}")
     print(f"cuda: {torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'not available'}")
     return 0
 

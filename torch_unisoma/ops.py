@@ -30,6 +30,7 @@ __all__ = [
     "HAS_TORCH_CLUSTER",
     "use_pure_torch",
     "pure_torch_enabled",
+    "active_path",
     "scatter_sum",
     "knn_graph",
     "radius",
@@ -58,6 +59,17 @@ def use_pure_torch(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         _force_pure = previous
+
+
+def active_path() -> str:
+    """Which path the ops take, in words (what ``python -m torch_unisoma info`` prints)."""
+    if _force_pure:
+        return "pure torch (forced by TORCH_UNISOMA_PURE_TORCH or use_pure_torch)"
+    if HAS_TORCH_SCATTER and HAS_TORCH_CLUSTER:
+        return "compiled extensions (torch-scatter, torch-cluster)"
+    missing = [n for n, ok in (("torch-scatter", HAS_TORCH_SCATTER), ("torch-cluster", HAS_TORCH_CLUSTER)) if not ok]
+    return (f"pure torch for {' and '.join(missing)}: install the [fast] extra "
+            "(pip install --no-build-isolation 'torch_unisoma[fast]') for the compiled ops")
 
 
 def _scatter_ext() -> bool:

@@ -9,7 +9,12 @@ from torch_geometric.data import HeteroData
 
 from .schema import SceneSchema
 
-__all__ = ["make_scene", "random_scene"]
+__all__ = ["make_scene", "random_scene", "num_scenes"]
+
+
+def num_scenes(data) -> int:
+    """Scenes in ``data``: a collated batch's ``num_graphs``, else 1."""
+    return int(getattr(data, "num_graphs", None) or 1)
 
 
 def _stack(parts: Sequence[Tensor], node_type: str, field: str, expected: int) -> tuple[Tensor, Tensor]:

@@ -118,6 +118,17 @@ class SceneSchema:
         return len(self.contacts)
 
     @property
+    def node_types(self) -> tuple[str, ...]:
+        """The node types a scene of this schema has: ``deformable``, then ``rigid`` and
+        ``load`` where the schema has such objects."""
+        return tuple(t for t, n in (("deformable", self.num_deformable), ("rigid", self.num_rigid),
+                                    ("load", self.num_loads)) if n)
+
+    def num_objects(self, node_type: str) -> int:
+        """Objects of ``node_type`` in a scene."""
+        return {"deformable": self.num_deformable, "rigid": self.num_rigid, "load": self.num_loads}[node_type]
+
+    @property
     def contact_indices(self) -> tuple[tuple[int, int], ...]:
         """Contact pairs as solid indices (deformables first, then rigids)."""
         index = {name: i for i, name in enumerate(self.solids)}

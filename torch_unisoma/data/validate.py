@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
+from .scene import num_scenes as count_scenes
 from .schema import SceneSchema
 
 __all__ = ["validate_scene", "MESH_EDGE"]
@@ -124,7 +125,7 @@ def validate_scene(
                 f"[{int(object_id.min())}, {int(object_id.max())}]"
             )
         batch = getattr(store, "batch", None)
-        num_scenes = int(getattr(data, "num_graphs", None) or 1) if batch is not None else 1
+        num_scenes = count_scenes(data) if batch is not None else 1
         scene = batch if batch is not None else torch.zeros_like(object_id)
         counts = torch.bincount(scene * num_objects + object_id, minlength=num_scenes * num_objects)
         empty = (counts.view(num_scenes, num_objects) == 0).nonzero()

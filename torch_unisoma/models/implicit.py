@@ -7,17 +7,19 @@ points, then load points, so a model's output is its first ``N_d`` rows.
 from __future__ import annotations
 
 import warnings
-from typing import Any, Mapping, NamedTuple, Optional
+from typing import Mapping, NamedTuple, Optional
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 from torch_geometric.data import HeteroData
 
+from ..data.scene import num_scenes as count_scenes
 from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..ops import radius, scatter_sum
 from ..transforms.knn import object_knn_graph
-from .inputs import check_node_inputs, needed_node_types
+from .base import SchemaModel
+from .inputs import check_node_inputs
 
 __all__ = ["ImplicitGraph", "ImplicitGraphModel", "build_implicit_graph", "implicit_node_channels"]
 
@@ -32,12 +34,11 @@ class ImplicitGraph(NamedTuple):
 
 def _node_types(schema: SceneSchema) -> list[tuple[str, int]]:
     """(node type, object offset in the one-hot) for each node type the schema has."""
-    types = [("deformable", 0)]
-    if schema.num_rigid:
-        types.append(("rigid", schema.num_deformable))
-    if schema.num_loads:
-        types.append(("load", schema.num_deformable + schema.num_rigid))
-    return types
+    offsets, first = [], 0
+    for node_type in schema.node_types:
+        offsets.append((node_type, first))
+        first += schema.num_objects(node_type)
+    return offsets
 
 
 def implicit_node_channels(schema: SceneSchema, in_channels: dict[str, int]) -> int:
@@ -131,7 +132,7 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
     is ``None``, ``world_radius_factor`` times each scene's mean deformable mesh
     edge length, which keeps the graph the same when a scene is rescaled.
     """
-    num_scenes = int(getattr(data, "num_graphs", None) or 1)
+    num_scenes = count_scenes(data)
     num_objects = schema.num_deformable + schema.num_rigid + schema.num_loads
     width = implicit_node_channels(schema, in_channels) - num_objects
     device = data["deformable"].x.device
@@ -169,21 +170,21 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
     return ImplicitGraph(torch.cat(xs), pos, mesh_index, world_index, num_deformable_nodes)
 
 
-class ImplicitGraphModel(nn.Module):
-    r"""What the graph baselines share: their schema and widths, the settings of the
-    implicit graph, :meth:`graph`, :meth:`config` and ``__repr__``. A subclass lists
-    its own constructor arguments in ``extra_config``."""
+class ImplicitGraphModel(SchemaModel):
+    r"""What the graph baselines share: the settings of the implicit graph and
+    :meth:`graph`. A subclass lists its own constructor arguments in ``extra_config``."""
 
     extra_config: tuple[str, ...] = ()
+
+    @property
+    def config_keys(self) -> tuple[str, ...]:
+        return ("out_channels", "hidden_channels", "num_layers") + self.extra_config + (
+            "world_radius", "world_radius_factor", "k", "max_world_neighbors")
 
     def _setup(self, schema, in_channels: Mapping[str, int], out_channels: int, hidden_channels: int,
                num_layers: int, world_radius: Optional[float], world_radius_factor: float, k: int,
                max_world_neighbors: int) -> None:
-        if isinstance(schema, Mapping):
-            schema = SceneSchema.from_dict(schema)
-        self.schema = schema
-        name = type(self).__name__
-        self.in_channels = {t: int(in_channels[t]) for t in needed_node_types(schema, in_channels, name)}
+        self._set_schema(schema, in_channels)
         self.out_channels = out_channels
         self.hidden_channels = hidden_channels
         self.num_layers = num_layers
@@ -201,18 +202,3 @@ class ImplicitGraphModel(nn.Module):
         return build_implicit_graph(data, self.schema, self.in_channels, self.k,
                                     self.world_radius if world_edges else 0.0, self.world_radius_factor,
                                     self.max_world_neighbors)
-
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments, as plain data (saved with checkpoints)."""
-        keys = ("out_channels", "hidden_channels", "num_layers") + self.extra_config + (
-            "world_radius", "world_radius_factor", "k", "max_world_neighbors")
-        return {"schema": self.schema.to_dict(), "in_channels": dict(self.in_channels),
-                **{key: getattr(self, key) for key in keys}}
-
-    def __repr__(self) -> str:
-        radius = "auto" if self.world_radius is None else self.world_radius
-        extra = "".join(f", {key}={getattr(self, key)}" for key in self.extra_config)
-        return (f"{type(self).__name__}(deformable={list(self.schema.deformable)}, rigid={list(self.schema.rigid)}, "
-                f"loads={self.schema.num_loads}, in_channels={self.in_channels}, out_channels={self.out_channels}, "
-                f"hidden_channels={self.hidden_channels}, num_layers={self.num_layers}{extra}, "
-                f"world_radius={radius})")

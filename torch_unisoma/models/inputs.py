@@ -13,11 +13,7 @@ __all__ = ["needed_node_types", "check_node_inputs"]
 def needed_node_types(schema: SceneSchema, in_channels: Mapping[str, int], model: str,
                       rigid_needed: bool = True) -> list[str]:
     """The node types a model of ``schema`` reads; raises when ``in_channels`` lacks one."""
-    needed = ["deformable"]
-    if schema.num_rigid and rigid_needed:
-        needed.append("rigid")
-    if schema.num_loads:
-        needed.append("load")
+    needed = [t for t in schema.node_types if t != "rigid" or rigid_needed]
     for key in needed:
         if key not in in_channels:
             raise ValueError(f"{model}: in_channels needs a width for {key!r} (got {dict(in_channels)})")

@@ -1,20 +1,26 @@
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+from typing import Mapping, Sequence
 
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from ..data.scene import num_scenes
 from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
-from ..nn import EdgeAugmentedSlice, FFN, ObjectPartition, SliceDecoder, UnisomaProcessor
+from ..nn import EdgeAugmentedSlice, FFN, SliceDecoder, UnisomaProcessor
+from ..nn import fast as fast_path
 from ..nn.init import reset_linear
-from .inputs import check_node_inputs, needed_node_types
+from ..nn.precision import autocast_off, float32
+from ..nn.segment import Segments
+from .base import SchemaModel
+from .inputs import check_node_inputs
+from .partition import ObjectPartition
 
 __all__ = ["Unisoma"]
 
 
-class Unisoma(nn.Module):
+class Unisoma(SchemaModel):
     r"""The unified transformer-based solver for multi-solid systems, from
     `"Unisoma: A Unified Transformer-based Solver for Multi-Solid Systems"
     <https://arxiv.org/abs/2506.06021>`_ (ICML 2025).
@@ -56,11 +62,19 @@ class Unisoma(nn.Module):
         mlp_ratio (int, optional): FFN hidden width over :math:`C`. (default: ``4``)
         use_edges (bool, optional): slice deformables with their mesh edges
             (paper Eq. 1). (default: ``True``)
+        fast (bool or FastPath, optional): compute by the exact rewrites of
+            :mod:`torch_unisoma.nn.fast` (folded slice maps, stacked rigid and load
+            slices and contacts, blocked FFNs); ``False`` runs every layer's equations
+            as written. The thresholds are :class:`~torch_unisoma.nn.FastPath`'s fields.
+            (default: ``True``)
 
     Shapes:
         - **input:** ``data`` a ``HeteroData`` scene or batch of scenes (see the README)
         - **output:** [N_d, out_channels], in the order of ``data['deformable']``
     """
+
+    config_keys = ("out_channels", "hidden_channels", "num_slices", "heads", "num_layers", "mlp_ratio",
+                   "use_edges", "fast")
 
     def __init__(
         self,
@@ -73,14 +87,12 @@ class Unisoma(nn.Module):
         num_layers: int = 2,
         mlp_ratio: int = 4,
         use_edges: bool = True,
+        fast: fast_path.FastOption = True,
     ) -> None:
         super().__init__()
-        if isinstance(schema, Mapping):
-            schema = SceneSchema.from_dict(schema)
-        self.schema = schema
+        schema = SceneSchema.from_dict(schema) if isinstance(schema, Mapping) else schema
+        self._set_schema(schema, in_channels, rigid_needed=bool(schema.rigid_in_contact))
         self.rigid_used = schema.rigid_in_contact
-        needed = needed_node_types(schema, in_channels, "Unisoma", rigid_needed=bool(self.rigid_used))
-        self.in_channels = {key: int(in_channels[key]) for key in needed}
         self.out_channels = out_channels
         self.hidden_channels = hidden_channels
         self.num_slices = num_slices
@@ -88,23 +100,29 @@ class Unisoma(nn.Module):
         self.num_layers = num_layers
         self.mlp_ratio = mlp_ratio
         self.use_edges = use_edges
+        self.fast = fast_path.resolve(fast)
 
         C, M = hidden_channels, num_slices
         self.deformable_encoders = nn.ModuleList(
-            [FFN(self.in_channels["deformable"], 2 * C, C) for _ in schema.deformable]
+            [FFN(self.in_channels["deformable"], 2 * C, C, fast=fast) for _ in schema.deformable]
         )
         self.rigid_encoders = nn.ModuleList([nn.Linear(self.in_channels["rigid"], C) for _ in self.rigid_used])
         self.load_encoders = nn.ModuleList([nn.Linear(self.in_channels["load"], C) for _ in schema.loads])
-        self.deformable_slices = nn.ModuleList([EdgeAugmentedSlice(C, M, use_edges) for _ in schema.deformable])
-        self.rigid_slices = nn.ModuleList([EdgeAugmentedSlice(C, M) for _ in self.rigid_used])
-        self.load_slices = nn.ModuleList([EdgeAugmentedSlice(C, M) for _ in schema.loads])
+        self.deformable_slices = nn.ModuleList([EdgeAugmentedSlice(C, M, use_edges, fast=fast)
+                                                for _ in schema.deformable])
+        self.rigid_slices = nn.ModuleList([EdgeAugmentedSlice(C, M, fast=fast) for _ in self.rigid_used])
+        self.load_slices = nn.ModuleList([EdgeAugmentedSlice(C, M, fast=fast) for _ in schema.loads])
+        # contact pairs as indices into the deformables followed by the rigids in contact
+        solid_slot = {s: s for s in range(schema.num_deformable)}
+        solid_slot.update({schema.num_deformable + r: schema.num_deformable + slot
+                           for slot, r in enumerate(self.rigid_used)})
+        pairs = [(solid_slot[a], solid_slot[b]) for a, b in schema.contact_indices]
         self.processors = nn.ModuleList(
-            [
-                UnisomaProcessor(C, schema.num_deformable, schema.contact_indices, schema.num_loads, heads, mlp_ratio)
-                for _ in range(num_layers)
-            ]
+            [UnisomaProcessor(C, schema.num_deformable, pairs, schema.num_loads, heads, mlp_ratio, fast=fast)
+             for _ in range(num_layers)]
         )
-        self.decoders = nn.ModuleList([SliceDecoder(C, out_channels, mlp_ratio) for _ in schema.deformable])
+        self.decoders = nn.ModuleList([SliceDecoder(C, out_channels, mlp_ratio, fast=fast)
+                                       for _ in schema.deformable])
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -115,22 +133,16 @@ class Unisoma(nn.Module):
                 else:
                     child.reset_parameters()
 
-    def config(self) -> dict[str, Any]:
-        """The constructor arguments, as plain data (saved with checkpoints)."""
-        return {
-            "schema": self.schema.to_dict(),
-            "in_channels": dict(self.in_channels),
-            "out_channels": self.out_channels,
-            "hidden_channels": self.hidden_channels,
-            "num_slices": self.num_slices,
-            "heads": self.heads,
-            "num_layers": self.num_layers,
-            "mlp_ratio": self.mlp_ratio,
-            "use_edges": self.use_edges,
-        }
+    def _config_fast(self):
+        return fast_path.describe(self.fast)
 
-    # -- checks that cost nothing (no device synchronisation) --------------------
+    def _repr_objects(self) -> str:
+        return (f"deformable={list(self.schema.deformable)}, "
+                f"rigid={[self.schema.rigid[r] for r in self.rigid_used]}, loads={self.schema.num_loads}, "
+                f"contacts={self.schema.num_contacts}")
+
     def _check_input(self, data: HeteroData) -> None:
+        """Checks that cost nothing (no device synchronisation)."""
         check_node_inputs(data, self.in_channels, "Unisoma", need_pos=False)
         if self.use_edges and (MESH_EDGE not in data.edge_types or "edge_attr" not in data[MESH_EDGE]):
             raise ValueError(
@@ -138,73 +150,56 @@ class Unisoma(nn.Module):
                 "apply torch_unisoma.transforms.ObjectKNNGraph"
             )
 
-    @staticmethod
-    def _num_scenes(data: HeteroData) -> int:
-        return int(getattr(data, "num_graphs", None) or 1)
-
-    def _partition(self, data: HeteroData, node_type: str, num_objects: int, num_scenes: int) -> ObjectPartition:
+    def _partition(self, data: HeteroData, node_type: str, num_scenes: int) -> ObjectPartition:
         store = data[node_type]
-        return ObjectPartition(store.object_id, getattr(store, "batch", None), num_objects, num_scenes)
+        return ObjectPartition(store.object_id, getattr(store, "batch", None),
+                               self.schema.num_objects(node_type), num_scenes)
 
     # -- the three stages ---------------------------------------------------------
-    def encode_points(self, data: HeteroData, node_type: str, encoders, slices, objects, num_objects, num_scenes):
-        """Tokens [B, M, C] of each object in ``objects`` (indices into the node type's objects)."""
-        part = self._partition(data, node_type, num_objects, num_scenes)
-        inputs = part.split(data[node_type].x)
-        # rigid and load encoders are linear: folded into the slice (no [N, C] features),
-        # all objects of the kind in one pass
-        tokens = EdgeAugmentedSlice.stacked_linear(slices, encoders, [inputs[o] for o in objects],
-                                                   [part.sizes[o] for o in objects])      # [K, B, M, C]
-        return list(tokens.unbind(0))                                                  # K x [B, M, C]
-
     def encode_deformable(self, data: HeteroData, num_scenes: int):
-        part = self._partition(data, "deformable", self.schema.num_deformable, num_scenes)
-        inputs = part.split(data["deformable"].x)
-        edges = None
+        """Per deformable: encoder features [N_o, C], tokens [S, M, C], slice weights [N_o, M]."""
+        part = self._partition(data, "deformable", num_scenes)
+        inputs, index = part.split(data["deformable"].x), part.scene_index()
+        edges = [(None, None)] * self.schema.num_deformable
         if self.use_edges:
-            store = data[MESH_EDGE]
-            edges = part.split_edges(store.edge_index, store.edge_attr)
+            edges = part.split_edges(data[MESH_EDGE].edge_index, data[MESH_EDGE].edge_attr)
         features, tokens, weights = [], [], []
         for o, (encoder, slicer) in enumerate(zip(self.deformable_encoders, self.deformable_slices)):
             x = encoder(inputs[o])                                                      # [N_o, C]
-            if edges is None:
-                z, w = slicer(x, part.sizes[o])
-            else:
-                edge_index, edge_attr, edge_sizes = edges[o]
-                z, w = slicer(x, part.sizes[o], edge_index, edge_attr, edge_sizes)
+            z, w = slicer(x, index[o], *edges[o], ptr=part.scene_ptr(o))                # [S, M, C], [N_o, M]
             features.append(x)
-            tokens.append(z)                                                            # [B, M, C]
-            weights.append(w)                                                           # [N_o, M]
-        return part, features, tokens, weights
+            tokens.append(z)
+            weights.append(w)
+        return part, index, features, tokens, weights
+
+    def encode_linear(self, data: HeteroData, node_type: str, encoders: Sequence[nn.Linear],
+                      slices: Sequence[EdgeAugmentedSlice], objects: Sequence[int], num_scenes: int) -> list[Tensor]:
+        """Tokens [S, M, C] of each rigid or load object in ``objects`` (its points never change)."""
+        part = self._partition(data, node_type, num_scenes)
+        inputs, index = part.split(data[node_type].x), part.scene_index()
+        if self.fast is None:
+            return [slicer(encoder(inputs[o]), index[o], ptr=part.scene_ptr(o))[0]
+                    for encoder, slicer, o in zip(encoders, slices, objects)]
+        # the encoders are linear: folded into the slices, and from stack_min_objects
+        # objects all of them in one pass (torch_unisoma.nn.fast)
+        segments = [Segments.of(index[o], part.scene_ptr(o)) for o in objects]
+        with autocast_off(data[node_type].x.device.type):
+            us = [float32(inputs[o]) for o in objects]
+            if len(objects) >= self.fast.stack_min_objects:
+                return list(fast_path.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
+            return [fast_path.linear_slice(s, e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
 
     def forward(self, data: HeteroData) -> Tensor:
         self._check_input(data)
-        num_scenes = self._num_scenes(data)
-        part, features, deformable, weights = self.encode_deformable(data, num_scenes)
-        rigid: list[Optional[Tensor]] = [None] * self.schema.num_rigid
-        if self.rigid_used:
-            used = self.encode_points(data, "rigid", self.rigid_encoders, self.rigid_slices,
-                                      self.rigid_used, self.schema.num_rigid, num_scenes)
-            for r, z in zip(self.rigid_used, used):
-                rigid[r] = z
-        loads = []
-        if self.schema.num_loads:
-            loads = self.encode_points(data, "load", self.load_encoders, self.load_slices,
-                                       range(self.schema.num_loads), self.schema.num_loads, num_scenes)
+        S = num_scenes(data)
+        part, index, features, deformable, weights = self.encode_deformable(data, S)
+        rigid = self.encode_linear(data, "rigid", self.rigid_encoders, self.rigid_slices, self.rigid_used, S) \
+            if self.rigid_used else []
+        loads = self.encode_linear(data, "load", self.load_encoders, self.load_slices,
+                                   range(self.schema.num_loads), S) if self.schema.num_loads else []
         for processor in self.processors:
             deformable = processor(deformable, rigid, loads)
-        outputs = [
-            decoder(z, w, x, part.sizes[o])
-            for o, (decoder, z, w, x) in enumerate(zip(self.decoders, deformable, weights, features))
-        ]
+        outputs = [decoder(z, w, x, index[o], ptr=part.scene_ptr(o))
+                   for o, (decoder, z, w, x) in enumerate(zip(self.decoders, deformable, weights, features))]
         return part.merge(outputs)
 
-    def __repr__(self) -> str:
-        return (
-            f"{self.__class__.__name__}(deformable={list(self.schema.deformable)}, "
-            f"rigid={[self.schema.rigid[r] for r in self.rigid_used]}, loads={self.schema.num_loads}, "
-            f"contacts={self.schema.num_contacts}, in_channels={self.in_channels}, "
-            f"out_channels={self.out_channels}, hidden_channels={self.hidden_channels}, "
-            f"num_slices={self.num_slices}, heads={self.heads}, num_layers={self.num_layers}, "
-            f"use_edges={self.use_edges})"
-        )

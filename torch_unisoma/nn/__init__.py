@@ -1,30 +1,38 @@
-r"""Reusable Unisoma layers. They take tensors (and per-scene run sizes), never
-``HeteroData``; :mod:`torch_unisoma.models` assembles them from a schema."""
+r"""Unisoma's layers, for PyG pipelines. They take what a PyG pipeline has: point
+features ``x`` [N, C], an ``index`` [N] naming the object instance of every point
+(PyG's ``batch``), and, where edges are used, ``edge_index`` [2, E] and ``edge_attr``;
+they return tokens [S, M, C] and what the next layer needs. Never ``HeteroData``:
+:mod:`torch_unisoma.models` assembles them from a schema.
+
+In the paper's order: :class:`EdgeAugmentedSlice` (Eq. 1), :class:`TokenAttention`,
+:class:`ContactModule`, :class:`AdaptiveAllocation`, :class:`DeformationModule`,
+:class:`UnisomaProcessor`, :class:`SliceDecoder`; :class:`SliceAttention` is slice →
+attention → deslice in one call. Every layer takes ``fast`` (:mod:`.fast`): the exact
+rewrites by default, the equations as written with ``fast=False``.
+"""
 from .allocation import AdaptiveAllocation
 from .attention import TokenAttention
 from .contact import ContactModule
 from .decoder import SliceDecoder
 from .deformation import DeformationModule
+from .fast import FastPath
 from .interaction import EdgeInteraction, NormedMLP
 from .mlp import FFN
 from .processor import UnisomaProcessor
-from .segment import ObjectPartition, pad_runs, segment_matmul, segment_sum, segment_transpose_matmul
 from .slice import EdgeAugmentedSlice
+from .slice_attention import SliceAttention
 
 __all__ = [
-    "FFN",
     "EdgeAugmentedSlice",
     "TokenAttention",
     "ContactModule",
     "AdaptiveAllocation",
     "DeformationModule",
-    "SliceDecoder",
     "UnisomaProcessor",
+    "SliceDecoder",
+    "SliceAttention",
+    "FFN",
+    "FastPath",
     "NormedMLP",
     "EdgeInteraction",
-    "ObjectPartition",
-    "segment_matmul",
-    "segment_sum",
-    "segment_transpose_matmul",
-    "pad_runs",
 ]

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from .init import reset_linear
+from .fast import FastOption
 from .mlp import FFN
 
 __all__ = ["AdaptiveAllocation"]
@@ -28,20 +29,22 @@ class AdaptiveAllocation(nn.Module):
         channels (int): token width.
         mlp_ratio (int, optional): hidden width of the refining FFN over ``channels``. (default: ``4``)
         refine (bool, optional): add the refining FFN. (default: ``False``)
+        fast (bool or FastPath, optional): the refining FFN's fast form
+            (:mod:`torch_unisoma.nn.fast`). (default: ``True``)
 
     Shapes:
-        - **input:** :math:`K` tensors :math:`(B, M, C)`, or one :math:`(K, B, M, C)`
-        - **output:** :math:`(B, M, C)`
+        - **input:** :math:`K` tensors :math:`(S, M, C)`, or one :math:`(K, S, M, C)`
+        - **output:** :math:`(S, M, C)`
     """
 
-    def __init__(self, channels: int, mlp_ratio: int = 4, refine: bool = False) -> None:
+    def __init__(self, channels: int, mlp_ratio: int = 4, refine: bool = False, fast: FastOption = True) -> None:
         super().__init__()
         self.channels = channels
         self.refine = refine
         self.lin_weight = nn.Linear(channels, channels)
         if refine:
             self.norm = nn.LayerNorm(channels)
-            self.ffn = FFN(channels, channels * mlp_ratio, channels)
+            self.ffn = FFN(channels, channels * mlp_ratio, channels, fast=fast)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -51,9 +54,9 @@ class AdaptiveAllocation(nn.Module):
             self.ffn.reset_parameters()
 
     def forward(self, interactions: Sequence[Tensor]) -> Tensor:
-        stacked = interactions if torch.is_tensor(interactions) else torch.stack(list(interactions))  # [K, B, M, C]
-        alpha = self.lin_weight(stacked).softmax(dim=0)            # [K, B, M, C]
-        merged = (alpha * stacked).sum(dim=0)                      # [B, M, C]
+        stacked = interactions if torch.is_tensor(interactions) else torch.stack(list(interactions))  # [K, S, M, C]
+        alpha = self.lin_weight(stacked).softmax(dim=0)            # [K, S, M, C]
+        merged = (alpha * stacked).sum(dim=0)                      # [S, M, C]
         if self.refine:
             merged = merged + self.ffn(self.norm(merged))
         return merged

@@ -1,13 +1,9 @@
 from __future__ import annotations
 
-from typing import Sequence
-
-import torch
 from torch import Tensor, nn
 import torch.nn.functional as F
 
 from .init import reset_linear
-from .stacked import shared_eps, stack
 
 __all__ = ["TokenAttention"]
 
@@ -65,29 +61,6 @@ class TokenAttention(nn.Module):
         out = F.scaled_dot_product_attention(q, k, v, scale=self.channels ** -0.5)  # [B, H, M, C/H]
         out = out.transpose(1, 2).reshape(z.shape)                                    # [B, M, C]
         return z + self.lin_out(out)
-
-    @staticmethod
-    def stacked(attns: Sequence["TokenAttention"], z: Tensor) -> Tensor:
-        """``attns[k](z[k])`` for every k in one pass: ``z`` [K, B, M, C] -> [K, B, M, C]."""
-        K, B, M, C = z.shape
-        heads = attns[0].heads
-        qkv_norms = [[getattr(a, f"norm_{x}") for a in attns] for x in "qkv"]
-        # (1) project: the three LayerNorms of every module share one normalisation
-        gamma = torch.stack([stack(n.weight for n in norms) for norms in qkv_norms]).unsqueeze(2)  # [3, K, 1, C]
-        beta = torch.stack([stack(n.bias for n in norms) for norms in qkv_norms]).unsqueeze(2)     # [3, K, 1, C]
-        weight = torch.stack([stack(getattr(a, f"lin_{x}").weight for a in attns) for x in "qkv"])  # [3, K, C, C]
-        eps = shared_eps(n for norms in qkv_norms for n in norms)
-        z_hat = F.layer_norm(z.view(K, B * M, C), (C,), eps=eps)                                    # [K, B*M, C]
-        inputs = torch.addcmul(beta, z_hat.unsqueeze(0), gamma)                                     # [3, K, B*M, C]
-        qkv = torch.bmm(inputs.view(3 * K, B * M, C), weight.view(3 * K, C, C).transpose(1, 2))    # [3K, B*M, C]
-        q, k, v = qkv.view(3, K * B, M, heads, C // heads).transpose(2, 3)                          # [K*B, H, M, C/H] each
-        # (2) attend, with the authors' full-width scale
-        out = F.scaled_dot_product_attention(q, k, v, scale=C ** -0.5)                            # [K*B, H, M, C/H]
-        # (3) merge the heads, map out, residual
-        out = out.transpose(1, 2).reshape(K, B * M, C)                                              # [K, B*M, C]
-        w_out = stack(a.lin_out.weight for a in attns).transpose(1, 2)                              # [K, C, C]
-        b_out = stack(a.lin_out.bias for a in attns).unsqueeze(1)                                   # [K, 1, C]
-        return z + torch.baddbmm(b_out, out, w_out).view(K, B, M, C)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.channels}, heads={self.heads})"

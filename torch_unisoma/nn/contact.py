@@ -1,11 +1,8 @@
 from __future__ import annotations
 
-from typing import Sequence
-
 from torch import Tensor, nn
 
 from .attention import TokenAttention
-from .stacked import layer_norm
 
 __all__ = ["ContactModule"]
 
@@ -42,13 +39,6 @@ class ContactModule(nn.Module):
 
     def forward(self, g_a: Tensor, g_b: Tensor) -> Tensor:
         return self.attn(self.norm_a(g_a) + self.norm_b(g_b))
-
-    @staticmethod
-    def stacked(contacts: Sequence["ContactModule"], g_a: Tensor, g_b: Tensor) -> Tensor:
-        """``contacts[k](g_a[k], g_b[k])`` for every k in one pass (weights stacked at run
-        time): [K, B, M, C] each -> [K, B, M, C]."""
-        z = layer_norm([c.norm_a for c in contacts], g_a) + layer_norm([c.norm_b for c in contacts], g_b)
-        return TokenAttention.stacked([c.attn for c in contacts], z)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.attn.channels}, heads={self.attn.heads})"

@@ -1,28 +1,32 @@
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor, nn
 
+from .fast import FastOption
 from .init import reset_placeholder
 from .mlp import FFN
 from .precision import autocast_off, float32
-from .segment import segment_matmul
+from .segment import Segments
 
 __all__ = ["SliceDecoder"]
 
 
 class SliceDecoder(nn.Module):
-    r"""Maps the tokens of one deformable solid back to its points and to the
-    output quantities (`Unisoma <https://arxiv.org/abs/2506.06021>`_, decoder):
+    r"""Maps the tokens of each object instance back to its points and to the output
+    quantities (`Unisoma <https://arxiv.org/abs/2506.06021>`_, decoder): for point
+    :math:`i` of instance :math:`s`,
 
     .. math::
-        \mathbf{o}_i &= \textstyle\sum_m w_{im} \mathbf{d}_m + \mathbf{p} + \mathbf{x}_i,\qquad
+        \mathbf{o}_i &= \textstyle\sum_m w_{im} \mathbf{d}_{s,m} + \mathbf{p} + \mathbf{x}_i,\qquad
         \mathbf{o}_i \leftarrow \mathbf{o}_i + \mathrm{FFN}(\mathbf{o}_i)
 
         \mathbf{y}_i &= \mathrm{FFN}_{out}(\mathbf{o}_i + \mathbf{x}_i)
 
-    with :math:`w` the slice weights of the encoder and :math:`\mathbf{x}` the
-    encoded point features.
+    with :math:`w` the slice weights of the :class:`EdgeAugmentedSlice` that made the
+    tokens and :math:`\mathbf{x}` the point features it sliced.
     Under autocast the token product and the sum run in float32, the FFNs in
     autocast's dtype.
 
@@ -30,19 +34,22 @@ class SliceDecoder(nn.Module):
         channels (int): token width :math:`C`.
         out_channels (int): output width.
         mlp_ratio (int, optional): FFN hidden width over ``channels``. (default: ``4``)
+        fast (bool or FastPath, optional): the FFNs' fast form
+            (:mod:`torch_unisoma.nn.fast`). (default: ``True``)
 
     Shapes:
-        - **input:** ``tokens`` [B, M, C], ``weights`` [N, M], ``x`` [N, C], ``sizes`` B ints
+        - **input:** ``tokens`` [S, M, C], ``weights`` [N, M], ``x`` [N, C], ``index`` [N]
+          (``ptr`` [S + 1] of a sorted index optional)
         - **output:** [N, out_channels]
     """
 
-    def __init__(self, channels: int, out_channels: int, mlp_ratio: int = 4) -> None:
+    def __init__(self, channels: int, out_channels: int, mlp_ratio: int = 4, fast: FastOption = True) -> None:
         super().__init__()
         self.channels = channels
         self.out_channels = out_channels
         self.placeholder = nn.Parameter(torch.empty(channels))
-        self.ffn = FFN(channels, channels * mlp_ratio, channels)
-        self.head = FFN(channels, channels * mlp_ratio, out_channels)
+        self.ffn = FFN(channels, channels * mlp_ratio, channels, fast=fast)
+        self.head = FFN(channels, channels * mlp_ratio, out_channels, fast=fast)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -50,11 +57,19 @@ class SliceDecoder(nn.Module):
         self.ffn.reset_parameters()
         self.head.reset_parameters()
 
-    def forward(self, tokens: Tensor, weights: Tensor, x: Tensor, sizes: list[int]) -> Tensor:
-        with autocast_off(x.device.type):  # the token products in float32, like the slice
-            o = segment_matmul(float32(weights), float32(tokens), sizes) + self.placeholder + float32(x)  # [N, C]
+    def forward(self, tokens: Tensor, weights: Tensor, x: Tensor, index: Optional[Tensor] = None,
+                ptr: Optional[Tensor] = None) -> Tensor:
+        if tokens.dim() != 3 or weights.shape != (x.size(0), tokens.size(1)) or x.size(-1) != self.channels:
+            raise ValueError(f"{self.__class__.__name__}: expected tokens [S, M, {self.channels}], weights [N, M] "
+                             f"and x [N, {self.channels}], got {list(tokens.shape)}, {list(weights.shape)} and "
+                             f"{list(x.shape)}")
+        if index is None:
+            index = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
+        points = Segments.of(index, ptr, tokens.size(0), name=f"{self.__class__.__name__}: index")
+        with autocast_off(x.device.type):  # the token product in float32, like the slice
+            o = points.expand(float32(weights), float32(tokens)) + self.placeholder + float32(x)  # [N, C]
         o = o + self.ffn(o)                                                  # [N, C]
         return self.head(o + x)                                              # [N, C_out]
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({self.channels}, {self.out_channels})"
+        return f"{self.__class__.__name__}({self.channels}, {self.out_channels}, fast={self.ffn.fast is not None})"

@@ -6,6 +6,7 @@ from torch import Tensor, nn
 
 from .allocation import AdaptiveAllocation
 from .attention import TokenAttention
+from .fast import FastOption
 from .mlp import FFN
 
 __all__ = ["DeformationModule"]
@@ -34,14 +35,17 @@ class DeformationModule(nn.Module):
         mlp_ratio (int, optional): FFN hidden width over ``channels``. (default: ``4``)
         num_loads (int, optional): loads in the scene. (default: ``1``)
         num_contacts (int, optional): contact pairs in the scene. (default: ``1``)
+        fast (bool or FastPath, optional): the FFNs' fast form
+            (:mod:`torch_unisoma.nn.fast`). (default: ``True``)
 
     Shapes:
-        - **input:** ``loads`` and ``contacts`` lists of :math:`(B, M, C)` (``contacts`` also
-          one :math:`(K, B, M, C)` tensor), ``d`` :math:`(B, M, C)`
-        - **output:** :math:`(B, M, C)`
+        - **input:** ``loads`` and ``contacts`` lists of :math:`(S, M, C)` (``contacts`` also
+          one :math:`(K, S, M, C)` tensor), ``d`` :math:`(S, M, C)`
+        - **output:** :math:`(S, M, C)`
     """
 
-    def __init__(self, channels: int, heads: int = 8, mlp_ratio: int = 4, num_loads: int = 1, num_contacts: int = 1) -> None:
+    def __init__(self, channels: int, heads: int = 8, mlp_ratio: int = 4, num_loads: int = 1, num_contacts: int = 1,
+                 fast: FastOption = True) -> None:
         super().__init__()
         self.channels = channels
         self.num_loads = num_loads
@@ -49,7 +53,7 @@ class DeformationModule(nn.Module):
         if num_loads > 1:
             self.load_allocation = AdaptiveAllocation(channels, mlp_ratio, refine=False)
         if num_contacts > 1:
-            self.contact_allocation = AdaptiveAllocation(channels, mlp_ratio, refine=True)
+            self.contact_allocation = AdaptiveAllocation(channels, mlp_ratio, refine=True, fast=fast)
         if num_loads > 0:
             self.norm_load = nn.LayerNorm(channels)
         if num_contacts > 0:
@@ -57,7 +61,7 @@ class DeformationModule(nn.Module):
         self.norm_solid = nn.LayerNorm(channels)
         self.attn = TokenAttention(channels, heads)
         self.norm_ffn = nn.LayerNorm(channels)
-        self.ffn = FFN(channels, channels * mlp_ratio, channels)
+        self.ffn = FFN(channels, channels * mlp_ratio, channels, fast=fast)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:

@@ -6,12 +6,13 @@ matrix shape, which with scenes of varying sizes would make every step new."""
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Optional
 
 import torch
 from torch import Tensor
 
-__all__ = ["autocast_off", "float32"]
+__all__ = ["autocast_off", "float32", "in_float32"]
 
 LOW_PRECISION = (torch.bfloat16, torch.float16)
 
@@ -26,3 +27,16 @@ def autocast_off(device_type: str):
 def float32(t: Optional[Tensor]) -> Optional[Tensor]:
     """``t`` in float32 if it is in a low-precision dtype (float64 stays float64)."""
     return t.float() if t is not None and t.dtype in LOW_PRECISION else t
+
+
+def in_float32(forward):
+    """Decorates a ``forward`` to run with autocast off and its low-precision tensor
+    arguments in float32 (integer tensors, such as an ``index``, pass unchanged)."""
+    @functools.wraps(forward)
+    def wrapper(self, *args, **kwargs):
+        device = next((a.device.type for a in args if torch.is_tensor(a)), "cpu")
+        args = [float32(a) if torch.is_tensor(a) else a for a in args]
+        kwargs = {k: float32(v) if torch.is_tensor(v) else v for k, v in kwargs.items()}
+        with autocast_off(device):
+            return forward(self, *args, **kwargs)
+    return wrapper

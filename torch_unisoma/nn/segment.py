@@ -1,11 +1,14 @@
-r"""Grouping points by object and scene, and per-scene products without padding.
+r"""Segment reductions over the object instances of an ``index``, without padding.
 
-A batch of scenes concatenates their points. Every layer that maps points to
-slice tokens needs, per scene, a product ``wᵀ x`` ([M, N_b] @ [N_b, C]); done
-naively with a gather this builds an N × M × C intermediate (800 MB for 50k
-points). Here points are sorted so that each (object, scene) is one contiguous
-run, and the products are taken run by run: one ``bmm`` when the runs are of
-equal size, one matmul per run otherwise.
+The layers take an ``index`` [N] naming the object instance of every point, as
+PyG's aggregations take ``batch``. Every sum from points to slice tokens is, per
+instance :math:`s`, a product :math:`\mathbf{W}_s^\top \mathbf{X}_s` ([M, N_s] @
+[N_s, C]); as a scatter of outer products it would build an N × M × C
+intermediate (800 MB for 50k points). Here the rows are taken in index order
+(sorted once, when the index is not already sorted, as PyG's ``batch`` is) and
+the products run over the CSR segments: one ``bmm`` when all segments are of
+equal size, one matmul per segment otherwise. These helpers are internal to
+:mod:`torch_unisoma.nn`; a user passes ``index`` (and, optionally, ``ptr``).
 """
 from __future__ import annotations
 
@@ -14,59 +17,112 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-__all__ = ["ObjectPartition", "segment_sum", "segment_transpose_matmul", "segment_matmul", "pad_runs"]
+__all__ = ["Segments"]
 
 
-def segment_transpose_matmul(weights: Tensor, x: Tensor, sizes: list[int]) -> Tensor:
-    r"""Per run :math:`b`: :math:`\mathbf{W}_b^\top \mathbf{X}_b`.
+class Segments:
+    r"""The segments of an instance ``index``: how many rows each instance has and,
+    when the index is not sorted, the permutation that sorts it.
 
-    Shapes:
-        - **input:** ``weights`` [N, M], ``x`` [N, C], ``sizes`` B ints summing to N
-        - **output:** [B, M, C]
+    Build it with :meth:`of`. Its methods take rows in the caller's order and
+    return rows in that order.
+
+    Args:
+        sizes (list[int]): rows per instance, in instance order.
+        perm (Tensor, optional): [N] a stable sort of the index (``None``: sorted).
     """
-    num_runs = len(sizes)
-    if num_runs == 1:
-        return (weights.transpose(0, 1) @ x).unsqueeze(0)
-    if min(sizes) == max(sizes):
-        n = sizes[0]
-        return torch.bmm(weights.view(num_runs, n, weights.size(1)).transpose(1, 2), x.view(num_runs, n, x.size(1)))
-    return torch.stack([w.transpose(0, 1) @ v for w, v in zip(weights.split(sizes), x.split(sizes))])
+
+    def __init__(self, sizes: list[int], perm: Optional[Tensor] = None) -> None:
+        self.sizes = sizes
+        self.perm = perm
+        self._rank: Optional[Tensor] = None
+
+    @classmethod
+    def of(cls, index: Tensor, ptr: Optional[Tensor] = None, dim_size: Optional[int] = None,
+           name: str = "index") -> "Segments":
+        r"""The segments of ``index`` [N] (instance ids in ``[0, dim_size)``).
+
+        With ``ptr`` [S + 1] (PyG's CSR pointer of a sorted index, on any device) the
+        sizes are read from it; otherwise one host read of the counts (and of whether the
+        index is sorted) is made.
+        """
+        if ptr is not None:
+            return cls((ptr[1:] - ptr[:-1]).tolist())
+        if index.dim() != 1:
+            raise ValueError(f"{name} must have shape [N], got {list(index.shape)}")
+        if index.numel() == 0:
+            return cls([0] * (dim_size or 0))
+        if dim_size is None:
+            dim_size = int(index.max()) + 1
+        try:
+            counts = torch.bincount(index, minlength=dim_size)
+        except RuntimeError as error:       # negative or non-integer ids
+            raise ValueError(f"{name} must hold instance ids in [0, {dim_size}) as integers: {error}") from None
+        unsorted = (index[1:] < index[:-1]).any().view(1).long()
+        stats = torch.cat([counts, unsorted]).tolist()                       # one host read
+        if len(stats) - 1 > dim_size:
+            raise ValueError(f"{name} holds instance ids outside [0, {dim_size})")
+        perm = torch.argsort(index, stable=True) if stats[-1] else None
+        return cls(stats[:-1], perm)
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.sizes)
+
+    def sort(self, x: Tensor) -> Tensor:
+        """Rows of ``x`` in index order."""
+        return x if self.perm is None else x.index_select(0, self.perm)
+
+    def unsort(self, x: Tensor) -> Tensor:
+        """Inverse of :meth:`sort`."""
+        if self.perm is None:
+            return x
+        if self._rank is None:
+            self._rank = torch.empty_like(self.perm)
+            self._rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
+        return x.index_select(0, self._rank)
+
+    def sum(self, x: Tensor) -> Tensor:
+        r"""Per segment :math:`\sum_{i \in s} \mathbf{x}_i`: [N, F] -> [S, F]."""
+        x, sizes = self.sort(x), self.sizes
+        if len(sizes) == 1:
+            return x.sum(0, keepdim=True)
+        if min(sizes) == max(sizes):
+            return x.view(len(sizes), sizes[0], x.size(1)).sum(1)
+        return torch.stack([v.sum(0) for v in x.split(sizes)])
+
+    def outer(self, w: Tensor, x: Tensor) -> Tensor:
+        r"""Per segment :math:`\mathbf{W}_s^\top \mathbf{X}_s = \sum_{i \in s} \mathbf{w}_i \mathbf{x}_i^\top`:
+        ``w`` [N, M], ``x`` [N, C] -> [S, M, C]."""
+        w, x, sizes = self.sort(w), self.sort(x), self.sizes
+        if len(sizes) == 1:
+            return (w.transpose(0, 1) @ x).unsqueeze(0)
+        if min(sizes) == max(sizes):
+            n = sizes[0]
+            return torch.bmm(w.view(len(sizes), n, w.size(1)).transpose(1, 2), x.view(len(sizes), n, x.size(1)))
+        return torch.stack([a.transpose(0, 1) @ b for a, b in zip(w.split(sizes), x.split(sizes))])
+
+    def expand(self, w: Tensor, tokens: Tensor) -> Tensor:
+        r"""Per row :math:`\sum_m w_{im}\,\mathbf{z}_{s(i), m}` (tokens back to points):
+        ``w`` [N, M], ``tokens`` [S, M, C] -> [N, C]."""
+        w, sizes = self.sort(w), self.sizes
+        if len(sizes) == 1:
+            out = w @ tokens[0]
+        elif min(sizes) == max(sizes):
+            n = sizes[0]
+            out = torch.bmm(w.view(len(sizes), n, w.size(1)), tokens).reshape(len(sizes) * n, tokens.size(2))
+        else:
+            out = torch.cat([a @ z for a, z in zip(w.split(sizes), tokens.unbind(0))])
+        return self.unsort(out)
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}(sizes={self.sizes}, sorted={self.perm is None})"
 
 
-def segment_sum(x: Tensor, sizes: list[int]) -> Tensor:
-    r"""Per run :math:`b`: the column sums :math:`\mathbf{1}^\top \mathbf{X}_b`.
-
-    Shapes:
-        - **input:** ``x`` [N, C], ``sizes`` B ints summing to N
-        - **output:** [B, C]
-    """
-    num_runs = len(sizes)
-    if num_runs == 1:
-        return x.sum(0, keepdim=True)
-    if min(sizes) == max(sizes):
-        return x.view(num_runs, sizes[0], x.size(1)).sum(1)
-    return torch.stack([v.sum(0) for v in x.split(sizes)])
-
-
-def segment_matmul(weights: Tensor, tokens: Tensor, sizes: list[int]) -> Tensor:
-    r"""Per run :math:`b`: :math:`\mathbf{W}_b \mathbf{Z}_b` (tokens back to points).
-
-    Shapes:
-        - **input:** ``weights`` [N, M], ``tokens`` [B, M, C], ``sizes`` B ints
-        - **output:** [N, C]
-    """
-    num_runs = len(sizes)
-    if num_runs == 1:
-        return weights @ tokens[0]
-    if min(sizes) == max(sizes):
-        n = sizes[0]
-        return torch.bmm(weights.view(num_runs, n, weights.size(1)), tokens).reshape(num_runs * n, tokens.size(2))
-    return torch.cat([w @ z for w, z in zip(weights.split(sizes), tokens.unbind(0))])
-
-
-def pad_runs(x: Tensor, sizes: list[int]) -> tuple[Tensor, Optional[Tensor]]:
-    r"""The runs of ``x`` as one tensor of equal-length runs, zero padded, and the mask of
-    the real rows (``None`` when the runs are already equal: then it is a view).
+def pad_segments(x: Tensor, sizes: list[int]) -> tuple[Tensor, Optional[Tensor]]:
+    r"""The segments of ``x`` (sorted rows) as one tensor of equal-length runs, zero
+    padded, and the mask of the real rows (``None`` when they are already equal: then
+    it is a view).
 
     Shapes:
         - **input:** ``x`` [N, F], ``sizes`` R ints summing to N
@@ -82,61 +138,3 @@ def pad_runs(x: Tensor, sizes: list[int]) -> tuple[Tensor, Optional[Tensor]]:
     padded = x.new_zeros(num_runs * longest, x.size(1)).index_copy(0, row, x)
     mask = x.new_zeros(num_runs * longest, 1).index_fill_(0, row, 1.0)
     return padded.view(num_runs, longest, x.size(1)), mask.view(num_runs, longest, 1)
-
-
-class ObjectPartition:
-    r"""The points of one node type, grouped by object, and within an object by scene.
-
-    Computing it reads the run sizes back to the host once (one device
-    synchronisation); everything else stays on the device.
-
-    Args:
-        object_id (Tensor): [N] object index of every point.
-        batch (Tensor, optional): [N] scene index of every point (``None``: one scene).
-        num_objects (int): number of objects of this node type.
-        num_scenes (int): number of scenes in the batch.
-    """
-
-    def __init__(self, object_id: Tensor, batch: Optional[Tensor], num_objects: int, num_scenes: int) -> None:
-        self.num_objects = num_objects
-        self.num_scenes = num_scenes
-        self.object_id = object_id
-        self.batch = batch if batch is not None else torch.zeros_like(object_id)
-        key = object_id * num_scenes + self.batch
-        self.perm = torch.argsort(key, stable=True)
-        # rank[i]: where point i sits in the sorted order (inverse of perm)
-        self.rank = torch.empty_like(self.perm)
-        self.rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
-        counts = torch.bincount(key, minlength=num_objects * num_scenes)
-        self.sizes: list[list[int]] = counts.view(num_objects, num_scenes).tolist()
-        self.object_sizes = [sum(s) for s in self.sizes]
-
-    def split(self, x: Tensor) -> list[Tensor]:
-        """Rows of ``x`` (in data order) as one tensor per object, scene-major inside."""
-        return list(x[self.perm].split(self.object_sizes))
-
-    def merge(self, parts: list[Tensor]) -> Tensor:
-        """Inverse of :meth:`split`: per-object rows back into data order."""
-        return torch.cat(parts).index_select(0, self.rank)
-
-    def local_index(self) -> Tensor:
-        """[N] position of every point within its object's run (in :meth:`split` order)."""
-        offsets = torch.tensor([0] + self.object_sizes[:-1], device=self.perm.device).cumsum(0)
-        return self.rank - offsets[self.object_id]
-
-    def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor, list[int]]]:
-        r"""The edges of each object, in that object's local numbering, scene-major.
-
-        Returns per object ``(edge_index_local [2, E_o], edge_attr [E_o, F], sizes)``
-        with ``sizes`` the edge count per scene.
-        Edges are assumed to stay within one object (``validate_scene`` checks it).
-        """
-        src = edge_index[0]
-        key = self.object_id[src] * self.num_scenes + self.batch[src]
-        order = torch.argsort(key, stable=True)
-        counts = torch.bincount(key, minlength=self.num_objects * self.num_scenes)
-        sizes = counts.view(self.num_objects, self.num_scenes).tolist()
-        local = self.local_index()[edge_index[:, order]]
-        attr = edge_attr[order]
-        per_object = [sum(s) for s in sizes]
-        return list(zip(local.split(per_object, dim=1), attr.split(per_object), sizes))

@@ -40,19 +40,14 @@ class SceneNormalizer(nn.Module):
         super().__init__()
         self.schema = schema
         self.eps = eps
-        self.node_types = [t for t, n in (("deformable", schema.num_deformable), ("rigid", schema.num_rigid),
-                                          ("load", schema.num_loads)) if n and t in in_channels]
+        self.node_types = [t for t in schema.node_types if t in in_channels]
         self.in_channels = {t: int(in_channels[t]) for t in self.node_types}
         self.out_channels = out_channels
         for t in self.node_types:
-            self._stat(t, self._num_objects(t), self.in_channels[t])
+            self._stat(t, self.schema.num_objects(t), self.in_channels[t])
         self._stat("edge", schema.num_deformable, 1)
         self._stat("target", schema.num_deformable, out_channels)
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
-
-    def _num_objects(self, node_type: str) -> int:
-        return {"deformable": self.schema.num_deformable, "rigid": self.schema.num_rigid,
-                "load": self.schema.num_loads}[node_type]
 
     def _stat(self, name: str, objects: int, channels: int) -> None:
         self.register_buffer(f"{name}_mean", torch.zeros(objects, channels))
@@ -66,7 +61,7 @@ class SceneNormalizer(nn.Module):
         across processes (distributed training), so that every rank ends with
         the statistics of the whole split."""
         widths = {**self.in_channels, "edge": 1, "target": self.out_channels}
-        objects = {**{t: self._num_objects(t) for t in self.node_types}, "edge": self.schema.num_deformable,
+        objects = {**{t: self.schema.num_objects(t) for t in self.node_types}, "edge": self.schema.num_deformable,
                    "target": self.schema.num_deformable}
         device = self.target_mean.device
         # every statistic is accumulated (zeros if absent), so that all ranks reduce the same tensors

@@ -1,0 +1,73 @@
+r"""The points of a node type of a ``HeteroData`` batch, grouped by object and, within
+an object, by scene: what :class:`~torch_unisoma.models.Unisoma` hands each object's
+layers (``x``, the scene ``index`` and its ``ptr``, edges in that object's numbering)."""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+__all__ = ["ObjectPartition"]
+
+
+class ObjectPartition:
+    r"""The points of one node type, grouped by object, and within an object by scene.
+
+    Computing it reads the run sizes back to the host once (one device
+    synchronisation); everything else stays on the device.
+
+    Args:
+        object_id (Tensor): [N] object index of every point.
+        batch (Tensor, optional): [N] scene index of every point (``None``: one scene).
+        num_objects (int): number of objects of this node type.
+        num_scenes (int): number of scenes in the batch.
+    """
+
+    def __init__(self, object_id: Tensor, batch: Optional[Tensor], num_objects: int, num_scenes: int) -> None:
+        self.num_objects = num_objects
+        self.num_scenes = num_scenes
+        self.object_id = object_id
+        self.batch = batch if batch is not None else torch.zeros_like(object_id)
+        key = object_id * num_scenes + self.batch
+        self.perm = torch.argsort(key, stable=True)
+        # rank[i]: where point i sits in the sorted order (inverse of perm)
+        self.rank = torch.empty_like(self.perm)
+        self.rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
+        counts = torch.bincount(key, minlength=num_objects * num_scenes)
+        self.sizes: list[list[int]] = counts.view(num_objects, num_scenes).tolist()
+        self.object_sizes = [sum(s) for s in self.sizes]
+
+    def split(self, x: Tensor) -> list[Tensor]:
+        """Rows of ``x`` (in data order) as one tensor per object, scene-major inside."""
+        return list(x[self.perm].split(self.object_sizes))
+
+    def merge(self, parts: list[Tensor]) -> Tensor:
+        """Inverse of :meth:`split`: per-object rows back into data order."""
+        return torch.cat(parts).index_select(0, self.rank)
+
+    def scene_index(self) -> list[Tensor]:
+        """Per object, the [N_o] scene of each of its points (sorted, as :meth:`split` orders them)."""
+        return self.split(self.batch)
+
+    def scene_ptr(self, o: int) -> Tensor:
+        """The CSR pointer [S + 1] of object ``o``'s scene index, on the host: layers read
+        the segment sizes from it without a device synchronisation."""
+        return torch.tensor([0] + self.sizes[o]).cumsum(0)
+
+    def local_index(self) -> Tensor:
+        """[N] position of every point within its object's run (in :meth:`split` order)."""
+        offsets = torch.tensor([0] + self.object_sizes[:-1], device=self.perm.device).cumsum(0)
+        return self.rank - offsets[self.object_id]
+
+    def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor]]:
+        r"""The edges of each object, in that object's numbering (of :meth:`split`),
+        scene-major: per object ``(edge_index [2, E_o], edge_attr [E_o, F])``.
+        Edges are assumed to stay within one object (``validate_scene`` checks it).
+        """
+        src = edge_index[0]
+        key = self.object_id[src] * self.num_scenes + self.batch[src]
+        order = torch.argsort(key, stable=True)
+        per_object = torch.bincount(self.object_id[src], minlength=self.num_objects).tolist()
+        local = self.local_index()[edge_index[:, order]]
+        return list(zip(local.split(per_object, dim=1), edge_attr[order].split(per_object)))
