@@ -15,10 +15,15 @@ import tempfile
 import time
 import warnings
 
+import sys
+
 import numpy as np
 import torch
 
 from torch_unisoma.datasets import PAPER_DATASETS
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+from paper_samples import synthetic_sample  # noqa: E402  (the tests' random samples in a paper layout)
 from torch_unisoma.datasets.simulated import simulate_sample
 
 # points per object of a paper-sized sample (deformables first), and frames per trajectory
@@ -36,7 +41,7 @@ PAPER_SIZES = {
 def paper_sample(name: str, rng: np.random.Generator) -> dict:
     layout = PAPER_DATASETS[name].layout
     deformable, rigid, frames = PAPER_SIZES[name]
-    return layout.synthetic_sample(rng, dict(zip(layout.schema.solids, deformable + rigid)), frames)
+    return synthetic_sample(layout, rng, dict(zip(layout.schema.solids, deformable + rigid)), frames)
 
 
 def time_paper(name: str, samples: int = 3) -> dict:

@@ -1,22 +1,42 @@
 r"""Cavity Grasping (paper): long-time prediction (pass --set data.task=rollout for rollout), the paper's settings.
 
     python examples/cavity_grasping.py --root PATH_TO_PICKLES
-    python examples/cavity_grasping.py --root PATH --smoke     # check the setup in seconds
+    python examples/cavity_grasping.py --root PATH --smoke     # a few items and a tiny model: checks the setup
+
+The same run without Python: python -m torch_unisoma train --config examples/configs/cavity_grasping.toml
 """
-import sys
+import argparse
+import os
 
-from _run import main
+from torch_unisoma.datasets import CavityGrasping
+from torch_unisoma.training import TrainConfig, Trainer, build_predictor, evaluate, predictor_from_checkpoint
 
-SETTINGS = [
-    "data.source=paper",
-    "data.scene=cavity_grasping",
-    "data.task=longtime",
-    "train.epochs=200",
-    "train.batch_size=20",
-    "train.optimizer=adam",          # the authors' Adam: weight decay coupled into the gradient
-    "train.weight_decay=1e-5",
-    "train.min_lr_ratio=0.1",
-]
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--root", required=True, help="folder of the published pickles")
+parser.add_argument("--out", default="runs/cavity_grasping", help="checkpoints (best.pt, last.pt) go here")
+parser.add_argument("--smoke", action="store_true", help="one epoch on a few items with a tiny model")
+args = parser.parse_args()
 
-if __name__ == "__main__":
-    sys.exit(main(__doc__.splitlines()[0], SETTINGS, needs_root=True))
+# the data (mesh edges: kNN with k=3 within each deformable solid)
+splits = {split: CavityGrasping(args.root, split=split, task="longtime") for split in ("train", "eval", "test")}
+if args.smoke:
+    splits = {split: dataset[:3] for split, dataset in splits.items()}
+
+# the model: the paper's settings, or a tiny one to check the setup
+model = dict(hidden_channels=128, num_slices=32, heads=8, num_layers=2, mlp_ratio=4)
+if args.smoke:
+    model = dict(hidden_channels=16, num_slices=4, heads=2, num_layers=2, mlp_ratio=2)
+predictor = build_predictor("unisoma", splits["train"], model)
+
+# training: the paper's recipe
+# optimizer='adam': the authors' Adam, with the weight decay coupled into the gradient
+# (AdamW's decoupled decay is this package's default)
+config = TrainConfig(epochs=1 if args.smoke else 200, batch_size=2 if args.smoke else 20,
+                     optimizer='adam', weight_decay=1e-5, min_lr_ratio=0.1, progress=not args.smoke)
+Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
+
+# test error (relative L2 per solid and quantity) of the best checkpoint
+best, _ = predictor_from_checkpoint(os.path.join(args.out, "best.pt"))
+result = evaluate(best, splits["test"])
+for solid, metrics in result["metrics"].items():
+    print(solid, ", ".join(f"{q} {v:.4g}" for q, v in metrics.items()))

@@ -1,20 +1,41 @@
 r"""Built-in press scenes (MuJoCo): a plate pressed by an indenter, long-time displacement and stress.
 
     python examples/simulated_press.py
-    python examples/simulated_press.py --smoke     # check the setup in seconds
+    python examples/simulated_press.py --smoke     # a few small scenes and a tiny model: checks the setup
+
+The same run without Python: python -m torch_unisoma train --config examples/configs/simulated_press.toml
 """
-import sys
+import argparse
+import os
 
-from _run import main
+from torch_unisoma.datasets import SimulatedScenes
+from torch_unisoma.training import TrainConfig, Trainer, build_predictor, evaluate, predictor_from_checkpoint
 
-SETTINGS = [
-    "data.source=simulated",
-    "data.scene=press",
-    "data.task=longtime",
-    "data.num_train=256",
-    "train.epochs=50",
-    "train.batch_size=4",
-]
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--root", default="data", help="cache of the simulated scenes")
+parser.add_argument("--out", default="runs/simulated_press", help="checkpoints (best.pt, last.pt) go here")
+parser.add_argument("--smoke", action="store_true", help="one epoch on a few items with a tiny model")
+args = parser.parse_args()
 
-if __name__ == "__main__":
-    sys.exit(main(__doc__.splitlines()[0], SETTINGS, needs_root=False))
+# the data (mesh edges: kNN with k=3 within each deformable solid)
+sizes = {"train": 3, "eval": 2, "test": 2} if args.smoke else {"train": 256, "eval": 32, "test": 32}
+frames = 4 if args.smoke else 11
+splits = {split: SimulatedScenes(args.root, scene="press", split=split, task="longtime", num_samples=n,
+                                 frames=frames) for split, n in sizes.items()}
+
+# the model: the paper's settings, or a tiny one to check the setup
+model = dict(hidden_channels=128, num_slices=32, heads=8, num_layers=2, mlp_ratio=4)
+if args.smoke:
+    model = dict(hidden_channels=16, num_slices=4, heads=2, num_layers=2, mlp_ratio=2)
+predictor = build_predictor("unisoma", splits["train"], model)
+
+# training: settings for the built-in scenes
+config = TrainConfig(epochs=1 if args.smoke else 50, batch_size=2 if args.smoke else 4,
+                     progress=not args.smoke)
+Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
+
+# test error (relative L2 per solid and quantity) of the best checkpoint
+best, _ = predictor_from_checkpoint(os.path.join(args.out, "best.pt"))
+result = evaluate(best, splits["test"])
+for solid, metrics in result["metrics"].items():
+    print(solid, ", ".join(f"{q} {v:.4g}" for q, v in metrics.items()))

@@ -1,21 +1,39 @@
 r"""Tissue Manipulation (paper, GGNS data): rollout, the paper's settings.
 
     python examples/tissue_manipulation.py --root PATH_TO_PICKLES
-    python examples/tissue_manipulation.py --root PATH --smoke     # check the setup in seconds
+    python examples/tissue_manipulation.py --root PATH --smoke     # a few items and a tiny model: checks the setup
+
+The same run without Python: python -m torch_unisoma train --config examples/configs/tissue_manipulation.toml
 """
-import sys
+import argparse
+import os
 
-from _run import main
+from torch_unisoma.datasets import TissueManipulation
+from torch_unisoma.training import TrainConfig, Trainer, build_predictor, evaluate_rollout, predictor_from_checkpoint
 
-SETTINGS = [
-    "data.source=paper",
-    "data.scene=tissue_manipulation",
-    "data.task=rollout",
-    "train.epochs=100",
-    "train.batch_size=104",
-    "train.min_lr_ratio=0.2",
-    "train.noise_std=1e-3",
-]
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--root", required=True, help="folder of the published pickles")
+parser.add_argument("--out", default="runs/tissue_manipulation", help="checkpoints (best.pt, last.pt) go here")
+parser.add_argument("--smoke", action="store_true", help="one epoch on a few items with a tiny model")
+args = parser.parse_args()
 
-if __name__ == "__main__":
-    sys.exit(main(__doc__.splitlines()[0], SETTINGS, needs_root=True))
+# the data (mesh edges: kNN with k=3 within each deformable solid)
+splits = {split: TissueManipulation(args.root, split=split, task="rollout") for split in ("train", "eval", "test")}
+if args.smoke:
+    splits = {split: dataset[:3] for split, dataset in splits.items()}
+
+# the model: the paper's settings, or a tiny one to check the setup
+model = dict(hidden_channels=128, num_slices=32, heads=8, num_layers=2, mlp_ratio=4)
+if args.smoke:
+    model = dict(hidden_channels=16, num_slices=4, heads=2, num_layers=2, mlp_ratio=2)
+predictor = build_predictor("unisoma", splits["train"], model)
+
+# training: the paper's recipe
+config = TrainConfig(epochs=1 if args.smoke else 100, batch_size=2 if args.smoke else 104,
+                     min_lr_ratio=0.2, noise_std=1e-3, progress=not args.smoke)
+Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
+
+# test rollout from the first frame, by the best checkpoint
+best, _ = predictor_from_checkpoint(os.path.join(args.out, "best.pt"))
+result = evaluate_rollout(best, splits["test"], max_trajectories=2 if args.smoke else None)
+print(f"rollout RMSE {result['rmse_all']:.4g} (finite: {result['finite']})")

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from paper_samples import synthetic_sample
 from torch_unisoma.datasets import PAPER_DATASETS
 
 EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "examples")
@@ -29,10 +30,42 @@ def test_paper_example_smoke(name, tmp_path):
     rng = np.random.default_rng(0)
     for split in ("train", "eval", "test"):
         with open(tmp_path / f"{name}_dataset_{split}.pkl", "wb") as f:
-            pickle.dump([layout.synthetic_sample(rng) for _ in range(2)], f)
+            pickle.dump([synthetic_sample(layout, rng) for _ in range(2)], f)
     out = run(SCRIPT[name], "--root", str(tmp_path), "--out", str(tmp_path / "run"))
-    assert layout.schema.deformable[0] in out
-    assert (tmp_path / "run" / "result.json").exists()
+    assert (tmp_path / "run" / "best.pt").exists()
+    from torch_unisoma.config import load_config
+
+    if load_config(os.path.join(EXAMPLES, "configs", f"{SCRIPT[name]}.toml"))["data"]["task"] == "longtime":
+        assert layout.schema.deformable[0] in out          # the test error of each solid
+    else:
+        assert "rollout RMSE" in out
+
+
+@pytest.mark.parametrize("config", sorted(os.listdir(os.path.join(EXAMPLES, "configs"))))
+def test_every_example_config_is_a_valid_run_configuration(config):
+    from torch_unisoma.config import load_config
+
+    loaded = load_config(os.path.join(EXAMPLES, "configs", config))
+    script = config.removesuffix(".toml")
+    assert os.path.exists(os.path.join(EXAMPLES, f"{script}.py")), "every config has its script"
+    assert loaded["data"]["scene"] == SCRIPT.get(script, script.removeprefix("simulated_"))
+    assert loaded["model"]["hidden_channels"] == 128 and loaded["train"]["epochs"] >= 20
+
+
+def test_examples_are_standalone():
+    for script in os.listdir(EXAMPLES):
+        if script.endswith(".py"):
+            source = open(os.path.join(EXAMPLES, script)).read()
+            assert "sys.path" not in source and "from _" not in source, script
+            per_dataset = os.path.exists(os.path.join(EXAMPLES, "configs", script.replace(".py", ".toml")))
+            assert len(source.splitlines()) <= (80 if per_dataset else 130), script
+
+
+def test_pyg_drop_in_example_trains_both_layers():
+    done = subprocess.run([sys.executable, os.path.join(EXAMPLES, "pyg_drop_in.py"), "--steps", "3"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "gcn" in done.stdout and "slice_attention" in done.stdout
 
 
 @pytest.mark.parametrize("script", ["simulated_press", "simulated_grasp", "simulated_stamp", "simulated_layers"])

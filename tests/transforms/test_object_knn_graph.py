@@ -67,4 +67,4 @@ def test_missing_pos_is_named():
 
 
 def test_repr():
-    assert repr(ObjectKNNGraph(5)) == "ObjectKNNGraph(k=5, node_type='deformable')"
+    assert repr(ObjectKNNGraph(5)) == "ObjectKNNGraph(k=5)"

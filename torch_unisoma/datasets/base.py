@@ -3,6 +3,7 @@ r"""The shared base of every dataset: samples of per-object arrays (see
 from __future__ import annotations
 
 import bisect
+import copy
 from typing import Callable, Optional
 
 import torch
@@ -28,16 +29,25 @@ def load_processed(path: str):
 
 
 class SceneDataset(Dataset):
-    r"""Items of a multi-solid dataset; subclasses fill ``self.samples``.
+    r"""Items of a multi-solid dataset; subclasses fill ``self.samples`` and call
+    :meth:`_index`.
 
     ``task='longtime'``: item ``i`` is sample ``i``, input frame 0, target the
     sample's target frame. ``task='rollout'``: items are single transitions
     (trajectory ``i``, frame ``t`` → ``t + 1``) enumerated trajectory-major, and
     :meth:`trajectory` gives the frames of one trajectory for rollout evaluation.
 
-    Items carry ``trajectory`` and ``frame`` (long scalars) besides the scene contract,
-    with mesh edges built by :class:`~torch_unisoma.transforms.ObjectKNNGraph`
-    (``k`` neighbours, ``None`` for none).
+    Items carry ``trajectory`` and ``frame`` (long scalars) besides the scene contract.
+    Mesh edges come from a transform, :class:`~torch_unisoma.transforms.ObjectKNNGraph`
+    (``k`` neighbours; ``None`` for none), followed by ``pre_transform``:
+
+    - long-time inputs never move, so their items are built, pre-transformed (edges
+      included) and filtered once, when the dataset is opened, and then kept;
+    - rollout inputs move every step, so their items are built on access and get their
+      edges (and ``pre_transform``) per step; ``pre_filter`` is asked of each
+      trajectory's first frame.
+
+    ``transform`` is applied to every item on access, as in PyG.
     """
 
     schema: SceneSchema
@@ -45,26 +55,47 @@ class SceneDataset(Dataset):
     tasks: tuple[str, ...] = TASKS
 
     def __init__(self, root: Optional[str], split: str, task: str, k: Optional[int] = 3,
-                 transform: Optional[Callable] = None, log: bool = True) -> None:
+                 transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
+                 pre_filter: Optional[Callable] = None, log: bool = True) -> None:
         name = type(self).__name__
         if split not in SPLITS:
             raise ValueError(f"{name}: split must be one of {SPLITS}, got {split!r}")
         if task not in self.tasks:
             raise ValueError(f"{name}: task must be one of {self.tasks} for this dataset, got {task!r}")
         self.split, self.task = split, task
-        self.knn = ObjectKNNGraph(k) if k else None
+        self.mesh_edges = ObjectKNNGraph(k) if k else None
         self.samples: list[dict] = []
         self._starts: list[int] = []
+        self._items: Optional[list[HeteroData]] = None
+        # not handed to PyG, whose processed files would record them: they act on the
+        # items, which are assembled from the processed samples when the dataset opens
         super().__init__(root, transform, log=log)
+        self.pre_transform, self.pre_filter = pre_transform, pre_filter
 
     # -- items --------------------------------------------------------------------
     def _index(self) -> None:
-        """Call once ``self.samples`` is filled."""
+        """Call once ``self.samples`` is filled: applies ``pre_filter`` (and, for long-time
+        items, builds and pre-transforms them once)."""
+        if self.task == "longtime":
+            items = [self._scene(i, 0, self.target_frame(sample)) for i, sample in enumerate(self.samples)]
+            self._items = [item for item in items if self.pre_filter is None or self.pre_filter(item)]
+            self._len = len(self._items)
+            return
+        if self.pre_filter is not None:
+            self.samples = [s for i, s in enumerate(self.samples) if self.pre_filter(self._scene(i, 0, 1, s))]
         starts, total = [], 0
         for sample in self.samples:
             starts.append(total)
-            total += trajectory_length(sample) - 1 if self.task == "rollout" else 1
+            total += trajectory_length(sample) - 1
         self._starts, self._len = starts, total
+
+    def _scene(self, i: int, t: int, target: int, sample: Optional[dict] = None) -> HeteroData:
+        """Trajectory ``i`` at frame ``t`` with targets at ``target``: edges, then ``pre_transform``."""
+        data = scene_from_frames(self.schema, self.samples[i] if sample is None else sample, t, target,
+                                 self.mesh_edges)
+        data.trajectory = torch.tensor(i)
+        data.frame = torch.tensor(t)
+        return self.pre_transform(data) if self.pre_transform is not None else data
 
     def len(self) -> int:
         return self._len
@@ -81,27 +112,19 @@ class SceneDataset(Dataset):
         return trajectory_length(sample) - 1
 
     def get(self, idx: int) -> HeteroData:
-        if self.task == "longtime":
-            i, t = idx, 0
-            target = self.target_frame(self.samples[i])
-        else:
-            i = bisect.bisect_right(self._starts, idx) - 1
-            t = idx - self._starts[i]
-            target = t + 1
-        data = scene_from_frames(self.schema, self.samples[i], t, target, self.knn)
-        data.trajectory = torch.tensor(i)
-        data.frame = torch.tensor(t)
-        return data
+        if self._items is not None:
+            return copy.copy(self._items[idx])
+        i = bisect.bisect_right(self._starts, idx) - 1
+        t = idx - self._starts[i]
+        return self._scene(i, t, t + 1)
 
     def trajectory(self, i: int) -> list[HeteroData]:
         """Every transition of trajectory ``i`` in order (frame 0 → 1, 1 → 2, ...)."""
-        sample = self.samples[i]
-        return [scene_from_frames(self.schema, sample, t, t + 1, self.knn)
-                for t in range(trajectory_length(sample) - 1)]
+        return [self._scene(i, t, t + 1) for t in range(trajectory_length(self.samples[i]) - 1)]
 
     @property
     def num_trajectories(self) -> int:
-        return len(self.samples)
+        return len(self._items) if self._items is not None else len(self.samples)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(split={self.split!r}, task={self.task!r}, {len(self)} items)"

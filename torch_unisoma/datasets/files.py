@@ -281,11 +281,16 @@ class FileRuns(SceneDataset):
         k (int, optional): kNN neighbours of the mesh edges. (default: ``3``)
         root (str, optional): where ``processed/`` goes. (default: the manifest's folder)
         progress (bool, optional): show a progress bar while processing. (default: ``True``)
-        transform (callable, optional): applied to every item.
+        transform (callable, optional): applied to every item on access.
+        pre_transform (callable, optional): applied once to every long-time item (after its
+            mesh edges), or per step to rollout items (see :class:`SceneDataset`).
+        pre_filter (callable, optional): keeps an item (long-time) or a run (rollout, asked
+            of its first frame) when it returns ``True``.
     """
 
     def __init__(self, manifest: str, split: str = "train", task: Optional[str] = None, k: Optional[int] = 3,
-                 root: Optional[str] = None, progress: bool = True, transform: Optional[Callable] = None) -> None:
+                 root: Optional[str] = None, progress: bool = True, transform: Optional[Callable] = None,
+                 pre_transform: Optional[Callable] = None, pre_filter: Optional[Callable] = None) -> None:
         self.manifest = read_manifest(manifest)
         self.schema = self.manifest["schema"]
         self.tasks = self.manifest["samples"]["task"]
@@ -297,7 +302,8 @@ class FileRuns(SceneDataset):
         self._key = self._fingerprint()        # the manifest and every file's size and time
         self._split_runs = _split(self.manifest, self._names)[split] if split in ("train", "eval", "test") else []
         # PyG processes when a run's file is missing; process() then reads only the missing runs
-        super().__init__(root or self.manifest["folder"], split, task or self.tasks[0], k, transform, log=False)
+        super().__init__(root or self.manifest["folder"], split, task or self.tasks[0], k, transform,
+                         pre_transform, pre_filter, log=False)
         if not self._split_runs:
             raise ValueError(f"manifest {self.manifest['path']!r}: the {split} split has no runs "
                              f"(runs: {self._names}; set runs.eval / runs.test)")

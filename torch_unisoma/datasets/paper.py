@@ -63,34 +63,6 @@ class Layout:
     stress: Optional[tuple[str, float]] = None   # (key, scale) of a per-frame stress
     quantities: tuple[Quantity, ...] = (DISPLACEMENT,)
 
-    def synthetic_sample(self, rng: np.random.Generator, points: Optional[dict] = None,
-                         frames: Optional[int] = None) -> dict:
-        r"""A sample of random numbers in this layout (``points``: solid name → point
-        count, default 12 per deformable and 4 per rigid; ``frames`` per trajectory,
-        default the paper's or 6): for trying a pipeline, or timing a loader, without
-        the data. Values mean nothing."""
-        frames = frames or self.frames or 6
-        sample = {}
-        for solid, key in self.keys.items():
-            deformable = solid in self.schema.deformable
-            n = (points or {}).get(solid, 12 if deformable else 4)
-            if self.kind == "stamping":
-                if deformable:
-                    for stage in ("init", "final"):
-                        sample[f"{stage}_{key}_pos"] = rng.normal(size=(n, 3))
-                    for q in ("stress", "peeq"):
-                        sample[f"final_{key}_{q}"] = rng.uniform(size=n)
-                else:
-                    sample[key] = rng.normal(size=(n, 3 if solid in self.static else 6))
-            elif solid in self.static:
-                sample[key] = rng.normal(size=(1, 3))
-            else:
-                sample[key] = rng.normal(size=(frames, n, 3))
-        if self.stress is not None:
-            n = (points or {}).get(self.schema.deformable[0], 12)
-            sample[self.stress[0]] = rng.uniform(0, 1e4, size=(frames, n))
-        return sample
-
 
 def _where(path: str, i: int, key: str) -> str:
     return f"{path}: sample {i}, key {key!r}"
@@ -269,19 +241,24 @@ class PaperDataset(SceneDataset):
         k (int, optional): kNN neighbours of the mesh edges; ``None`` for none. (default: ``3``)
         frames (int, optional): frames per rollout trajectory; ``None`` is the
             paper's. (default: ``None``)
-        transform (callable, optional): applied to every item.
+        transform (callable, optional): applied to every item on access.
+        pre_transform (callable, optional): applied once to every long-time item (after its
+            mesh edges), or per step to rollout items (see :class:`SceneDataset`).
+        pre_filter (callable, optional): keeps an item (long-time) or a trajectory
+            (rollout, asked of its first frame) when it returns ``True``.
     """
 
     layout: Layout
 
     def __init__(self, root: str, split: str = "train", task: Optional[str] = None, k: Optional[int] = 3,
-                 frames: Optional[int] = None, transform: Optional[Callable] = None) -> None:
+                 frames: Optional[int] = None, transform: Optional[Callable] = None,
+                 pre_transform: Optional[Callable] = None, pre_filter: Optional[Callable] = None) -> None:
         self.schema = self.layout.schema
         self.quantities = self.layout.quantities
         self.tasks = self.layout.tasks
         self.frames = frames
         self._split_name = split
-        super().__init__(root, split, task or self.layout.tasks[0], k, transform)
+        super().__init__(root, split, task or self.layout.tasks[0], k, transform, pre_transform, pre_filter)
         self.samples = load_processed(self.processed_paths[0])
         self._index()
 
@@ -388,16 +365,54 @@ LAYOUTS = {
 }
 
 
-def _dataset(class_name: str, layout: Layout, paper: str) -> type:
-    doc = f"""The paper's {paper} dataset ``{layout.name}``: solids {list(layout.schema.solids)},
-    {layout.schema.num_contacts} contacts, tasks {list(layout.tasks)}. See :class:`PaperDataset` for the arguments."""
-    return type(class_name, (PaperDataset,), {"layout": layout, "__doc__": doc, "__module__": __name__})
+class DeformingPlate(PaperDataset):
+    r"""The paper's Deforming Plate (``deforming_plate``): a plate pressed by an actuator;
+    long-time prediction of displacement and stress. See :class:`PaperDataset` for the
+    arguments."""
+
+    layout = LAYOUTS["deforming_plate"]
 
 
-DeformingPlate = _dataset("DeformingPlate", LAYOUTS["deforming_plate"], "Deforming Plate")
-CavityGrasping = _dataset("CavityGrasping", LAYOUTS["cavity_grasping"], "Cavity Grasping")
-TissueManipulation = _dataset("TissueManipulation", LAYOUTS["tissue_manipulation"], "Tissue Manipulation")
-RiceGrip = _dataset("RiceGrip", LAYOUTS["rice_grip"], "Rice Grip")
-BilateralStamping = _dataset("BilateralStamping", LAYOUTS["bilateral_stamping"], "Bilateral Stamping")
-UnilateralStamping = _dataset("UnilateralStamping", LAYOUTS["unilateral_stamping"], "Unilateral Stamping")
-CavityExtruding = _dataset("CavityExtruding", LAYOUTS["cavity_extruding"], "Cavity Extruding")
+class CavityGrasping(PaperDataset):
+    r"""The paper's Cavity Grasping (``cavity_grasping``): a cavity grasped by two jaws;
+    long-time prediction and rollout. See :class:`PaperDataset` for the arguments."""
+
+    layout = LAYOUTS["cavity_grasping"]
+
+
+class TissueManipulation(PaperDataset):
+    r"""The paper's Tissue Manipulation (``tissue_manipulation``): tissue pulled by a
+    gripper at a grasp point; long-time prediction and rollout. See :class:`PaperDataset`
+    for the arguments."""
+
+    layout = LAYOUTS["tissue_manipulation"]
+
+
+class RiceGrip(PaperDataset):
+    r"""The paper's Rice Grip (``rice_grip``): rice squeezed by two grippers; rollout.
+    See :class:`PaperDataset` for the arguments."""
+
+    layout = LAYOUTS["rice_grip"]
+
+
+class BilateralStamping(PaperDataset):
+    r"""The paper's Bilateral Stamping (``bilateral_stamping``): a metal sheet and a
+    rubber pad between two dies; long-time prediction of displacement, stress and PEEQ.
+    See :class:`PaperDataset` for the arguments."""
+
+    layout = LAYOUTS["bilateral_stamping"]
+
+
+class UnilateralStamping(PaperDataset):
+    r"""The paper's Unilateral Stamping (``unilateral_stamping``): a metal sheet and a
+    rubber pad stamped by one die and 16 die segments; long-time prediction of
+    displacement, stress and PEEQ. See :class:`PaperDataset` for the arguments."""
+
+    layout = LAYOUTS["unilateral_stamping"]
+
+
+class CavityExtruding(PaperDataset):
+    r"""The paper's Cavity Extruding (``cavity_extruding``): three nested cavities
+    squeezed by four grippers; rollout. See :class:`PaperDataset` for the arguments."""
+
+    layout = LAYOUTS["cavity_extruding"]

@@ -92,13 +92,18 @@ class SimulatedScenes(SceneDataset):
         k (int, optional): kNN neighbours of the mesh edges. (default: ``3``)
         workers (int, optional): processes; ``None`` uses every core. (default: ``None``)
         progress (bool, optional): show a progress bar. (default: ``True``)
-        transform (callable, optional): applied to every item.
+        transform (callable, optional): applied to every item on access.
+        pre_transform (callable, optional): applied once to every long-time item (after its
+            mesh edges), or per step to rollout items (see :class:`SceneDataset`).
+        pre_filter (callable, optional): keeps an item (long-time) or a trajectory
+            (rollout, asked of its first frame) when it returns ``True``.
     """
 
     def __init__(self, root: str, scene: str = "press", split: str = "train", task: Optional[str] = None,
                  num_samples: int = 64, seed: int = 0, ood: bool = False, cell: float = 0.004, steps: int = 100,
                  frames: int = 11, k: Optional[int] = 3, workers: Optional[int] = None, progress: bool = True,
-                 transform: Optional[Callable] = None) -> None:
+                 transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
+                 pre_filter: Optional[Callable] = None) -> None:
         if scene not in FAMILIES:
             raise ValueError(f"SimulatedScenes: scene must be one of {sorted(FAMILIES)}, got {scene!r}")
         if num_samples < 1:
@@ -112,7 +117,8 @@ class SimulatedScenes(SceneDataset):
         self.scene, self.seed, self.ood = scene, seed, ood
         self.num_samples, self.cell, self.steps, self.frames = num_samples, cell, steps, frames
         self.workers, self.progress = workers, progress
-        super().__init__(root, split, task or family.tasks[0], k, transform)
+        # log=False: the simulation has its own progress bar (and resumes sample by sample)
+        super().__init__(root, split, task or family.tasks[0], k, transform, pre_transform, pre_filter, log=False)
         self.samples = [load_processed(p) for p in self.sample_paths]
         self._index()
 
@@ -164,12 +170,6 @@ class SimulatedScenes(SceneDataset):
                 for _ in pool.map(_generate_one, todo):
                     bar.update()
         bar.close()
-
-    def _process(self) -> None:
-        # PyG's version also writes pre_transform files and prints; generation resumes per sample instead.
-        if all(osp.exists(p) for p in self.sample_paths):
-            return
-        self.process()
 
     def target_frame(self, sample: dict) -> int:
         rigid = sample["rigid"][0]

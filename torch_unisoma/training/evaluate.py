@@ -67,7 +67,7 @@ def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: 
     n = dataset.num_trajectories if max_trajectories is None else min(max_trajectories, dataset.num_trajectories)
     curves = []
     for i in range(n):
-        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.knn, device)
+        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
         curves.append(rollout_rmse(predicted, truth).cpu().double())
     length = min(len(c) for c in curves)
     stacked = torch.stack([c[:length] for c in curves])

@@ -8,6 +8,7 @@ from torch import Tensor
 from torch_geometric.data import HeteroData
 from torch_geometric.transforms import BaseTransform
 
+from ..data.validate import MESH_EDGE
 from ..ops import knn_graph
 
 __all__ = ["ObjectKNNGraph", "object_knn_graph"]
@@ -64,18 +65,20 @@ class ObjectKNNGraph(BaseTransform):
     fewer gets all its ordered pairs and a warning. Batches of scenes are
     handled scene by scene (edges never join two scenes).
 
+    The edges go to ``data[MESH_EDGE]`` (``('deformable', 'mesh', 'deformable')``), the
+    one edge type the models read: the graph baselines build their rigid, load and world
+    edges themselves.
+
     Args:
         k (int, optional): number of neighbours. (default: ``3``, the paper's)
-        node_type (str, optional): the node type to connect. (default: ``'deformable'``)
-        relation (str, optional): the edge relation name. (default: ``'mesh'``)
     """
 
-    def __init__(self, k: int = 3, node_type: str = "deformable", relation: str = "mesh") -> None:
+    node_type = MESH_EDGE[0]
+
+    def __init__(self, k: int = 3) -> None:
         if k < 1:
             raise ValueError(f"ObjectKNNGraph: k must be >= 1, got {k}")
         self.k = k
-        self.node_type = node_type
-        self.relation = relation
 
     def forward(self, data: HeteroData) -> HeteroData:
         store = data[self.node_type]
@@ -84,10 +87,9 @@ class ObjectKNNGraph(BaseTransform):
                 raise ValueError(f"ObjectKNNGraph: data[{self.node_type!r}].{field} is missing")
         pos, object_id = store.pos, store.object_id
         edge_index = object_knn_graph(pos, object_id, getattr(store, "batch", None), self.k, self.node_type)
-        edge_type = (self.node_type, self.relation, self.node_type)
-        data[edge_type].edge_index = edge_index
-        data[edge_type].edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
+        data[MESH_EDGE].edge_index = edge_index
+        data[MESH_EDGE].edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
         return data
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}(k={self.k}, node_type={self.node_type!r})"
+        return f"{self.__class__.__name__}(k={self.k})"

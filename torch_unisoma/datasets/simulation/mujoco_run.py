@@ -1,6 +1,6 @@
 r"""One MuJoCo run of a multi-solid scene: FE solids (``flexcomp``), box tools
 moved along prescribed paths (mocap bodies), frames recorded with stress and
-plastic strain. Settings follow ``simulation-notes``: the discrete integrator
+plastic strain. The settings: the discrete integrator
 with Newton, stiff contact (``solref 0.005 1``, ``solimp 0.99 0.999 0.0005``,
 ``refsafe`` off), a 0.5 mm contact skin, and mass scaled with stiffness so that
 the slow tool paths stay quasi-static.
