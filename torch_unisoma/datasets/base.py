@@ -3,7 +3,6 @@ r"""The shared base of every dataset: samples of per-object arrays (see
 from __future__ import annotations
 
 import bisect
-import copy
 from typing import Callable, Optional
 
 import torch
@@ -113,7 +112,8 @@ class SceneDataset(Dataset):
 
     def get(self, idx: int) -> HeteroData:
         if self._items is not None:
-            return copy.copy(self._items[idx])
+            # a copy of the tensors too: a caller that edits an item in place leaves the cache intact
+            return self._items[idx].clone()
         i = bisect.bisect_right(self._starts, idx) - 1
         t = idx - self._starts[i]
         return self._scene(i, t, t + 1)

@@ -48,7 +48,7 @@ def _checked(dataset, i: int):
     data = dataset[i]
     try:
         validate_scene(data, dataset.schema, dataset.in_channels, dataset.out_channels,
-                       require_edges=getattr(dataset, "knn", None) is not None)
+                       require_edges=getattr(dataset, "mesh_edges", None) is not None)
     except ValueError as error:
         raise ValueError(f"{type(dataset).__name__} item {i}: {error}") from None
     return data
