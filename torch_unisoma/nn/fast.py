@@ -22,7 +22,7 @@ function; the tests hold them equal, forward and backward. The rewrites:
   so that scenes of varying sizes reuse a few bf16 kernels.
 
 The thresholds are this dataclass's fields; what each rewrite bought, and how the
-defaults were chosen, is measured in ``benchmarks/RESULTS.md`` ("The fast form").
+defaults were chosen, is measured in ``benchmarks/RESULTS.md`` ("The fast form's thresholds").
 The stacked modules keep their weights in their own modules, so the ``state_dict``
 keeps the authors' layout; autograd routes each gradient back to its module.
 """
