@@ -20,11 +20,15 @@ class SchemaModel(nn.Module):
 
     config_keys: tuple[str, ...] = ()
 
-    def _set_schema(self, schema, in_channels: Mapping[str, int], rigid_needed: bool = True) -> SceneSchema:
+    def _reads_rigid(self, schema: SceneSchema) -> bool:
+        """Whether the model reads ``data['rigid']`` for this schema (when it has rigids)."""
+        return True
+
+    def _set_schema(self, schema, in_channels: Mapping[str, int]) -> SceneSchema:
         if isinstance(schema, Mapping):
             schema = SceneSchema.from_dict(schema)
         self.schema = schema
-        needed = needed_node_types(schema, in_channels, type(self).__name__, rigid_needed=rigid_needed)
+        needed = needed_node_types(schema, in_channels, type(self).__name__, rigid_needed=self._reads_rigid(schema))
         self.in_channels = {key: int(in_channels[key]) for key in needed}
         return schema
 

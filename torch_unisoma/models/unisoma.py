@@ -90,8 +90,7 @@ class Unisoma(SchemaModel):
         fast: fast_path.FastOption = True,
     ) -> None:
         super().__init__()
-        schema = SceneSchema.from_dict(schema) if isinstance(schema, Mapping) else schema
-        self._set_schema(schema, in_channels, rigid_needed=bool(schema.rigid_in_contact))
+        schema = self._set_schema(schema, in_channels)
         self.rigid_used = schema.rigid_in_contact
         self.out_channels = out_channels
         self.hidden_channels = hidden_channels
@@ -132,6 +131,9 @@ class Unisoma(SchemaModel):
                     reset_linear(child)
                 else:
                     child.reset_parameters()
+
+    def _reads_rigid(self, schema: SceneSchema) -> bool:
+        return bool(schema.rigid_in_contact)   # a rigid in no contact has no encoder
 
     def _config_fast(self):
         return fast_path.describe(self.fast)

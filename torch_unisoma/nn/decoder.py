@@ -63,9 +63,8 @@ class SliceDecoder(nn.Module):
             raise ValueError(f"{self.__class__.__name__}: expected tokens [S, M, {self.channels}], weights [N, M] "
                              f"and x [N, {self.channels}], got {list(tokens.shape)}, {list(weights.shape)} and "
                              f"{list(x.shape)}")
-        if index is None:
-            index = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
-        points = Segments.of(index, ptr, tokens.size(0), name=f"{self.__class__.__name__}: index")
+        points = Segments.of(index, ptr, tokens.size(0), name=f"{self.__class__.__name__}: index",
+                             num_rows=x.size(0))
         with autocast_off(x.device.type):  # the token product in float32, like the slice
             o = points.expand(float32(weights), float32(tokens)) + self.placeholder + float32(x)  # [N, C]
         o = o + self.ffn(o)                                                  # [N, C]

@@ -38,14 +38,16 @@ class Segments:
         self._rank: Optional[Tensor] = None
 
     @classmethod
-    def of(cls, index: Tensor, ptr: Optional[Tensor] = None, dim_size: Optional[int] = None,
-           name: str = "index") -> "Segments":
+    def of(cls, index: Optional[Tensor], ptr: Optional[Tensor] = None, dim_size: Optional[int] = None,
+           name: str = "index", num_rows: Optional[int] = None) -> "Segments":
         r"""The segments of ``index`` [N] (instance ids in ``[0, dim_size)``).
 
-        With ``ptr`` [S + 1] (PyG's CSR pointer of a sorted index, on any device) the
-        sizes are read from it; otherwise one host read of the counts (and of whether the
-        index is sorted) is made.
+        ``index=None`` is one instance of ``num_rows`` rows. With ``ptr`` [S + 1] (PyG's
+        CSR pointer of a sorted index, on any device) the sizes are read from it;
+        otherwise one host read of the counts (and of whether the index is sorted) is made.
         """
+        if index is None:
+            return cls([num_rows])
         if ptr is not None:
             return cls((ptr[1:] - ptr[:-1]).tolist())
         if index.dim() != 1:

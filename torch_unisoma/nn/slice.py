@@ -123,13 +123,10 @@ class EdgeAugmentedSlice(nn.Module):
         name = self.__class__.__name__
         if x.dim() != 2 or x.size(1) != self.hidden_channels:
             raise ValueError(f"{name}: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
-        if index is None:
-            index = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
-            dim_size = 1
-        elif index.shape != (x.size(0),):
+        if index is not None and index.shape != (x.size(0),):
             raise ValueError(f"{name}: expected index of shape [{x.size(0)}] (one instance id per point), "
                              f"got {list(index.shape)}")
-        points = Segments.of(index, ptr, dim_size, name=f"{name}: index")
+        points = Segments.of(index, ptr, dim_size, name=f"{name}: index", num_rows=x.size(0))
         if not self.use_edges:
             if edge_index is not None:
                 raise ValueError(f"{name}: built with use_edges=False, so it takes no edges")
@@ -143,7 +140,8 @@ class EdgeAugmentedSlice(nn.Module):
             raise ValueError(f"{name}: expected edge_attr of shape [{edge_index.size(1)}, {self.edge_channels}], "
                              f"got {list(edge_attr.shape)}")
         # an edge belongs to the instance of its target point (edges never join instances)
-        edges = Segments.of(index[edge_index[1]], dim_size=points.num_segments, name=f"{name}: edge_index")
+        edges = Segments.of(None if index is None else index[edge_index[1]], dim_size=points.num_segments,
+                            name=f"{name}: edge_index", num_rows=edge_index.size(1))
         return points, edges
 
     def __repr__(self) -> str:
