@@ -9,8 +9,8 @@ from torch_geometric.data import Batch
 CASES = load_cases()
 
 
-def reference_model(case, device="cpu", fast=True):
-    model = unisoma_from_reference_kwargs(case["reference_kwargs"], fast=fast)
+def reference_model(case, device="cpu", fast=True, **options):
+    model = unisoma_from_reference_kwargs(case["reference_kwargs"], fast=fast, **options)
     return load_reference_state_dict(model, case["state_dict"]).to(device).eval()
 
 
@@ -25,6 +25,18 @@ def test_reproduces_authors_output(name, device, fast):
     case = CASES[name]
     model = reference_model(case, device, fast)
     batch = case_batch(case).to(device)
+    with torch.no_grad():
+        out = model(batch)
+    assert relative_error(out, batch["deformable"].y) <= 1e-5
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "readable"])
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_reproduces_authors_output_in_the_low_memory_form(name, fast):
+    # blocks of 7 points: every scene's points and edges split across blocks
+    case = CASES[name]
+    model = reference_model(case, fast=fast, memory="low", block_points=7)
+    batch = case_batch(case)
     with torch.no_grad():
         out = model(batch)
     assert relative_error(out, batch["deformable"].y) <= 1e-5

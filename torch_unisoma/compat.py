@@ -78,11 +78,12 @@ def schema_from_reference_kwargs(kwargs: Mapping[str, Any]) -> SceneSchema:
     return SceneSchema(deformable=deformable, rigid=rigid, loads=loads, contacts=contacts)
 
 
-def unisoma_from_reference_kwargs(kwargs: Mapping[str, Any], fast: Any = True) -> Unisoma:
+def unisoma_from_reference_kwargs(kwargs: Mapping[str, Any], fast: Any = True, **options: Any) -> Unisoma:
     """Our :class:`~torch_unisoma.Unisoma` computing the same function as the
     authors' ``Unisoma(**kwargs)``. Only ``act='gelu'``, ``bias=False`` and
     ``dropout=0`` (their defaults and the paper's settings) are supported.
-    ``fast`` is :class:`~torch_unisoma.Unisoma`'s (the readable form with ``False``)."""
+    ``fast`` and ``options`` (``memory``, ``block_points``, ...) are
+    :class:`~torch_unisoma.Unisoma`'s."""
     if kwargs.get("act", "gelu") != "gelu" or kwargs.get("bias", False) or kwargs.get("dropout", 0.0):
         raise ValueError("unisoma_from_reference_kwargs: only act='gelu', bias=False, dropout=0 are supported")
     return Unisoma(
@@ -100,6 +101,7 @@ def unisoma_from_reference_kwargs(kwargs: Mapping[str, Any], fast: Any = True) -
         mlp_ratio=kwargs.get("mlp_ratio", 2),
         use_edges=kwargs["use_edge"],
         fast=fast,
+        **options,
     )
 
 

@@ -28,26 +28,34 @@ class ObjectPartition:
         self.num_objects = num_objects
         self.num_scenes = num_scenes
         self.object_id = object_id
-        self.batch = batch if batch is not None else torch.zeros_like(object_id)
-        key = object_id * num_scenes + self.batch
-        self.perm = torch.argsort(key, stable=True)
-        # rank[i]: where point i sits in the sorted order (inverse of perm)
-        self.rank = torch.empty_like(self.perm)
-        self.rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
+        self.batch = batch
+        key = object_id * num_scenes + batch if batch is not None else object_id
         counts = torch.bincount(key, minlength=num_objects * num_scenes)
-        self.sizes: list[list[int]] = counts.view(num_objects, num_scenes).tolist()
+        unsorted = (key[1:] < key[:-1]).any().view(1).long()
+        stats = torch.cat([counts, unsorted]).tolist()                       # one host read
+        self.sizes: list[list[int]] = [stats[o * num_scenes:(o + 1) * num_scenes] for o in range(num_objects)]
         self.object_sizes = [sum(s) for s in self.sizes]
+        # points already grouped (one object of one scene, or data stored in that order)
+        # are handed out as views: no copy of a large scene
+        self.perm: Optional[Tensor] = torch.argsort(key, stable=True) if stats[-1] else None
+        self.rank: Optional[Tensor] = None      # rank[i]: where point i sits in the grouped order
+        if self.perm is not None:
+            self.rank = torch.empty_like(self.perm)
+            self.rank[self.perm] = torch.arange(self.perm.numel(), device=self.perm.device)
 
     def split(self, x: Tensor) -> list[Tensor]:
         """Rows of ``x`` (in data order) as one tensor per object, scene-major inside."""
-        return list(x[self.perm].split(self.object_sizes))
+        return list((x if self.perm is None else x[self.perm]).split(self.object_sizes))
 
     def merge(self, parts: list[Tensor]) -> Tensor:
         """Inverse of :meth:`split`: per-object rows back into data order."""
-        return torch.cat(parts).index_select(0, self.rank)
+        rows = parts[0] if len(parts) == 1 else torch.cat(parts)
+        return rows if self.rank is None else rows.index_select(0, self.rank)
 
     def scene_index(self) -> list[Tensor]:
         """Per object, the [N_o] scene of each of its points (sorted, as :meth:`split` orders them)."""
+        if self.batch is None:
+            return [torch.zeros(n, dtype=torch.long, device=self.object_id.device) for n in self.object_sizes]
         return self.split(self.batch)
 
     def scene_ptr(self, o: int) -> Tensor:
@@ -57,16 +65,22 @@ class ObjectPartition:
 
     def local_index(self) -> Tensor:
         """[N] position of every point within its object's run (in :meth:`split` order)."""
-        offsets = torch.tensor([0] + self.object_sizes[:-1], device=self.perm.device).cumsum(0)
-        return self.rank - offsets[self.object_id]
+        device = self.object_id.device
+        offsets = torch.tensor([0] + self.object_sizes[:-1], device=device).cumsum(0)
+        rank = self.rank if self.rank is not None else torch.arange(self.object_id.numel(), device=device)
+        return rank - offsets[self.object_id]
 
     def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor]]:
         r"""The edges of each object, in that object's numbering (of :meth:`split`),
         scene-major: per object ``(edge_index [2, E_o], edge_attr [E_o, F])``.
         Edges are assumed to stay within one object (``validate_scene`` checks it).
         """
+        if self.num_objects * self.num_scenes == 1:        # one group: the numbering is the object's
+            return [(edge_index, edge_attr)]
         src = edge_index[0]
-        key = self.object_id[src] * self.num_scenes + self.batch[src]
+        key = self.object_id[src] * self.num_scenes
+        if self.batch is not None:
+            key = key + self.batch[src]
         order = torch.argsort(key, stable=True)
         per_object = torch.bincount(self.object_id[src], minlength=self.num_objects).tolist()
         local = self.local_index()[edge_index[:, order]]

@@ -1,7 +1,9 @@
 from __future__ import annotations
 
+import functools
 from typing import Mapping, Sequence
 
+import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
@@ -10,14 +12,24 @@ from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..nn import EdgeAugmentedSlice, FFN, SliceDecoder, UnisomaProcessor
 from ..nn import fast as fast_path
+from ..nn import low_memory
 from ..nn.init import reset_linear
 from ..nn.precision import autocast_off, float32
 from ..nn.segment import Segments
 from .base import SchemaModel
 from .inputs import check_node_inputs
+from .memory import check_fits
 from .partition import ObjectPartition
 
 __all__ = ["Unisoma"]
+
+
+def _decode(decoder: SliceDecoder, tokens: Tensor, weights: Tensor, x: Tensor, index: Tensor,
+            ptr: Tensor) -> Tensor:
+    return decoder(tokens, weights, x, index, ptr=ptr)
+
+
+MEMORY_MODES = ("auto", "default", "low")
 
 
 class Unisoma(SchemaModel):
@@ -67,6 +79,17 @@ class Unisoma(SchemaModel):
             slices and contacts, blocked FFNs); ``False`` runs every layer's equations
             as written. The thresholds are :class:`~torch_unisoma.nn.FastPath`'s fields.
             (default: ``True``)
+        memory (str, optional): ``"default"`` keeps each deformable point's activations
+            for the backward pass (fastest); ``"low"`` keeps none: the points go in
+            blocks of ``block_points`` and the backward pass recomputes them
+            (:mod:`torch_unisoma.nn.low_memory`; the same function, about 14 times less
+            memory a point, for about a third more time a step); ``"auto"`` takes the
+            low-memory form for a deformable object of more than ``low_memory_from``
+            points in a batch, and, without autograd (prediction), for one of more than
+            ``block_points``. (default: ``"auto"``)
+        block_points (int, optional): points per block in the low-memory form.
+            (default: ``16384``)
+        low_memory_from (int, optional): see ``memory``. (default: ``524288``)
 
     Shapes:
         - **input:** ``data`` a ``HeteroData`` scene or batch of scenes (see the README)
@@ -74,7 +97,7 @@ class Unisoma(SchemaModel):
     """
 
     config_keys = ("out_channels", "hidden_channels", "num_slices", "heads", "num_layers", "mlp_ratio",
-                   "use_edges", "fast")
+                   "use_edges", "fast", "memory", "block_points", "low_memory_from")
 
     def __init__(
         self,
@@ -88,6 +111,9 @@ class Unisoma(SchemaModel):
         mlp_ratio: int = 4,
         use_edges: bool = True,
         fast: fast_path.FastOption = True,
+        memory: str = "auto",
+        block_points: int = 16384,
+        low_memory_from: int = 1 << 19,
     ) -> None:
         super().__init__()
         schema = self._set_schema(schema, in_channels)
@@ -100,6 +126,13 @@ class Unisoma(SchemaModel):
         self.mlp_ratio = mlp_ratio
         self.use_edges = use_edges
         self.fast = fast_path.resolve(fast)
+        if memory not in MEMORY_MODES:
+            raise ValueError(f"Unisoma: memory must be one of {MEMORY_MODES}, got {memory!r}")
+        if block_points < 1:
+            raise ValueError(f"Unisoma: block_points must be >= 1, got {block_points}")
+        self.memory = memory
+        self.block_points = int(block_points)
+        self.low_memory_from = int(low_memory_from)
 
         C, M = hidden_channels, num_slices
         self.deformable_encoders = nn.ModuleList(
@@ -158,21 +191,32 @@ class Unisoma(SchemaModel):
                                self.schema.num_objects(node_type), num_scenes)
 
     # -- the three stages ---------------------------------------------------------
-    def encode_deformable(self, data: HeteroData, num_scenes: int):
-        """Per deformable: encoder features [N_o, C], tokens [S, M, C], slice weights [N_o, M]."""
-        part = self._partition(data, "deformable", num_scenes)
+    def encode_deformable(self, data: HeteroData, part: ObjectPartition, streamed: Sequence[bool]):
+        """Per deformable: its tokens [S, M, C], and the function that decodes its final
+        tokens into its outputs [N_o, C_out] (from the encoder features and slice weights
+        it keeps, or, in the low-memory form, recomputing them from its inputs)."""
         inputs, index = part.split(data["deformable"].x), part.scene_index()
         edges = [(None, None)] * self.schema.num_deformable
         if self.use_edges:
             edges = part.split_edges(data[MESH_EDGE].edge_index, data[MESH_EDGE].edge_attr)
-        features, tokens, weights = [], [], []
-        for o, (encoder, slicer) in enumerate(zip(self.deformable_encoders, self.deformable_slices)):
+        tokens, decode = [], []
+        for o, (encoder, slicer, decoder) in enumerate(zip(self.deformable_encoders, self.deformable_slices,
+                                                           self.decoders)):
+            ptr = part.scene_ptr(o)
+            if streamed[o]:
+                points = Segments.of(index[o], ptr)
+                edge_segments = (Segments.of(index[o][edges[o][0][1]], dim_size=points.num_segments)
+                                 if self.use_edges else None)
+                tokens.append(low_memory.slice_tokens(encoder, slicer, inputs[o], points, *edges[o],
+                                                      edge_segments, self.block_points))
+                decode.append(functools.partial(low_memory.decode, encoder, slicer, decoder, u=inputs[o],
+                                                points=points, block_points=self.block_points))
+                continue
             x = encoder(inputs[o])                                                      # [N_o, C]
-            z, w = slicer(x, index[o], *edges[o], ptr=part.scene_ptr(o))                # [S, M, C], [N_o, M]
-            features.append(x)
+            z, w = slicer(x, index[o], *edges[o], ptr=ptr)                              # [S, M, C], [N_o, M]
             tokens.append(z)
-            weights.append(w)
-        return part, index, features, tokens, weights
+            decode.append(functools.partial(_decode, decoder, weights=w, x=x, index=index[o], ptr=ptr))
+        return tokens, decode
 
     def encode_linear(self, data: HeteroData, node_type: str, encoders: Sequence[nn.Linear],
                       slices: Sequence[EdgeAugmentedSlice], objects: Sequence[int], num_scenes: int) -> list[Tensor]:
@@ -191,17 +235,27 @@ class Unisoma(SchemaModel):
                 return list(fast_path.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
             return [fast_path.linear_slice(s, e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
 
+    def streams(self, num_points: int) -> bool:
+        """Whether a deformable object of ``num_points`` points (over the batch) takes
+        the low-memory form in this call (see ``memory``)."""
+        if self.memory == "default":
+            return False
+        if self.memory == "low" or not torch.is_grad_enabled():
+            return self.memory == "low" or num_points > self.block_points
+        return num_points > self.low_memory_from
+
     def forward(self, data: HeteroData) -> Tensor:
         self._check_input(data)
         S = num_scenes(data)
-        part, index, features, deformable, weights = self.encode_deformable(data, S)
+        part = self._partition(data, "deformable", S)
+        streamed = [self.streams(n) for n in part.object_sizes]
+        check_fits(self, part.object_sizes, streamed, data["deformable"].x.device)
+        deformable, decode = self.encode_deformable(data, part, streamed)
         rigid = self.encode_linear(data, "rigid", self.rigid_encoders, self.rigid_slices, self.rigid_used, S) \
             if self.rigid_used else []
         loads = self.encode_linear(data, "load", self.load_encoders, self.load_slices,
                                    range(self.schema.num_loads), S) if self.schema.num_loads else []
         for processor in self.processors:
             deformable = processor(deformable, rigid, loads)
-        outputs = [decoder(z, w, x, index[o], ptr=part.scene_ptr(o))
-                   for o, (decoder, z, w, x) in enumerate(zip(self.decoders, deformable, weights, features))]
-        return part.merge(outputs)
+        return part.merge([decode_object(z) for decode_object, z in zip(decode, deformable)])
 

@@ -125,28 +125,27 @@ def _weighted_sums(w: Tensor, v: Tensor, points: Segments, weight: Tensor, bias:
     return points.outer(w, v) @ weight.t() + den * bias, den
 
 
-def edge_augmented_slice(m, x: Tensor, points: Segments, edge_index: Optional[Tensor],
-                         edge_attr: Optional[Tensor], edges: Optional[Segments]) -> tuple[Tensor, Tensor]:
-    """:meth:`EdgeAugmentedSlice.forward`, rewritten: tokens [S, M, C], weights [N, M]."""
+def slice_weights(m, x: Tensor) -> Tensor:
+    """:meth:`EdgeAugmentedSlice.slice_weights`, rewritten: one folded C -> M map. [N, M]"""
     weight, bias = slice_map(m)
-    w = torch.addmm(bias, x, weight.t()).softmax(dim=-1)                                 # [N, M]
-    # (1) point slices: Σ_i w_im x_i, then W_f on the M sums. Both factors are saved
-    # for backward by the layers that made them, so this stores nothing new.
-    num, den = _weighted_sums(w, x, points, m.lin_fx.weight, m.lin_fx.bias)             # [S, M, C]
-    if m.use_edges:
-        # (2) edge slices from the weights of both ends; 1/tau_e folded into W_es.
-        # index_select rather than w[idx]: its backward is a fast index_add_
-        w_pair = w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])    # [E, M]
-        w_edge = torch.addmm(m.lin_edge_slice.bias, w_pair,
-                             (m.lin_edge_slice.weight * inverse_temperature(m.temperature_edge)).t()).softmax(-1)
-        # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_eᵀ + (Σ_e w_em)(b_e + p_e)
-        edge_num, edge_den = _weighted_sums(w_edge, edge_attr, edges, m.lin_edge.weight,
-                                            m.lin_edge.bias + m.placeholder_edge)        # [S, M, C], [S, M, 1]
-        gamma = m.edge_weight(points, edges, x)                                          # [S, 1, 1]
-        num = num + gamma * edge_num
-        den = den + gamma * edge_den
-    # (3) tokens
-    return num / (den + TOKEN_EPS), w
+    return torch.addmm(bias, x, weight.t()).softmax(dim=-1)
+
+
+def point_sums(m, w: Tensor, x: Tensor, points: Segments) -> tuple[Tensor, Tensor]:
+    """:meth:`EdgeAugmentedSlice.point_sums`, rewritten: Σ_i w_im x_i first, then W_f on
+    the M sums (no N x C feature tensor). [S, M, C], [S, M, 1]."""
+    # Both factors of the sum are saved for backward by the layers that made them,
+    # so this stores nothing new.
+    return _weighted_sums(w, x, points, m.lin_fx.weight, m.lin_fx.bias)
+
+
+def edge_sums(m, w_pair: Tensor, edge_attr: Tensor, edges: Segments) -> tuple[Tensor, Tensor]:
+    """:meth:`EdgeAugmentedSlice.edge_sums`, rewritten: 1/tau_e folded into W_es, and
+    the width-F edge input summed before W_e widens it. [S, M, C], [S, M, 1]."""
+    w_edge = torch.addmm(m.lin_edge_slice.bias, w_pair,
+                         (m.lin_edge_slice.weight * inverse_temperature(m.temperature_edge)).t()).softmax(-1)
+    # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_eᵀ + (Σ_e w_em)(b_e + p_e)
+    return _weighted_sums(w_edge, edge_attr, edges, m.lin_edge.weight, m.lin_edge.bias + m.placeholder_edge)
 
 
 def linear_slice(m, encoder: nn.Linear, u: Tensor, points: Segments) -> Tensor:

@@ -46,10 +46,10 @@ class Segments:
         CSR pointer of a sorted index, on any device) the sizes are read from it;
         otherwise one host read of the counts (and of whether the index is sorted) is made.
         """
-        if index is None:
-            return cls([num_rows])
         if ptr is not None:
             return cls((ptr[1:] - ptr[:-1]).tolist())
+        if index is None:
+            return cls([num_rows])
         if index.dim() != 1:
             raise ValueError(f"{name} must have shape [N], got {list(index.shape)}")
         if index.numel() == 0:
@@ -70,6 +70,28 @@ class Segments:
     @property
     def num_segments(self) -> int:
         return len(self.sizes)
+
+    def blocks(self, block_rows: int) -> list[tuple[slice, int, "Segments"]]:
+        r"""The rows in contiguous blocks of at most ``block_rows``, for sums taken block
+        by block: per block its rows, the first instance it touches, and its own
+        segments (the instances it touches, in order). The index must be sorted."""
+        if self.perm is not None:
+            raise ValueError("Segments.blocks needs a sorted index")
+        ends = torch.tensor(self.sizes).cumsum(0).tolist()
+        total, out, first = (ends[-1] if ends else 0), [], 0
+        for start in range(0, total, block_rows):
+            stop = min(start + block_rows, total)
+            while ends[first] <= start:          # instances that end before the block (or are empty)
+                first += 1
+            last, sizes = first, []
+            while True:
+                begin = ends[last] - self.sizes[last]
+                sizes.append(min(stop, ends[last]) - max(start, begin))
+                if ends[last] >= stop:
+                    break
+                last += 1
+            out.append((slice(start, stop), first, Segments(sizes)))
+        return out
 
     def sort(self, x: Tensor) -> Tensor:
         """Rows of ``x`` in index order."""

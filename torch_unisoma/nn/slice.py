@@ -90,23 +90,55 @@ class EdgeAugmentedSlice(nn.Module):
                 edge_attr: Optional[Tensor] = None, ptr: Optional[Tensor] = None,
                 dim_size: Optional[int] = None) -> tuple[Tensor, Tensor]:
         points, edges = self.segments(x, index, edge_index, edge_attr, ptr, dim_size)
-        if self.fast is not None:
-            return fast_path.edge_augmented_slice(self, x, points, edge_index, edge_attr, edges)
-        tau = self.temperature.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)   # [M]
         # (1) point slices
-        w = (self.lin_slice(self.lin_x(x) + self.placeholder) / tau).softmax(dim=-1)  # [N, M]
-        num = points.outer(w, self.lin_fx(x))                                         # [S, M, C] Σ_i w_im W_f x_i
-        den = points.sum(w).unsqueeze(-1)                                             # [S, M, 1] Σ_i w_im
+        num, den, w = self.point_sums(x, points)                                      # [S, M, C], [S, M, 1]
         if self.use_edges:
             # (2) edge slices, from the weights of both ends
-            tau_e = self.temperature_edge.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)  # [M]
-            w_edge = self.lin_edge_slice((w[edge_index[0]] + w[edge_index[1]]) / tau_e).softmax(dim=-1)  # [E, M]
-            f_edge = self.lin_edge(edge_attr) + self.placeholder_edge                # [E, C]
+            # index_select rather than w[idx]: its backward is a fast index_add_
+            w_pair = w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])  # [E, M]
+            edge_num, edge_den = self.edge_sums(w_pair, edge_attr, edges)             # [S, M, C], [S, M, 1]
             gamma = self.edge_weight(points, edges, x)                               # [S, 1, 1]
-            num = num + gamma * edges.outer(w_edge, f_edge)                          # [S, M, C]
-            den = den + gamma * edges.sum(w_edge).unsqueeze(-1)                      # [S, M, 1]
+            num = num + gamma * edge_num
+            den = den + gamma * edge_den
         # (3) tokens
-        return num / (den + fast_path.TOKEN_EPS), w
+        return self.tokens(num, den), w
+
+    def slice_weights(self, x: Tensor) -> Tensor:
+        r"""The point weights :math:`w` [N, M] of ``x`` [N, C]."""
+        if self.fast is not None:
+            return fast_path.slice_weights(self, x)
+        tau = self.temperature.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)   # [M]
+        return (self.lin_slice(self.lin_x(x) + self.placeholder) / tau).softmax(dim=-1)  # [N, M]
+
+    def point_sums(self, x: Tensor, points: Segments) -> tuple[Tensor, Tensor, Tensor]:
+        r"""Step (1): per instance :math:`\sum_i w_{im} \mathbf{W}_f \mathbf{x}_i` [S, M, C] and
+        :math:`\sum_i w_{im}` [S, M, 1], and the weights :math:`w` [N, M]. Sums over disjoint
+        sets of points add up, which lets the low-memory mode take the points in blocks."""
+        w = self.slice_weights(x)                                                     # [N, M]
+        if self.fast is not None:
+            return (*fast_path.point_sums(self, w, x, points), w)
+        return points.outer(w, self.lin_fx(x)), points.sum(w).unsqueeze(-1), w      # [S, M, C], [S, M, 1]
+
+    def edge_sums(self, w_pair: Tensor, edge_attr: Tensor, edges: Segments) -> tuple[Tensor, Tensor]:
+        r"""Step (2): per instance :math:`\sum_e w^e_{em} (\mathbf{W}_e \mathbf{l}_e + \mathbf{p}_e)`
+        [S, M, C] and :math:`\sum_e w^e_{em}` [S, M, 1], from ``w_pair`` [E, M], the sum
+        :math:`w_p + w_q` of the point weights of both ends of every edge."""
+        if self.fast is not None:
+            return fast_path.edge_sums(self, w_pair, edge_attr, edges)
+        tau_e = self.temperature_edge.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)  # [M]
+        w_edge = self.lin_edge_slice(w_pair / tau_e).softmax(dim=-1)                           # [E, M]
+        f_edge = self.lin_edge(edge_attr) + self.placeholder_edge                               # [E, C]
+        return edges.outer(w_edge, f_edge), edges.sum(w_edge).unsqueeze(-1)
+
+    def edge_parameters(self) -> list[nn.Parameter]:
+        """The parameters :meth:`edge_sums` reads."""
+        return [self.lin_edge_slice.weight, self.lin_edge_slice.bias, self.temperature_edge,
+                self.lin_edge.weight, self.lin_edge.bias, self.placeholder_edge]
+
+    @staticmethod
+    def tokens(num: Tensor, den: Tensor) -> Tensor:
+        """Step (3): the weighted means [S, M, C]."""
+        return num / (den + fast_path.TOKEN_EPS)
 
     @staticmethod
     def edge_weight(points: Segments, edges: Segments, x: Tensor) -> Tensor:

@@ -1,0 +1,162 @@
+r"""The low-memory form of a deformable object's point stage: the same function as
+its encoder, :class:`~torch_unisoma.nn.EdgeAugmentedSlice` and
+:class:`~torch_unisoma.nn.SliceDecoder`, computed over blocks of points so that
+no per-point activation is kept.
+
+Between slicing and deslicing, Unisoma acts on tokens only; per point it needs the
+inputs :math:`\mathbf{u}_i`, from which everything else can be recomputed. So:
+
+1. **slice** (:func:`slice_tokens`): each block of points is encoded and sliced,
+   and its sums :math:`\sum_i w_{im} \mathbf{W}_f \mathbf{x}_i`, :math:`\sum_i w_{im}`
+   are added up (the sums over disjoint blocks add). With autograd, each block is a
+   checkpoint (:func:`torch.utils.checkpoint.checkpoint`): its encoder and slice
+   are recomputed in the backward pass from the block's inputs.
+2. **edges**: the edge branch needs the point weights :math:`w` [N, M] of both
+   ends of every edge, in any block. They are the one per-point tensor kept
+   (``4 M`` bytes a point); the edge sums go block by block through
+   :class:`_EdgeSums`, which recomputes each block's edge softmax in the backward
+   pass and scatters its gradient into one [N, M] buffer.
+3. **deslice** (:func:`decode`): each block re-encodes its points, recomputes its
+   weights and runs the decoder on the final tokens, again as a checkpoint.
+
+What it costs: the encoder runs four times per step instead of once (forward and
+recomputation, in the slice and in the decoder) and the decoder twice. Without
+autograd (prediction) nothing is recomputed, and the memory is that of the inputs,
+:math:`w` (dropped after the edge sums) and one block.
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
+
+from .precision import autocast_off, float32
+from .segment import Segments
+
+__all__ = ["slice_tokens", "decode"]
+
+
+def _place(parts: Sequence[tuple[int, Tensor]], num_segments: int) -> Tensor:
+    """Block sums [S_b, ...] starting at instance ``first`` -> their total [S, ...]."""
+    index = torch.cat([torch.arange(first, first + p.size(0), device=p.device) for first, p in parts])
+    values = torch.cat([p for _, p in parts])
+    return values.new_zeros((num_segments,) + values.shape[1:]).index_add(0, index, values)
+
+
+def _encode_and_sum(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segments):
+    """One block: its point sums [S_b, M, C], [S_b, M, 1] and weights [n, M]."""
+    x = encoder(u)                                                        # [n, C]
+    with autocast_off(u.device.type):   # the slice computes in float32, as its forward does
+        return slicer.point_sums(float32(x), points)
+
+
+class _EdgeSums(torch.autograd.Function):
+    r"""The edge sums of :meth:`EdgeAugmentedSlice.edge_sums` over blocks of edges,
+    from the point weights ``w`` [N, M]. The backward pass recomputes each block's
+    edge softmax and scatters its gradient into one [N, M] tensor: no [E, M] tensor
+    is kept, and no per-block [N, M] gradient is formed."""
+
+    @staticmethod
+    def forward(ctx, slicer, blocks, num_segments, edge_index, edge_attr, w, *params):
+        with torch.no_grad():
+            sums = [_edge_block(slicer, w, edge_index, edge_attr, rows, seg) for rows, _, seg in blocks]
+        ctx.slicer, ctx.blocks = slicer, blocks
+        ctx.save_for_backward(edge_index, edge_attr, w, *params)
+        firsts = [first for _, first, _ in blocks]
+        return (_place(list(zip(firsts, (n for n, _ in sums))), num_segments),
+                _place(list(zip(firsts, (d for _, d in sums))), num_segments))
+
+    @staticmethod
+    def backward(ctx, grad_num, grad_den):
+        edge_index, edge_attr, w, *params = ctx.saved_tensors
+        trained = [p for p, needed in zip(params, ctx.needs_input_grad[6:]) if needed]
+        grad_w = torch.zeros_like(w)
+        grad_params = [torch.zeros_like(p) for p in trained]
+        for rows, first, seg in ctx.blocks:
+            src, dst = edge_index[0, rows], edge_index[1, rows]
+            w_pair = (w.index_select(0, src) + w.index_select(0, dst)).requires_grad_()    # [e, M]
+            with torch.enable_grad():
+                num, den = ctx.slicer.edge_sums(w_pair, edge_attr[rows], seg)
+            window = slice(first, first + seg.num_segments)
+            grads = torch.autograd.grad((num, den), [w_pair, *trained],
+                                        (grad_num[window], grad_den[window]), allow_unused=True)
+            grad_w.index_add_(0, src, grads[0]).index_add_(0, dst, grads[0])
+            for total, g in zip(grad_params, grads[1:]):
+                if g is not None:
+                    total += g
+        grad_params = iter(grad_params)
+        return (None, None, None, None, None, grad_w if ctx.needs_input_grad[5] else None,
+                *(next(grad_params) if needed else None for needed in ctx.needs_input_grad[6:]))
+
+
+def _edge_block(slicer, w: Tensor, edge_index: Tensor, edge_attr: Tensor, rows: slice, seg: Segments):
+    w_pair = w.index_select(0, edge_index[0, rows]) + w.index_select(0, edge_index[1, rows])  # [e, M]
+    return slicer.edge_sums(w_pair, edge_attr[rows], seg)
+
+
+def slice_tokens(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segments,
+                 edge_index: Optional[Tensor], edge_attr: Optional[Tensor], edges: Optional[Segments],
+                 block_points: int) -> Tensor:
+    r"""Tokens [S, M, C] of ``slicer(encoder(u), ...)``, the points taken ``block_points``
+    at a time. ``u`` [N, C_in] has its rows sorted by instance (``points``); the edges,
+    in the numbering of ``u``, are sorted by the instance of their target (``edges``)."""
+    S, N = points.num_segments, u.size(0)
+    train = torch.is_grad_enabled()
+    sums, w_blocks = [], []
+    # without autograd the weights go straight into one [N, M] tensor (no second copy)
+    into_one = slicer.use_edges and not train
+    w = None
+    for rows, first, seg in points.blocks(block_points):
+        if train:
+            num, den, w_rows = checkpoint(_encode_and_sum, encoder, slicer, u[rows], seg, use_reentrant=False)
+        else:
+            num, den, w_rows = _encode_and_sum(encoder, slicer, u[rows], seg)
+        sums.append((first, num, den))
+        if into_one:
+            if w is None:
+                w = w_rows.new_empty(N, w_rows.size(1))
+            w[rows] = w_rows
+        elif train and slicer.use_edges:
+            w_blocks.append(w_rows)
+        del w_rows
+    num = _place([(f, n) for f, n, _ in sums], S)                         # [S, M, C]
+    den = _place([(f, d) for f, _, d in sums], S)                         # [S, M, 1]
+    if slicer.use_edges:
+        if w is None:
+            w = torch.cat(w_blocks)                                       # [N, M], the one per-point tensor
+            del w_blocks
+        edge_attr = float32(edge_attr)
+        with autocast_off(u.device.type):
+            edge_num, edge_den = _EdgeSums.apply(slicer, edges.blocks(block_points * 3), S, edge_index,
+                                                 edge_attr, w, *slicer.edge_parameters())
+            gamma = slicer.edge_weight(points, edges, num)                # [S, 1, 1]
+            num = num + gamma * edge_num
+            den = den + gamma * edge_den
+    return slicer.tokens(num, den)
+
+
+def _decode_block(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tokens: Tensor, u: Tensor,
+                  ptr: Tensor) -> Tensor:
+    x = encoder(u)                                                        # [n, C]
+    with autocast_off(u.device.type):
+        w = slicer.slice_weights(float32(x))                              # [n, M]
+    return decoder(tokens, w, x, ptr=ptr)                                 # [n, C_out]
+
+
+def decode(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tokens: Tensor, u: Tensor,
+           points: Segments, block_points: int) -> Tensor:
+    r"""``decoder(tokens, w, encoder(u), ...)`` [N, C_out], the points taken
+    ``block_points`` at a time, each block's features and weights recomputed from ``u``."""
+    train = torch.is_grad_enabled()
+    outputs = []
+    for rows, first, seg in points.blocks(block_points):
+        window = tokens[first:first + seg.num_segments]                   # [S_b, M, C]
+        ptr = torch.tensor([0] + seg.sizes).cumsum(0)
+        if train:
+            outputs.append(checkpoint(_decode_block, encoder, slicer, decoder, window, u[rows], ptr,
+                                      use_reentrant=False))
+        else:
+            outputs.append(_decode_block(encoder, slicer, decoder, window, u[rows], ptr))
+    return torch.cat(outputs)
