@@ -212,7 +212,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.set_defaults(run=_demo)
     p = sub.add_parser("check", help="the numerical-stability suite: stiff and extreme cases, as a table")
     p.add_argument("--paper", action="store_true", help="each model at its paper size (slower)")
-    p.add_argument("--skip-large", dest="skip_large", action="store_true", help="leave out the 200k-point case")
+    p.add_argument("--skip-large", dest="skip_large", action="store_true", help="leave out the slow tier (the 200k-point forward and the 1M-point training step)")
     p.set_defaults(run=_check)
     args = parser.parse_args(argv)
     try:

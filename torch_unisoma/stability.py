@@ -87,7 +87,7 @@ class Case:
     name: str
     description: str
     build: Callable[[], tuple[SceneSchema, list[HeteroData]]]
-    check: str = "finite"        # finite | scale | bf16 | train | rollout | forward
+    check: str = "finite"        # finite | scale | bf16 | train | rollout | forward | low_memory_step
     models: tuple[str, ...] = tuple(MODELS)
 
 
@@ -132,6 +132,14 @@ def _big():
     return PLATE, [_knn(data)]
 
 
+def _million():
+    data = _random(PLATE, 0, num_points=1_000_000, num_rigid_points=64)
+    return PLATE, [_knn(data)]
+
+
+LARGE_CHECKS = ("forward", "low_memory_step")    # the slow tier: left out with skip_large
+
+
 CASES = [
     Case("stiff contrast", "metal stress 1e8 Pa beside rubber 1e2 Pa, displacement in m, one scene",
          lambda: (PAIR, [_stress_like(_knn(_random(PAIR, s)), (1e8, 1e2)) for s in range(3)])),
@@ -147,6 +155,8 @@ CASES = [
     Case("all loads zero", "every load feature zero", lambda: (PLATE, [_with_geometry(PLATE, _zero_loads)])),
     Case("40 rigids, 40 contacts", "one block touched by 40 tools", _many_rigids),
     Case("200k-point object", "a plate of 200,000 points (forward, no grad)", _big, check="forward"),
+    Case("1M-point training step", "a plate of 1,000,000 points, one training step with memory='low'",
+         _million, check="low_memory_step", models=("unisoma",)),
     Case("float64", "the stiff case in float64", lambda: (PAIR, [_stress_like(_knn(_random(PAIR, 4)), (1e8, 1e2))]),
          check="float64"),
     Case("bf16 autocast", f"bf16 within {BF16_TOLERANCE} relative L2 of float32",
@@ -162,9 +172,9 @@ CASES = [
 ]
 
 
-def _predictor(name: str, schema: SceneSchema, scenes, paper: bool, dtype=torch.float32) -> Predictor:
+def _predictor(name: str, schema: SceneSchema, scenes, paper: bool, dtype=torch.float32, **options) -> Predictor:
     out = scenes[0]["deformable"].y.size(1)
-    kwargs = {} if paper else SMALL_MODELS[name]
+    kwargs = dict({} if paper else SMALL_MODELS[name], **options)
     return predictor_for(name, schema, IN, out, scenes, kwargs, seed=0).to(dtype)
 
 
@@ -217,6 +227,14 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
                 raise FloatingPointError("non-finite output")
             row["worst"] = float(out.abs().max())
             row["what"] = f"max abs(output); peak RSS grew {grown:.0f} MiB"
+        elif case.check == "low_memory_step":
+            import resource
+
+            predictor = _predictor(model, schema, scenes, paper, memory="low")
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            row["worst"] = _finite_forward_backward(predictor, data, schema)
+            grown = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+            row["what"] = f"max abs(grad); peak RSS grew {grown:.0f} MiB"
         elif case.check == "scale":
             outputs = []
             for factor in (1.0, 1e-6, 1e4):
@@ -302,7 +320,7 @@ def run_suite(models=tuple(MODELS), paper: bool = False, cases=None, skip_large:
               progress: Optional[Callable[[dict], None]] = None) -> list[dict]:
     rows = []
     for case in cases or CASES:
-        if skip_large and case.check == "forward":
+        if skip_large and case.check in LARGE_CHECKS:
             continue
         for model in models:
             if model in case.models:

@@ -93,7 +93,8 @@ def random_scene(
         pts = torch.rand(n, 3, generator=g) * torch.tensor([1.0, 1.0, 0.3]) + torch.tensor([0.0, 0.0, 0.4 * i])
         push = torch.zeros(n, 3)
         for tool, motion in zip(rigid, rigid_motion):
-            d = torch.cdist(pts, tool).min(dim=1).values
+            # in blocks of rows: one N x N_tool distance matrix would not fit for large scenes
+            d = torch.cat([torch.cdist(rows, tool).min(dim=1).values for rows in pts.split(1 << 13)])
             push = push + torch.exp(-4 * d)[:, None] * motion
         extra = [push.norm(dim=1, keepdim=True)] * max(0, out_channels - 3)
         targets.append(torch.cat([push] + extra, dim=1)[:, :out_channels])

@@ -8,16 +8,16 @@ inputs :math:`\mathbf{u}_i`, from which everything else can be recomputed. So:
 
 1. **slice** (:func:`slice_tokens`): each block of points is encoded and sliced,
    and its sums :math:`\sum_i w_{im} \mathbf{W}_f \mathbf{x}_i`, :math:`\sum_i w_{im}`
-   are added up (the sums over disjoint blocks add). With autograd, each block is a
-   checkpoint (:func:`torch.utils.checkpoint.checkpoint`): its encoder and slice
-   are recomputed in the backward pass from the block's inputs.
+   are added up (the sums over disjoint blocks add); :class:`_PointSums` recomputes
+   each block's encoder and slice in the backward pass from the block's inputs.
 2. **edges**: the edge branch needs the point weights :math:`w` [N, M] of both
    ends of every edge, in any block. They are the one per-point tensor kept
    (``4 M`` bytes a point); the edge sums go block by block through
    :class:`_EdgeSums`, which recomputes each block's edge softmax in the backward
    pass and scatters its gradient into one [N, M] buffer.
 3. **deslice** (:func:`decode`): each block re-encodes its points, recomputes its
-   weights and runs the decoder on the final tokens, again as a checkpoint.
+   weights and runs the decoder on the final tokens, as a checkpoint
+   (:func:`torch.utils.checkpoint.checkpoint`) recomputed in the backward pass.
 
 What it costs: the encoder runs four times per step instead of once (forward and
 recomputation, in the slice and in the decoder) and the decoder twice. Without
@@ -96,37 +96,69 @@ def _edge_block(slicer, w: Tensor, edge_index: Tensor, edge_attr: Tensor, rows: 
     return slicer.edge_sums(w_pair, edge_attr[rows], seg)
 
 
+class _PointSums(torch.autograd.Function):
+    r"""The point sums of :meth:`EdgeAugmentedSlice.point_sums` of ``encoder(u)`` over
+    blocks of points, and the weights ``w`` [N, M] in one tensor. Nothing of a block
+    is kept: the backward pass recomputes each block (under the autocast state of the
+    forward pass) and takes its gradients, with that block's rows of ``w``'s gradient."""
+
+    @staticmethod
+    def forward(ctx, encoder, slicer, blocks, num_segments, u, *params):
+        keep_w = slicer.use_edges       # only the edge branch reads the weights of all points
+        device = u.device.type
+        ctx.autocast = (torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
+        w, sums = None, []
+        with torch.no_grad():
+            for rows, first, seg in blocks:
+                num, den, w_rows = _encode_and_sum(encoder, slicer, u[rows], seg)
+                if keep_w:
+                    if w is None:
+                        w = w_rows.new_empty(u.size(0), w_rows.size(1))
+                    w[rows] = w_rows
+                sums.append((first, num, den))
+        ctx.encoder, ctx.slicer, ctx.blocks = encoder, slicer, blocks
+        ctx.save_for_backward(u, *params)
+        return (_place([(f, n) for f, n, _ in sums], num_segments),
+                _place([(f, d) for f, _, d in sums], num_segments), w if keep_w else u.new_empty(0))
+
+    @staticmethod
+    def backward(ctx, grad_num, grad_den, grad_w):
+        u, *params = ctx.saved_tensors
+        needs_u, needs = ctx.needs_input_grad[4], ctx.needs_input_grad[5:]
+        trained = [p for p, needed in zip(params, needs) if needed]
+        grad_u = torch.zeros_like(u) if needs_u else None
+        grad_params = [torch.zeros_like(p) for p in trained]
+        enabled, dtype = ctx.autocast
+        for rows, first, seg in ctx.blocks:
+            u_rows = u[rows].detach().requires_grad_(needs_u)
+            with torch.enable_grad(), torch.autocast(u.device.type, dtype=dtype, enabled=enabled):
+                num, den, w_rows = _encode_and_sum(ctx.encoder, ctx.slicer, u_rows, seg)
+            window = slice(first, first + seg.num_segments)
+            outputs, grads_out = [num, den], [grad_num[window], grad_den[window]]
+            if grad_w is not None and grad_w.numel():
+                outputs.append(w_rows)
+                grads_out.append(grad_w[rows])
+            inputs = ([u_rows] if needs_u else []) + trained
+            grads = list(torch.autograd.grad(outputs, inputs, grads_out, allow_unused=True))
+            if needs_u:
+                grad_u[rows] = grads.pop(0)
+            for total, g in zip(grad_params, grads):
+                if g is not None:
+                    total += g
+        grad_params = iter(grad_params)
+        return (None, None, None, None, grad_u, *(next(grad_params) if needed else None for needed in needs))
+
+
 def slice_tokens(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segments,
                  edge_index: Optional[Tensor], edge_attr: Optional[Tensor], edges: Optional[Segments],
                  block_points: int) -> Tensor:
     r"""Tokens [S, M, C] of ``slicer(encoder(u), ...)``, the points taken ``block_points``
     at a time. ``u`` [N, C_in] has its rows sorted by instance (``points``); the edges,
     in the numbering of ``u``, are sorted by the instance of their target (``edges``)."""
-    S, N = points.num_segments, u.size(0)
-    train = torch.is_grad_enabled()
-    sums, w_blocks = [], []
-    # without autograd the weights go straight into one [N, M] tensor (no second copy)
-    into_one = slicer.use_edges and not train
-    w = None
-    for rows, first, seg in points.blocks(block_points):
-        if train:
-            num, den, w_rows = checkpoint(_encode_and_sum, encoder, slicer, u[rows], seg, use_reentrant=False)
-        else:
-            num, den, w_rows = _encode_and_sum(encoder, slicer, u[rows], seg)
-        sums.append((first, num, den))
-        if into_one:
-            if w is None:
-                w = w_rows.new_empty(N, w_rows.size(1))
-            w[rows] = w_rows
-        elif train and slicer.use_edges:
-            w_blocks.append(w_rows)
-        del w_rows
-    num = _place([(f, n) for f, n, _ in sums], S)                         # [S, M, C]
-    den = _place([(f, d) for f, _, d in sums], S)                         # [S, M, 1]
+    S = points.num_segments
+    params = [p for module in (encoder, slicer) for p in module.parameters()]
+    num, den, w = _PointSums.apply(encoder, slicer, points.blocks(block_points), S, u, *params)
     if slicer.use_edges:
-        if w is None:
-            w = torch.cat(w_blocks)                                       # [N, M], the one per-point tensor
-            del w_blocks
         edge_attr = float32(edge_attr)
         with autocast_off(u.device.type):
             edge_num, edge_den = _EdgeSums.apply(slicer, edges.blocks(block_points * 3), S, edge_index,
