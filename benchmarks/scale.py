@@ -86,6 +86,7 @@ class Stage:
         if self.device == "cuda":
             entry["cuda_peak_mib"] = torch.cuda.max_memory_allocated() / 2**20
         self.out[self.name] = entry
+        print(f"  {self.name}: {entry['s']:.1f} s, peak RSS {entry['peak_rss_mib']:.0f} MiB", file=sys.stderr, flush=True)
 
 
 # -- the scene ------------------------------------------------------------------------------

@@ -50,6 +50,22 @@ def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
     torch.testing.assert_close(r0["normalizer.target_std"], single["normalizer.target_std"], rtol=1e-6, atol=0)
 
 
+def test_the_low_memory_form_trains_the_same_under_ddp(tmp_path):
+    # blocks of 64 points: every scene is split across blocks; the recomputed
+    # backward passes hand DDP the same gradients as the default form
+    root = str(tmp_path / "data")
+    SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    low = '{"memory": "low", "block_points": 64}'
+    launch(root, str(tmp_path), 2, 2, "-1", low)
+    launch(root, str(tmp_path), 2, 2, "-1", '{"memory": "default"}')
+    r0 = torch.load(tmp_path / "rank0_of2_memory-low_block_points-64.pt")
+    r1 = torch.load(tmp_path / "rank1_of2_memory-low_block_points-64.pt")
+    default = torch.load(tmp_path / "rank0_of2_memory-default.pt")
+    for key in default:
+        assert torch.equal(r0[key], r1[key]), key
+        torch.testing.assert_close(r0[key], default[key], atol=1e-5, rtol=1e-4, msg=key)
+
+
 def test_global_batches_are_split_across_ranks_and_balanced_by_points():
     sizes = [5, 100, 7, 90, 3, 80, 60, 1]
     ranks = [GlobalBatchSampler(8, 2, 2, r, seed=1, sizes=sizes) for r in range(2)]

@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
+from ..utils.memory import release_freed_memory
 from .schema import SceneSchema
 
 __all__ = ["make_scene", "random_scene", "num_scenes"]
@@ -114,4 +115,5 @@ def random_scene(
             perm = torch.randperm(data[node_type].num_nodes, generator=g)
             for key, value in data[node_type].items():
                 data[node_type][key] = value[perm]
+    release_freed_memory()      # the distance blocks of a large scene
     return data

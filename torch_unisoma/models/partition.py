@@ -52,10 +52,11 @@ class ObjectPartition:
         rows = parts[0] if len(parts) == 1 else torch.cat(parts)
         return rows if self.rank is None else rows.index_select(0, self.rank)
 
-    def scene_index(self) -> list[Tensor]:
-        """Per object, the [N_o] scene of each of its points (sorted, as :meth:`split` orders them)."""
+    def scene_index(self) -> list[Optional[Tensor]]:
+        """Per object, the [N_o] scene of each of its points (sorted, as :meth:`split` orders
+        them); ``None`` for a single scene (the layers read ``None`` as one instance)."""
         if self.batch is None:
-            return [torch.zeros(n, dtype=torch.long, device=self.object_id.device) for n in self.object_sizes]
+            return [None] * self.num_objects
         return self.split(self.batch)
 
     def scene_ptr(self, o: int) -> Tensor:
@@ -72,16 +73,20 @@ class ObjectPartition:
 
     def split_edges(self, edge_index: Tensor, edge_attr: Tensor) -> list[tuple[Tensor, Tensor]]:
         r"""The edges of each object, in that object's numbering (of :meth:`split`),
-        scene-major: per object ``(edge_index [2, E_o], edge_attr [E_o, F])``.
+        scene-major: per object ``(edge_index [2, E_o], edge_attr [E_o, F])``; the edges of
+        each object per scene go to :attr:`edge_sizes`.
         Edges are assumed to stay within one object (``validate_scene`` checks it).
         """
         if self.num_objects * self.num_scenes == 1:        # one group: the numbering is the object's
+            self.edge_sizes = [[edge_index.size(1)]]
             return [(edge_index, edge_attr)]
         src = edge_index[0]
         key = self.object_id[src] * self.num_scenes
         if self.batch is not None:
             key = key + self.batch[src]
         order = torch.argsort(key, stable=True)
-        per_object = torch.bincount(self.object_id[src], minlength=self.num_objects).tolist()
+        counts = torch.bincount(key, minlength=self.num_objects * self.num_scenes).tolist()
+        self.edge_sizes = [counts[o * self.num_scenes:(o + 1) * self.num_scenes] for o in range(self.num_objects)]
+        per_object = [sum(sizes) for sizes in self.edge_sizes]
         local = self.local_index()[edge_index[:, order]]
         return list(zip(local.split(per_object, dim=1), edge_attr[order].split(per_object)))

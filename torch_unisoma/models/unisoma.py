@@ -205,8 +205,7 @@ class Unisoma(SchemaModel):
             ptr = part.scene_ptr(o)
             if streamed[o]:
                 points = Segments.of(index[o], ptr)
-                edge_segments = (Segments.of(index[o][edges[o][0][1]], dim_size=points.num_segments)
-                                 if self.use_edges else None)
+                edge_segments = Segments(part.edge_sizes[o]) if self.use_edges else None
                 tokens.append(low_memory.slice_tokens(encoder, slicer, inputs[o], points, *edges[o],
                                                       edge_segments, self.block_points))
                 decode.append(functools.partial(low_memory.decode, encoder, slicer, decoder, u=inputs[o],
@@ -238,7 +237,7 @@ class Unisoma(SchemaModel):
     def streams(self, num_points: int) -> bool:
         """Whether a deformable object of ``num_points`` points (over the batch) takes
         the low-memory form in this call (see ``memory``)."""
-        if self.memory == "default":
+        if self.memory == "default" or num_points == 0:
             return False
         if self.memory == "low" or not torch.is_grad_enabled():
             return self.memory == "low" or num_points > self.block_points

@@ -182,13 +182,16 @@ def decode(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tokens: Te
     r"""``decoder(tokens, w, encoder(u), ...)`` [N, C_out], the points taken
     ``block_points`` at a time, each block's features and weights recomputed from ``u``."""
     train = torch.is_grad_enabled()
-    outputs = []
+    outputs, out = [], None
     for rows, first, seg in points.blocks(block_points):
         window = tokens[first:first + seg.num_segments]                   # [S_b, M, C]
         ptr = torch.tensor([0] + seg.sizes).cumsum(0)
         if train:
             outputs.append(checkpoint(_decode_block, encoder, slicer, decoder, window, u[rows], ptr,
                                       use_reentrant=False))
-        else:
-            outputs.append(_decode_block(encoder, slicer, decoder, window, u[rows], ptr))
-    return torch.cat(outputs)
+            continue
+        y = _decode_block(encoder, slicer, decoder, window, u[rows], ptr)
+        if out is None:          # without autograd, straight into the output (no second copy)
+            out = y.new_empty(u.size(0), y.size(1))
+        out[rows] = y
+    return torch.cat(outputs) if train else out

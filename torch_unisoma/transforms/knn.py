@@ -10,6 +10,7 @@ from torch_geometric.transforms import BaseTransform
 
 from ..data.validate import MESH_EDGE
 from ..ops import knn_graph
+from ..utils import release_freed_memory
 
 __all__ = ["ObjectKNNGraph", "object_knn_graph"]
 
@@ -23,6 +24,8 @@ def object_knn_graph(pos: Tensor, object_id: Tensor, batch: Optional[Tensor], k:
     """
     # One group per (scene, object); kNN needs each group contiguous.
     num_objects = int(object_id.max()) + 1 if object_id.numel() else 0
+    if num_objects == 1 and batch is None and pos.size(0) > k:
+        return knn_graph(pos, k, loop=False)          # one group: no reordering, no copies
     group = object_id if batch is None else batch * num_objects + object_id
     order = torch.argsort(group, stable=True)
     sorted_group = group[order]
@@ -52,6 +55,16 @@ def object_knn_graph(pos: Tensor, object_id: Tensor, batch: Optional[Tensor], k:
     return (
         torch.cat(edges, dim=1) if edges else torch.empty(2, 0, dtype=torch.long, device=pos.device)
     )
+
+
+def edge_lengths(pos: Tensor, edge_index: Tensor, block: int = 1 << 20) -> Tensor:
+    r""":math:`\|\mathbf{p}_j - \mathbf{p}_i\|` [E, 1], in blocks of edges (no [E, 3]
+    temporaries for a large scene)."""
+    out = pos.new_empty(edge_index.size(1), 1)
+    for start in range(0, edge_index.size(1), block):
+        ends = edge_index[:, start:start + block]
+        torch.linalg.vector_norm(pos[ends[0]] - pos[ends[1]], dim=-1, keepdim=True, out=out[start:start + block])
+    return out
 
 
 class ObjectKNNGraph(BaseTransform):
@@ -88,7 +101,8 @@ class ObjectKNNGraph(BaseTransform):
         pos, object_id = store.pos, store.object_id
         edge_index = object_knn_graph(pos, object_id, getattr(store, "batch", None), self.k, self.node_type)
         data[MESH_EDGE].edge_index = edge_index
-        data[MESH_EDGE].edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
+        data[MESH_EDGE].edge_attr = edge_lengths(pos, edge_index)
+        release_freed_memory()
         return data
 
     def __repr__(self) -> str:
