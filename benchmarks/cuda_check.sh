@@ -2,7 +2,8 @@
 # Everything issue 7 asks of a GPU, as one prepared run for a session that is lent
 # one (the device tool gives 15 minutes in all, start included): the CUDA tests, the
 # speed table on CUDA beside the authors' code, torch.compile with and without CUDA
-# graphs (compile mode reduce-overhead) on the unilateral scene, then the whole suite
+# graphs (compile mode reduce-overhead) on the unilateral scene, memory against scene
+# size in both memory modes (torch.cuda.max_memory_allocated), then the whole suite
 # with what time is left.
 #
 #   benchmarks/cuda_check.sh --prepare PATH_OF_AUTHORS_CLONE   # here, once: fills .reference/
@@ -59,4 +60,6 @@ for mode in default reduce-overhead; do
         --scenes "${COMPILE_SCENE:-unilateral}" --precisions fp32 --compile-modes "$mode" \
         --json "$out/compile-$mode-$device.json"
 done
-step tests 80 "$python" -m pytest -q -p no:cacheprovider -x
+step scale 60 "$python" benchmarks/scale.py --device "$device" --train 50000 200000 --predict 1000000 \
+    --json "$out/scale-$device.json"
+step tests 20 "$python" -m pytest -q -p no:cacheprovider -x

@@ -68,3 +68,26 @@ def test_missing_pos_is_named():
 
 def test_repr():
     assert repr(ObjectKNNGraph(5)) == "ObjectKNNGraph(k=5)"
+
+
+@pytest.mark.parametrize("pure", [False, True], ids=["extension", "fallback"])
+def test_one_object_takes_the_direct_path_and_gets_the_same_edges(pure):
+    from helpers import PLATE
+
+    data = random_scene(PLATE, 60, generator=torch.Generator().manual_seed(3))
+    with ops.use_pure_torch(pure):
+        direct = ObjectKNNGraph(k=3)(data.clone())
+        as_batch = Batch.from_data_list([data.clone()])         # the same scene through the grouped path
+        grouped = ObjectKNNGraph(k=3)(as_batch)
+    pairs = lambda d: sorted(map(tuple, d[MESH_EDGE].edge_index.t().tolist()))
+    assert pairs(direct) == pairs(grouped)
+    assert torch.all(torch.bincount(direct[MESH_EDGE].edge_index[1], minlength=60) == 3)
+
+
+def test_edge_lengths_in_blocks_equal_the_direct_formula():
+    from torch_unisoma.transforms.knn import edge_lengths
+
+    pos = torch.randn(50, 3, generator=torch.Generator().manual_seed(0))
+    edge_index = torch.randint(0, 50, (2, 123), generator=torch.Generator().manual_seed(1))
+    expected = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=1, keepdim=True)
+    torch.testing.assert_close(edge_lengths(pos, edge_index, block=7), expected)

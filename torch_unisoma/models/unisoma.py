@@ -88,7 +88,7 @@ class Unisoma(SchemaModel):
             points in a batch, and, without autograd (prediction), for one of more than
             ``block_points``. (default: ``"auto"``)
         block_points (int, optional): points per block in the low-memory form.
-            (default: ``16384``)
+            (default: ``8192``)
         low_memory_from (int, optional): see ``memory``. (default: ``524288``)
 
     Shapes:
@@ -112,7 +112,7 @@ class Unisoma(SchemaModel):
         use_edges: bool = True,
         fast: fast_path.FastOption = True,
         memory: str = "auto",
-        block_points: int = 16384,
+        block_points: int = 8192,
         low_memory_from: int = 1 << 19,
     ) -> None:
         super().__init__()

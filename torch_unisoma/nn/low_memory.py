@@ -26,7 +26,7 @@ autograd (prediction) nothing is recomputed, and the memory is that of the input
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional
 
 import torch
 from torch import Tensor, nn
@@ -38,11 +38,18 @@ from .segment import Segments
 __all__ = ["slice_tokens", "decode"]
 
 
-def _place(parts: Sequence[tuple[int, Tensor]], num_segments: int) -> Tensor:
-    """Block sums [S_b, ...] starting at instance ``first`` -> their total [S, ...]."""
-    index = torch.cat([torch.arange(first, first + p.size(0), device=p.device) for first, p in parts])
-    values = torch.cat([p for _, p in parts])
-    return values.new_zeros((num_segments,) + values.shape[1:]).index_add(0, index, values)
+class _Totals:
+    """Per-instance totals [S, ...] that block sums are added into, in place (a list of
+    block sums would leave small long-lived allocations between the blocks' large
+    temporaries, and the C allocator could not reuse or return their memory)."""
+
+    def __init__(self, num_segments: int) -> None:
+        self.num_segments, self.values = num_segments, None
+
+    def add(self, first: int, part: Tensor) -> None:
+        if self.values is None:
+            self.values = part.new_zeros((self.num_segments,) + part.shape[1:])
+        self.values[first:first + part.size(0)] += part
 
 
 def _encode_and_sum(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segments):
@@ -60,13 +67,15 @@ class _EdgeSums(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, slicer, blocks, num_segments, edge_index, edge_attr, w, *params):
+        num, den = _Totals(num_segments), _Totals(num_segments)
         with torch.no_grad():
-            sums = [_edge_block(slicer, w, edge_index, edge_attr, rows, seg) for rows, _, seg in blocks]
+            for rows, first, seg in blocks:
+                num_rows, den_rows = _edge_block(slicer, w, edge_index, edge_attr, rows, seg)
+                num.add(first, num_rows)
+                den.add(first, den_rows)
         ctx.slicer, ctx.blocks = slicer, blocks
         ctx.save_for_backward(edge_index, edge_attr, w, *params)
-        firsts = [first for _, first, _ in blocks]
-        return (_place(list(zip(firsts, (n for n, _ in sums))), num_segments),
-                _place(list(zip(firsts, (d for _, d in sums))), num_segments))
+        return num.values, den.values
 
     @staticmethod
     def backward(ctx, grad_num, grad_den):
@@ -107,19 +116,20 @@ class _PointSums(torch.autograd.Function):
         keep_w = slicer.use_edges       # only the edge branch reads the weights of all points
         device = u.device.type
         ctx.autocast = (torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
-        w, sums = None, []
+        w, num, den = None, _Totals(num_segments), _Totals(num_segments)
         with torch.no_grad():
             for rows, first, seg in blocks:
-                num, den, w_rows = _encode_and_sum(encoder, slicer, u[rows], seg)
+                num_rows, den_rows, w_rows = _encode_and_sum(encoder, slicer, u[rows], seg)
                 if keep_w:
                     if w is None:
                         w = w_rows.new_empty(u.size(0), w_rows.size(1))
                     w[rows] = w_rows
-                sums.append((first, num, den))
+                num.add(first, num_rows)
+                den.add(first, den_rows)
+                del num_rows, den_rows, w_rows
         ctx.encoder, ctx.slicer, ctx.blocks = encoder, slicer, blocks
         ctx.save_for_backward(u, *params)
-        return (_place([(f, n) for f, n, _ in sums], num_segments),
-                _place([(f, d) for f, _, d in sums], num_segments), w if keep_w else u.new_empty(0))
+        return num.values, den.values, w if keep_w else u.new_empty(0)
 
     @staticmethod
     def backward(ctx, grad_num, grad_den, grad_w):
