@@ -133,6 +133,11 @@ def _big():
 
 
 def _million():
+    from . import ops
+
+    if not ops._cluster_ext():
+        raise ValueError("needs torch-cluster: the pure-torch kNN of 1M points is quadratic "
+                         "(install the [fast] extra, or pass --skip-large)")
     data = _random(PLATE, 0, num_points=1_000_000, num_rigid_points=64)
     return PLATE, [_knn(data)]
 

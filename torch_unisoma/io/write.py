@@ -46,7 +46,9 @@ def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray
             raise ValueError(f"write_vtu: {os.path.basename(path)}: {kind} cells refer to point "
                              f"{int(index.max()) if index.max() >= len(points) else int(index.min())}, "
                              f"but there are {len(points)} points")
-    data = {k: np.asarray(v, dtype=np.float64) for k, v in point_data.items()}
+    # floating fields keep their precision (float32 or float64); others become float64
+    data = {k: v if np.issubdtype(v.dtype, np.floating) else v.astype(np.float64)
+            for k, v in ((k, np.asarray(v)) for k, v in point_data.items())}
     with atomic_path(path, suffix=".vtu") as tmp:
         meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
     return path
@@ -112,19 +114,23 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
     unit = {q.name: (1.0 / scale if q.name in length_quantities else 1.0) for q in quantities}
     written = []
     for o, name in enumerate(schema.deformable):
-        mask = store.object_id == o
-        count = int(mask.sum())
+        # one solid: its rows are all rows (no copies of a large scene)
+        mask = slice(None) if schema.num_deformable == 1 else store.object_id == o
+        count = store.num_nodes if schema.num_deformable == 1 else int(mask.sum())
         fields: dict[str, Tensor] = {}
-        y = store.y[mask].double() if "y" in store else None
-        p = prediction.detach().cpu()[mask].double() if prediction is not None else None
+        y = store.y[mask] if "y" in store else None
+        p = prediction.detach().cpu()[mask] if prediction is not None else None
+        # computed in float64 (units, differences), written in float32: the model's
+        # outputs are float32, and float64 files would only be twice the size
         for q in quantities:
             cols = list(q.columns)
             if y is not None:
-                fields[f"target_{q.name}"] = y[:, cols] * unit[q.name]
+                fields[f"target_{q.name}"] = (y[:, cols].double() * unit[q.name]).float()
             if p is not None:
-                fields[f"prediction_{q.name}"] = p[:, cols] * unit[q.name]
+                fields[f"prediction_{q.name}"] = (p[:, cols].double() * unit[q.name]).float()
                 if y is not None:
-                    fields[f"error_{q.name}"] = (p[:, cols] - y[:, cols]).norm(dim=1, keepdim=True) * unit[q.name]
+                    error = (p[:, cols].double() - y[:, cols].double()).norm(dim=1, keepdim=True)
+                    fields[f"error_{q.name}"] = (error * unit[q.name]).float()
         mesh = meshes.get(name) if meshes else None
         path = os.path.join(directory, f"{safe_name(stem)}_{safe_name(name)}.vtu")
         if mesh is not None:
@@ -135,7 +141,7 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                                  f"but its mesh {mesh.path!r} has {total} points")
             full = {}
             for key, value in fields.items():
-                out = np.full((total, value.size(1)), np.nan)
+                out = np.full((total, value.size(1)), np.nan, dtype=np.float32)
                 out[node_id] = value.numpy()
                 full[key] = out
             written.append(write_vtu(path, mesh.points, full, cells=mesh.cells))

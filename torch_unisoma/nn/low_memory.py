@@ -16,8 +16,13 @@ inputs :math:`\mathbf{u}_i`, from which everything else can be recomputed. So:
    :class:`_EdgeSums`, which recomputes each block's edge softmax in the backward
    pass and scatters its gradient into one [N, M] buffer.
 3. **deslice** (:func:`decode`): each block re-encodes its points, recomputes its
-   weights and runs the decoder on the final tokens, as a checkpoint
-   (:func:`torch.utils.checkpoint.checkpoint`) recomputed in the backward pass.
+   weights and runs the decoder on the final tokens; :class:`_Decode` recomputes it
+   in the backward pass.
+
+Block results are written into (or added to) tensors allocated once: a list of small
+per-block tensors would sit between the blocks' large temporaries, and the C allocator
+could then neither reuse nor return their memory, so the heap would grow with the
+number of blocks.
 
 What it costs: the encoder runs four times per step instead of once (forward and
 recomputation, in the slice and in the decoder) and the decoder twice. Without
@@ -30,7 +35,6 @@ from typing import Optional
 
 import torch
 from torch import Tensor, nn
-from torch.utils.checkpoint import checkpoint
 
 from .precision import autocast_off, float32
 from .segment import Segments
@@ -187,21 +191,57 @@ def _decode_block(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tok
     return decoder(tokens, w, x, ptr=ptr)                                 # [n, C_out]
 
 
+class _Decode(torch.autograd.Function):
+    r"""The decoder's outputs [N, C_out] over blocks of points, written into one tensor;
+    each block's features and weights are recomputed from ``u``, and again in the
+    backward pass (under the autocast state of the forward pass), which takes that
+    block's gradients from its rows of the output's gradient."""
+
+    @staticmethod
+    def forward(ctx, encoder, slicer, decoder, blocks, tokens, u, *params):
+        device = u.device.type
+        ctx.autocast = (torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
+        out = None
+        with torch.no_grad():
+            for rows, first, seg, ptr in blocks:
+                y = _decode_block(encoder, slicer, decoder, tokens[first:first + seg.num_segments], u[rows], ptr)
+                if out is None:
+                    out = y.new_empty(u.size(0), y.size(1))
+                out[rows] = y
+                del y
+        ctx.modules, ctx.blocks = (encoder, slicer, decoder), blocks
+        ctx.save_for_backward(tokens, u, *params)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        tokens, u, *params = ctx.saved_tensors
+        needs_tokens, needs = ctx.needs_input_grad[4], ctx.needs_input_grad[6:]
+        trained = [p for p, needed in zip(params, needs) if needed]
+        grad_tokens = torch.zeros_like(tokens) if needs_tokens else None
+        grad_params = [torch.zeros_like(p) for p in trained]
+        enabled, dtype = ctx.autocast
+        for rows, first, seg, ptr in ctx.blocks:
+            window = tokens[first:first + seg.num_segments].detach().requires_grad_(needs_tokens)
+            with torch.enable_grad(), torch.autocast(u.device.type, dtype=dtype, enabled=enabled):
+                y = _decode_block(*ctx.modules, window, u[rows], ptr)
+            inputs = ([window] if needs_tokens else []) + trained
+            grads = list(torch.autograd.grad(y, inputs, grad_out[rows], allow_unused=True))
+            if needs_tokens:
+                grad_tokens[first:first + seg.num_segments] += grads.pop(0)
+            for total, g in zip(grad_params, grads):
+                if g is not None:
+                    total += g
+        grad_params = iter(grad_params)
+        return (None, None, None, None, grad_tokens, None,
+                *(next(grad_params) if needed else None for needed in needs))
+
+
 def decode(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tokens: Tensor, u: Tensor,
            points: Segments, block_points: int) -> Tensor:
     r"""``decoder(tokens, w, encoder(u), ...)`` [N, C_out], the points taken
     ``block_points`` at a time, each block's features and weights recomputed from ``u``."""
-    train = torch.is_grad_enabled()
-    outputs, out = [], None
-    for rows, first, seg in points.blocks(block_points):
-        window = tokens[first:first + seg.num_segments]                   # [S_b, M, C]
-        ptr = torch.tensor([0] + seg.sizes).cumsum(0)
-        if train:
-            outputs.append(checkpoint(_decode_block, encoder, slicer, decoder, window, u[rows], ptr,
-                                      use_reentrant=False))
-            continue
-        y = _decode_block(encoder, slicer, decoder, window, u[rows], ptr)
-        if out is None:          # without autograd, straight into the output (no second copy)
-            out = y.new_empty(u.size(0), y.size(1))
-        out[rows] = y
-    return torch.cat(outputs) if train else out
+    blocks = [(rows, first, seg, torch.tensor([0] + seg.sizes).cumsum(0))
+              for rows, first, seg in points.blocks(block_points)]
+    params = [p for module in (encoder, slicer, decoder) for p in module.parameters()]
+    return _Decode.apply(encoder, slicer, decoder, blocks, tokens, u, *params)
