@@ -23,7 +23,7 @@ CHECK_FROM = 100_000
 # fp32, in benchmarks/scale.py: a training step in the default form, a prediction
 # in the default form
 TRAIN_DEFAULT_BYTES = 8_300
-PREDICT_DEFAULT_BYTES = 2_700
+PREDICT_DEFAULT_BYTES = 5_800
 
 
 class SceneTooLarge(MemoryError):

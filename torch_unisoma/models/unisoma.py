@@ -80,13 +80,13 @@ class Unisoma(SchemaModel):
             as written. The thresholds are :class:`~torch_unisoma.nn.FastPath`'s fields.
             (default: ``True``)
         memory (str, optional): ``"default"`` keeps each deformable point's activations
-            for the backward pass (fastest); ``"low"`` keeps none: the points go in
-            blocks of ``block_points`` and the backward pass recomputes them
-            (:mod:`torch_unisoma.nn.low_memory`; the same function, about 14 times less
-            memory a point, for about a third more time a step); ``"auto"`` takes the
-            low-memory form for a deformable object of more than ``low_memory_from``
-            points in a batch, and, without autograd (prediction), for one of more than
-            ``block_points``. (default: ``"auto"``)
+            for the backward pass (fastest on small scenes); ``"low"`` keeps none: the
+            points go in blocks of ``block_points`` and the backward pass recomputes them
+            (:mod:`torch_unisoma.nn.low_memory`: the same function, about 17 times less
+            memory a point, 0.8-1.2 times the time a step; ``benchmarks/RESULTS.md``);
+            ``"auto"`` takes the low-memory form for a deformable object of more than
+            ``low_memory_from`` points in a batch, and, without autograd (prediction),
+            for one of more than ``block_points``. (default: ``"auto"``)
         block_points (int, optional): points per block in the low-memory form.
             (default: ``8192``)
         low_memory_from (int, optional): see ``memory``. (default: ``524288``)
