@@ -171,3 +171,22 @@ def test_memory_options_are_saved_and_checked():
         Unisoma(PLATE, IN_CHANNELS, 3, memory="tiny")
     with pytest.raises(ValueError, match="block_points"):
         Unisoma(PLATE, IN_CHANNELS, 3, block_points=0)
+
+
+def test_frozen_parameters_get_no_gradient_and_the_rest_match():
+    default, low = pair(STAMP)
+    for model in (default, low):
+        for p in model.deformable_encoders.parameters():
+            p.requires_grad_(False)
+        model.decoders[0].head.lin2.weight.requires_grad_(False)
+    data = batch(STAMP)
+    grads = []
+    for model in (default, low):
+        model(data).square().sum().backward()
+        grads.append({n: p.grad for n, p in model.named_parameters()})
+    for name, g in grads[0].items():
+        if g is None:
+            assert grads[1][name] is None, name
+        else:
+            torch.testing.assert_close(grads[1][name], g, rtol=1e-4, atol=1e-6, msg=name)
+    assert grads[1]["decoders.0.head.lin2.weight"] is None

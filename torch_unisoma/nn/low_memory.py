@@ -63,6 +63,25 @@ def _encode_and_sum(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Se
         return slicer.point_sums(float32(x), points)
 
 
+class _ParameterGradients:
+    """The gradients of the parameters that need one, summed over blocks; ``result``
+    lays them out as ``backward`` returns them (``None`` for the others)."""
+
+    def __init__(self, params, needs) -> None:
+        self.needs = needs
+        self.trained = [p for p, needed in zip(params, needs) if needed]
+        self.totals = [torch.zeros_like(p) for p in self.trained]
+
+    def add(self, grads) -> None:
+        for total, g in zip(self.totals, grads):
+            if g is not None:
+                total += g
+
+    def result(self) -> list:
+        totals = iter(self.totals)
+        return [next(totals) if needed else None for needed in self.needs]
+
+
 class _EdgeSums(torch.autograd.Function):
     r"""The edge sums of :meth:`EdgeAugmentedSlice.edge_sums` over blocks of edges,
     from the point weights ``w`` [N, M]. The backward pass recomputes each block's
@@ -84,24 +103,19 @@ class _EdgeSums(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_num, grad_den):
         edge_index, edge_attr, w, *params = ctx.saved_tensors
-        trained = [p for p, needed in zip(params, ctx.needs_input_grad[6:]) if needed]
+        grad_params = _ParameterGradients(params, ctx.needs_input_grad[6:])
         grad_w = torch.zeros_like(w)
-        grad_params = [torch.zeros_like(p) for p in trained]
         for rows, first, seg in ctx.blocks:
             src, dst = edge_index[0, rows], edge_index[1, rows]
             w_pair = (w.index_select(0, src) + w.index_select(0, dst)).requires_grad_()    # [e, M]
             with torch.enable_grad():
                 num, den = ctx.slicer.edge_sums(w_pair, edge_attr[rows], seg)
             window = slice(first, first + seg.num_segments)
-            grads = torch.autograd.grad((num, den), [w_pair, *trained],
+            grads = torch.autograd.grad((num, den), [w_pair, *grad_params.trained],
                                         (grad_num[window], grad_den[window]), allow_unused=True)
             grad_w.index_add_(0, src, grads[0]).index_add_(0, dst, grads[0])
-            for total, g in zip(grad_params, grads[1:]):
-                if g is not None:
-                    total += g
-        grad_params = iter(grad_params)
-        return (None, None, None, None, None, grad_w if ctx.needs_input_grad[5] else None,
-                *(next(grad_params) if needed else None for needed in ctx.needs_input_grad[6:]))
+            grad_params.add(grads[1:])
+        return (None, None, None, None, None, grad_w if ctx.needs_input_grad[5] else None, *grad_params.result())
 
 
 def _edge_block(slicer, w: Tensor, edge_index: Tensor, edge_attr: Tensor, rows: slice, seg: Segments):
@@ -138,10 +152,8 @@ class _PointSums(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_num, grad_den, grad_w):
         u, *params = ctx.saved_tensors
-        needs_u, needs = ctx.needs_input_grad[4], ctx.needs_input_grad[5:]
-        trained = [p for p, needed in zip(params, needs) if needed]
+        needs_u, grad_params = ctx.needs_input_grad[4], _ParameterGradients(params, ctx.needs_input_grad[5:])
         grad_u = torch.zeros_like(u) if needs_u else None
-        grad_params = [torch.zeros_like(p) for p in trained]
         enabled, dtype = ctx.autocast
         for rows, first, seg in ctx.blocks:
             u_rows = u[rows].detach().requires_grad_(needs_u)
@@ -152,15 +164,12 @@ class _PointSums(torch.autograd.Function):
             if grad_w is not None and grad_w.numel():
                 outputs.append(w_rows)
                 grads_out.append(grad_w[rows])
-            inputs = ([u_rows] if needs_u else []) + trained
+            inputs = ([u_rows] if needs_u else []) + grad_params.trained
             grads = list(torch.autograd.grad(outputs, inputs, grads_out, allow_unused=True))
             if needs_u:
                 grad_u[rows] = grads.pop(0)
-            for total, g in zip(grad_params, grads):
-                if g is not None:
-                    total += g
-        grad_params = iter(grad_params)
-        return (None, None, None, None, grad_u, *(next(grad_params) if needed else None for needed in needs))
+            grad_params.add(grads)
+        return (None, None, None, None, grad_u, *grad_params.result())
 
 
 def slice_tokens(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segments,
@@ -216,25 +225,19 @@ class _Decode(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out):
         tokens, u, *params = ctx.saved_tensors
-        needs_tokens, needs = ctx.needs_input_grad[4], ctx.needs_input_grad[6:]
-        trained = [p for p, needed in zip(params, needs) if needed]
+        needs_tokens, grad_params = ctx.needs_input_grad[4], _ParameterGradients(params, ctx.needs_input_grad[6:])
         grad_tokens = torch.zeros_like(tokens) if needs_tokens else None
-        grad_params = [torch.zeros_like(p) for p in trained]
         enabled, dtype = ctx.autocast
         for rows, first, seg, ptr in ctx.blocks:
             window = tokens[first:first + seg.num_segments].detach().requires_grad_(needs_tokens)
             with torch.enable_grad(), torch.autocast(u.device.type, dtype=dtype, enabled=enabled):
                 y = _decode_block(*ctx.modules, window, u[rows], ptr)
-            inputs = ([window] if needs_tokens else []) + trained
+            inputs = ([window] if needs_tokens else []) + grad_params.trained
             grads = list(torch.autograd.grad(y, inputs, grad_out[rows], allow_unused=True))
             if needs_tokens:
                 grad_tokens[first:first + seg.num_segments] += grads.pop(0)
-            for total, g in zip(grad_params, grads):
-                if g is not None:
-                    total += g
-        grad_params = iter(grad_params)
-        return (None, None, None, None, grad_tokens, None,
-                *(next(grad_params) if needed else None for needed in needs))
+            grad_params.add(grads)
+        return (None, None, None, None, grad_tokens, None, *grad_params.result())
 
 
 def decode(encoder: nn.Module, slicer: nn.Module, decoder: nn.Module, tokens: Tensor, u: Tensor,
