@@ -33,9 +33,15 @@ def launch(root, out, nproc, batch_size, *extra, ok=True):
     return done
 
 
-def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
+def tiny_dataset(tmp_path) -> str:
+    """The cached 8-scene press split the worker trains on; its root."""
     root = str(tmp_path / "data")
     SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    return root
+
+
+def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
+    root = tiny_dataset(tmp_path)
     launch(root, str(tmp_path), 2, 2)
     launch(root, str(tmp_path), 1, 4)                     # the same global batch in one process
     r0 = torch.load(tmp_path / "rank0_of2.pt")
@@ -53,8 +59,7 @@ def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
 def test_the_low_memory_form_trains_the_same_under_ddp(tmp_path):
     # blocks of 64 points: every scene is split across blocks; the recomputed
     # backward passes hand DDP the same gradients as the default form
-    root = str(tmp_path / "data")
-    SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    root = tiny_dataset(tmp_path)
     low = '{"memory": "low", "block_points": 64}'
     launch(root, str(tmp_path), 2, 2, "-1", low)
     launch(root, str(tmp_path), 2, 2, "-1", '{"memory": "default"}')
@@ -79,8 +84,7 @@ def test_global_batches_are_split_across_ranks_and_balanced_by_points():
 
 
 def test_a_failing_rank_stops_the_job_naming_the_rank(tmp_path):
-    root = str(tmp_path / "data")
-    SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
+    root = tiny_dataset(tmp_path)
     start = time.perf_counter()
     done = launch(root, str(tmp_path), 2, 2, "1", ok=False)
     assert done.returncode != 0

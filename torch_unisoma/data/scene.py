@@ -115,5 +115,5 @@ def random_scene(
             perm = torch.randperm(data[node_type].num_nodes, generator=g)
             for key, value in data[node_type].items():
                 data[node_type][key] = value[perm]
-    release_freed_memory()      # the distance blocks of a large scene
+    release_freed_memory(sum(p.size(0) for p in deformable))     # the distance blocks of a large scene
     return data

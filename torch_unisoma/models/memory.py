@@ -44,7 +44,8 @@ def estimate_bytes(model, object_sizes: Sequence[int], streamed: Sequence[bool],
     total, largest_block = 0.0, 0
     for n, low in zip(object_sizes, streamed):
         if low:
-            # the weights w [N, M] and, in training, their gradient and one copy in flight
+            # the weights w [N, M]; in training about three such tensors at the peak (w, the
+            # edges' gradient to it, the gradient autograd hands on), as measured
             total += n * 4 * M * ((3 if training else 1) if model.use_edges else 0)
             largest_block = max(largest_block, min(n, block))
         else:

@@ -24,11 +24,6 @@ from .partition import ObjectPartition
 __all__ = ["Unisoma"]
 
 
-def _decode(decoder: SliceDecoder, tokens: Tensor, weights: Tensor, x: Tensor, index: Tensor,
-            ptr: Tensor) -> Tensor:
-    return decoder(tokens, weights, x, index, ptr=ptr)
-
-
 MEMORY_MODES = ("auto", "default", "low")
 
 
@@ -214,7 +209,7 @@ class Unisoma(SchemaModel):
             x = encoder(inputs[o])                                                      # [N_o, C]
             z, w = slicer(x, index[o], *edges[o], ptr=ptr)                              # [S, M, C], [N_o, M]
             tokens.append(z)
-            decode.append(functools.partial(_decode, decoder, weights=w, x=x, index=index[o], ptr=ptr))
+            decode.append(functools.partial(decoder, weights=w, x=x, index=index[o], ptr=ptr))
         return tokens, decode
 
     def encode_linear(self, data: HeteroData, node_type: str, encoders: Sequence[nn.Linear],
@@ -239,9 +234,9 @@ class Unisoma(SchemaModel):
         the low-memory form in this call (see ``memory``)."""
         if self.memory == "default" or num_points == 0:
             return False
-        if self.memory == "low" or not torch.is_grad_enabled():
-            return self.memory == "low" or num_points > self.block_points
-        return num_points > self.low_memory_from
+        if self.memory == "low":
+            return True
+        return num_points > (self.low_memory_from if torch.is_grad_enabled() else self.block_points)
 
     def forward(self, data: HeteroData) -> Tensor:
         self._check_input(data)

@@ -31,6 +31,7 @@ autograd (prediction) nothing is recomputed, and the memory is that of the input
 """
 from __future__ import annotations
 
+import contextlib
 from typing import Optional
 
 import torch
@@ -63,6 +64,18 @@ def _encode_and_sum(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Se
         return slicer.point_sums(float32(x), points)
 
 
+def _autocast_state(device: str) -> tuple[bool, torch.dtype]:
+    return torch.is_autocast_enabled(device), torch.get_autocast_dtype(device)
+
+
+@contextlib.contextmanager
+def _recomputing(device: str, state: tuple[bool, torch.dtype]):
+    """Autograd on, and autocast as it was in the forward pass (backward runs without it)."""
+    enabled, dtype = state
+    with torch.enable_grad(), torch.autocast(device, dtype=dtype, enabled=enabled):
+        yield
+
+
 class _ParameterGradients:
     """The gradients of the parameters that need one, summed over blocks; ``result``
     lays them out as ``backward`` returns them (``None`` for the others)."""
@@ -93,7 +106,8 @@ class _EdgeSums(torch.autograd.Function):
         num, den = _Totals(num_segments), _Totals(num_segments)
         with torch.no_grad():
             for rows, first, seg in blocks:
-                num_rows, den_rows = _edge_block(slicer, w, edge_index, edge_attr, rows, seg)
+                num_rows, den_rows = slicer.edge_sums(slicer.pair_weights(w, edge_index[:, rows]),
+                                                      edge_attr[rows], seg)
                 num.add(first, num_rows)
                 den.add(first, den_rows)
         ctx.slicer, ctx.blocks = slicer, blocks
@@ -106,21 +120,15 @@ class _EdgeSums(torch.autograd.Function):
         grad_params = _ParameterGradients(params, ctx.needs_input_grad[6:])
         grad_w = torch.zeros_like(w)
         for rows, first, seg in ctx.blocks:
-            src, dst = edge_index[0, rows], edge_index[1, rows]
-            w_pair = (w.index_select(0, src) + w.index_select(0, dst)).requires_grad_()    # [e, M]
+            w_pair = ctx.slicer.pair_weights(w, edge_index[:, rows]).requires_grad_()     # [e, M]
             with torch.enable_grad():
                 num, den = ctx.slicer.edge_sums(w_pair, edge_attr[rows], seg)
             window = slice(first, first + seg.num_segments)
             grads = torch.autograd.grad((num, den), [w_pair, *grad_params.trained],
                                         (grad_num[window], grad_den[window]), allow_unused=True)
-            grad_w.index_add_(0, src, grads[0]).index_add_(0, dst, grads[0])
+            grad_w.index_add_(0, edge_index[0, rows], grads[0]).index_add_(0, edge_index[1, rows], grads[0])
             grad_params.add(grads[1:])
         return (None, None, None, None, None, grad_w if ctx.needs_input_grad[5] else None, *grad_params.result())
-
-
-def _edge_block(slicer, w: Tensor, edge_index: Tensor, edge_attr: Tensor, rows: slice, seg: Segments):
-    w_pair = w.index_select(0, edge_index[0, rows]) + w.index_select(0, edge_index[1, rows])  # [e, M]
-    return slicer.edge_sums(w_pair, edge_attr[rows], seg)
 
 
 class _PointSums(torch.autograd.Function):
@@ -132,8 +140,7 @@ class _PointSums(torch.autograd.Function):
     @staticmethod
     def forward(ctx, encoder, slicer, blocks, num_segments, u, *params):
         keep_w = slicer.use_edges       # only the edge branch reads the weights of all points
-        device = u.device.type
-        ctx.autocast = (torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
+        ctx.autocast = _autocast_state(u.device.type)
         w, num, den = None, _Totals(num_segments), _Totals(num_segments)
         with torch.no_grad():
             for rows, first, seg in blocks:
@@ -154,10 +161,9 @@ class _PointSums(torch.autograd.Function):
         u, *params = ctx.saved_tensors
         needs_u, grad_params = ctx.needs_input_grad[4], _ParameterGradients(params, ctx.needs_input_grad[5:])
         grad_u = torch.zeros_like(u) if needs_u else None
-        enabled, dtype = ctx.autocast
         for rows, first, seg in ctx.blocks:
             u_rows = u[rows].detach().requires_grad_(needs_u)
-            with torch.enable_grad(), torch.autocast(u.device.type, dtype=dtype, enabled=enabled):
+            with _recomputing(u.device.type, ctx.autocast):
                 num, den, w_rows = _encode_and_sum(ctx.encoder, ctx.slicer, u_rows, seg)
             window = slice(first, first + seg.num_segments)
             outputs, grads_out = [num, den], [grad_num[window], grad_den[window]]
@@ -208,8 +214,7 @@ class _Decode(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, encoder, slicer, decoder, blocks, tokens, u, *params):
-        device = u.device.type
-        ctx.autocast = (torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
+        ctx.autocast = _autocast_state(u.device.type)
         out = None
         with torch.no_grad():
             for rows, first, seg, ptr in blocks:
@@ -227,10 +232,9 @@ class _Decode(torch.autograd.Function):
         tokens, u, *params = ctx.saved_tensors
         needs_tokens, grad_params = ctx.needs_input_grad[4], _ParameterGradients(params, ctx.needs_input_grad[6:])
         grad_tokens = torch.zeros_like(tokens) if needs_tokens else None
-        enabled, dtype = ctx.autocast
         for rows, first, seg, ptr in ctx.blocks:
             window = tokens[first:first + seg.num_segments].detach().requires_grad_(needs_tokens)
-            with torch.enable_grad(), torch.autocast(u.device.type, dtype=dtype, enabled=enabled):
+            with _recomputing(u.device.type, ctx.autocast):
                 y = _decode_block(*ctx.modules, window, u[rows], ptr)
             inputs = ([window] if needs_tokens else []) + grad_params.trained
             grads = list(torch.autograd.grad(y, inputs, grad_out[rows], allow_unused=True))

@@ -94,8 +94,7 @@ class EdgeAugmentedSlice(nn.Module):
         num, den, w = self.point_sums(x, points)                                      # [S, M, C], [S, M, 1]
         if self.use_edges:
             # (2) edge slices, from the weights of both ends
-            # index_select rather than w[idx]: its backward is a fast index_add_
-            w_pair = w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])  # [E, M]
+            w_pair = self.pair_weights(w, edge_index)                                # [E, M]
             edge_num, edge_den = self.edge_sums(w_pair, edge_attr, edges)             # [S, M, C], [S, M, 1]
             gamma = self.edge_weight(points, edges, x)                               # [S, 1, 1]
             num = num + gamma * edge_num
@@ -118,6 +117,12 @@ class EdgeAugmentedSlice(nn.Module):
         if self.fast is not None:
             return (*fast_path.point_sums(self, w, x, points), w)
         return points.outer(w, self.lin_fx(x)), points.sum(w).unsqueeze(-1), w      # [S, M, C], [S, M, 1]
+
+    @staticmethod
+    def pair_weights(w: Tensor, edge_index: Tensor) -> Tensor:
+        r""":math:`w_p + w_q` [E, M] for every edge :math:`(p, q)`, what :meth:`edge_sums` takes."""
+        # index_select rather than w[idx]: its backward is a fast index_add_
+        return w.index_select(0, edge_index[0]) + w.index_select(0, edge_index[1])
 
     def edge_sums(self, w_pair: Tensor, edge_attr: Tensor, edges: Segments) -> tuple[Tensor, Tensor]:
         r"""Step (2): per instance :math:`\sum_e w^e_{em} (\mathbf{W}_e \mathbf{l}_e + \mathbf{p}_e)`

@@ -102,7 +102,7 @@ class ObjectKNNGraph(BaseTransform):
         edge_index = object_knn_graph(pos, object_id, getattr(store, "batch", None), self.k, self.node_type)
         data[MESH_EDGE].edge_index = edge_index
         data[MESH_EDGE].edge_attr = edge_lengths(pos, edge_index)
-        release_freed_memory()
+        release_freed_memory(pos.size(0))
         return data
 
     def __repr__(self) -> str:

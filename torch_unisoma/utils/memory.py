@@ -17,8 +17,14 @@ def _malloc_trim():
         return None
 
 
-def release_freed_memory() -> None:
-    r"""Returns memory that was freed but kept by the C allocator to the system.
+# below this many rows of work the freed memory is small, and trimming would only make
+# the next small call fault its pages in again
+LARGE_ROWS = 1 << 20
+
+
+def release_freed_memory(rows: int) -> None:
+    r"""Returns memory that was freed but kept by the C allocator to the system, after
+    work on ``rows`` rows (points, edges); nothing below :data:`LARGE_ROWS`.
 
     glibc's ``malloc`` keeps freed chunks below its (adaptive, up to 32 MB) mmap
     threshold in the process heap for reuse. After a burst of large temporaries, such
@@ -26,6 +32,6 @@ def release_freed_memory() -> None:
     counted in the process's resident memory that nothing uses; ``malloc_trim(0)``
     hands it back. A no-op where the C library has no ``malloc_trim``.
     """
-    trim = _malloc_trim()
+    trim = _malloc_trim() if rows >= LARGE_ROWS else None
     if trim is not None:
         trim(0)
