@@ -23,6 +23,10 @@ calibration, and the wall-clock they actually took is reported beside it.
 
     python benchmarks/parity.py --budgets 120 300 --out benchmarks/results/parity
     python benchmarks/parity.py --budgets 120 300 --reference ../Unisoma --out benchmarks/results/parity
+    python benchmarks/parity.py --lockstep 2000 --reference ../Unisoma --out benchmarks/results/parity
+
+``--lockstep STEPS`` asks whether the two codes train the same function: both
+start from the same weights, statistics and order of scenes (see :func:`lockstep`).
 """
 from __future__ import annotations
 
@@ -125,6 +129,37 @@ class Theirs:
                                                                         device="cpu")
         return net, normalizers, s.relative_l2_loss
 
+    def fit_normalizers(self, pickles: str, normalizers) -> None:
+        r"""Their statistics over the training split, accumulated as their ``train()`` does."""
+        from torch.utils.data import default_collate
+
+        s, k = self.script, self.script.config["longtime"]["unisoma"]["k"]
+        items = s.DataLoader_Deforming_Plate_LongTime(data_path=pickles, mode="train")
+        for i in range(len(items)):
+            init, rigid, load, _, target = default_collate([items[i]])
+            normalizers["edges"]["init_deformable_0"](s.knn_edge_builder(init[0], k=k)[0], accumulate=True)
+            for name, value in (("init_deformable_0", init[0]), ("rigid_0", rigid[0]), ("load_0", load[0]),
+                                ("target_deformable_0", target[0])):
+                normalizers["points"][name](value, accumulate=True)
+
+    def step(self, item, net, optimizer, normalizers, criterion) -> float:
+        r"""One step of their training loop's body on one deforming-plate ``item``."""
+        from torch.utils.data import default_collate
+
+        s, k = self.script, self.script.config["longtime"]["unisoma"]["k"]
+        init, rigid, load, _, target = default_collate([item])
+        edges = s.knn_edge_builder(init[0], k=k)
+        edges[0] = normalizers["edges"]["init_deformable_0"](edges[0])
+        points = normalizers["points"]
+        out = net([points["load_0"](load[0])], [points["rigid_0"](rigid[0])], [points["init_deformable_0"](init[0])],
+                  [edges])[0]
+        target = points["target_deformable_0"](target[0])
+        loss = criterion(out[:, :, :3], target[:, :, :3]) + criterion(out[:, :, 3:], target[:, :, 3:])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        return float(loss.detach())
+
     def _test(self, pickles: str, net, normalizers, criterion, log) -> dict:
         with contextlib.redirect_stdout(log):
             self.script.test(pickles, net, self.script.config, normalizers, criterion)
@@ -151,6 +186,93 @@ class Theirs:
                 "last": last}
 
 
+# their normaliser name for each of our statistics (one plate, one actuator)
+THEIR_STATISTICS = {"deformable": ("points", "init_deformable_0"), "rigid": ("points", "rigid_0"),
+                    "load": ("points", "load_0"), "target": ("points", "target_deformable_0"),
+                    "edge": ("edges", "init_deformable_0")}
+
+
+def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> dict:
+    r"""Both codes from the same initial weights (theirs, loaded into ours), the same
+    normalisation statistics and the same order of scenes, at a constant learning
+    rate, step by step: each code's loss, their relative difference, and the
+    relative distance between the two weight vectors. At the end both final weights
+    are tested by one evaluator (ours) on the test split. Where the two codes
+    computed different functions or gradients, the losses would part from the first
+    steps; float rounding alone lets them drift apart only slowly.
+
+    Their statistics are accumulated in float32 and ours in float64 (their edge
+    length's std differs from ours by about 1e-4 relative): ours are replaced by
+    theirs, and the differences are reported."""
+    import torch
+    from torch_geometric.loader import DataLoader
+
+    from torch_unisoma import compat
+    from torch_unisoma.datasets import DeformingPlate
+    from torch_unisoma.training import Predictor, TrainConfig, Trainer, evaluate
+    from torch_unisoma.training.normalize import SceneNormalizer
+
+    theirs = Theirs(reference)
+    net, normalizers, criterion = theirs._setup(os.path.join(out, "lockstep_authors"), 1, seed)
+    kwargs = theirs.script.config["longtime"]["unisoma"]
+    theirs.fit_normalizers(pickles, normalizers)
+    train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
+    test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
+    model = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
+                                             net.state_dict())
+    normalizer = SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(
+        train[i] for i in range(len(train)))
+    statistics = {}
+    for name, (kind, key) in THEIR_STATISTICS.items():
+        theirs_norm = normalizers[kind][key]
+        mean, std = getattr(normalizer, f"{name}_mean"), getattr(normalizer, f"{name}_std")
+        their_mean, their_std = theirs_norm._mean(), theirs_norm._std_with_epsilon()
+        # a constant channel: their std is their epsilon (1e-8), ours 1; both map it to 0
+        varying = their_std > 1e-7
+        statistics[name] = {
+            "mean_abs_diff": float((mean[0] - their_mean).abs().max()),
+            "std_rel_diff": float(((std[0] - their_std) / their_std)[varying].abs().max())}
+        mean[0].copy_(their_mean)
+        std[0].copy_(their_std)
+    predictor = Predictor(model, normalizer)
+    trainer = Trainer(predictor, train, None, TrainConfig(lr=3e-4, min_lr_ratio=1.0, optimizer="adam",
+                                                          weight_decay=1e-5, epochs=1, progress=False))
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-4, weight_decay=1e-5)
+    their_items = theirs.script.DataLoader_Deforming_Plate_LongTime(data_path=pickles, mode="train")
+    order = []
+    generator = torch.Generator().manual_seed(seed)
+    while len(order) < steps:
+        order += torch.randperm(len(train), generator=generator).tolist()
+
+    def distance() -> float:
+        twin = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
+                                                net.state_dict()).state_dict()
+        mine = model.state_dict()
+        num = sum(float((twin[n] - mine[n]).double().square().sum()) for n in mine)
+        return (num / sum(float(twin[n].double().square().sum()) for n in mine)) ** 0.5
+
+    rows = []
+    flush = torch.set_flush_denormal(True)        # both codes alike (ours would flush on its own)
+    try:
+        for step, i in enumerate(order[:steps]):
+            their_loss = theirs.step(their_items[i], net, optimizer, normalizers, criterion)
+            our_loss = trainer.step(next(iter(DataLoader(train, batch_sampler=[[i]]))))
+            row = {"step": step + 1, "theirs": their_loss, "ours": our_loss,
+                   "loss_rel_diff": abs(our_loss - their_loss) / abs(their_loss)}
+            if (step + 1) % max(1, steps // 10) == 0 or step in (0, steps - 1):
+                row["weights_rel_distance"] = distance()
+                print(json.dumps(row), flush=True)
+            rows.append(row)
+    finally:
+        if flush:
+            torch.set_flush_denormal(False)
+    twin = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
+                                            net.state_dict())
+    tested = {"ours": evaluate(predictor, test)["metrics"]["plate"],
+              "theirs": evaluate(Predictor(twin, normalizer), test)["metrics"]["plate"]}
+    return {"steps": steps, "seed": seed, "statistics": statistics, "rows": rows, "test": tested}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budgets", type=float, nargs="+", default=[120.0, 300.0], help="wall-clock seconds")
@@ -160,9 +282,20 @@ def main() -> int:
     parser.add_argument("--num-eval", dest="num_eval", type=int, default=64)
     parser.add_argument("--num-test", dest="num_test", type=int, default=32)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lockstep", type=int, metavar="STEPS",
+                        help="instead of the budgets: STEPS steps of both codes from the same weights, statistics "
+                             "and scene order (needs --reference)")
     args = parser.parse_args()
     out = os.path.abspath(args.out)
     pickles = write_scenes(out, {"train": args.num_train, "eval": args.num_eval, "test": args.num_test}, args.seed)
+    if args.lockstep:
+        if not args.reference:
+            parser.error("--lockstep needs --reference")
+        result = lockstep(pickles, args.reference, args.lockstep, args.seed, out)
+        with open(os.path.join(out, "lockstep.json"), "w") as f:
+            json.dump(result, f, indent=2)
+        print(json.dumps({"statistics": result["statistics"], "test": result["test"]}, indent=2))
+        return 0
     theirs = Theirs(args.reference) if args.reference else None
     epoch_seconds = None
     if theirs is not None:

@@ -3,7 +3,8 @@ import torch
 
 from reference import case_batch, case_scenes, load_cases
 from helpers import DEVICES, permute_scene
-from torch_unisoma.compat import load_reference_state_dict, unisoma_from_reference_kwargs
+from torch_unisoma.compat import load_reference_state_dict, schema_from_reference_kwargs, unisoma_from_reference_kwargs
+from torch_unisoma.data import SceneSchema
 from torch_geometric.data import Batch
 
 CASES = load_cases()
@@ -115,3 +116,30 @@ PAPER = dict(emb_dim=128, slice_num=32, use_edge=True, load_dim=6, rigid_dim=3, 
 def test_parameter_counts_match_the_paper(scene, extra, expected):
     model = unisoma_from_reference_kwargs({**PAPER, **extra})
     assert sum(p.numel() for p in model.parameters()) == expected
+
+
+def renamed(schema, prefix):
+    name = {s: f"{prefix}{i}" for i, s in enumerate(list(schema.deformable) + list(schema.rigid))}
+    return SceneSchema(deformable=[name[s] for s in schema.deformable], rigid=[name[s] for s in schema.rigid],
+                       loads=[name[s] for s in schema.loads], contacts=[(name[a], name[b]) for a, b in schema.contacts])
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_a_schema_with_ones_own_names_computes_the_same_function(name):
+    case = CASES[name]
+    schema = renamed(schema_from_reference_kwargs(case["reference_kwargs"]), "part_")
+    model = unisoma_from_reference_kwargs(case["reference_kwargs"], schema=schema)
+    assert model.schema == schema
+    load_reference_state_dict(model, case["state_dict"]).eval()
+    batch = case_batch(case)
+    with torch.no_grad():
+        torch.testing.assert_close(model(batch), reference_model(case)(batch), rtol=0, atol=0)
+
+
+def test_a_schema_of_another_structure_is_refused():
+    kwargs = CASES["plate"]["reference_kwargs"]
+    generated = schema_from_reference_kwargs(kwargs)
+    extra = SceneSchema(deformable=list(generated.deformable), rigid=list(generated.rigid) + ["spare"],
+                        loads=list(generated.loads), contacts=list(generated.contacts))
+    with pytest.raises(ValueError, match="does not have the reference's structure"):
+        unisoma_from_reference_kwargs(kwargs, schema=extra)

@@ -10,7 +10,7 @@ reshapes their weights into that model.
 from __future__ import annotations
 
 import re
-from typing import Any, Mapping
+from typing import Any, Mapping, Optional
 
 import torch
 from torch import Tensor
@@ -78,16 +78,32 @@ def schema_from_reference_kwargs(kwargs: Mapping[str, Any]) -> SceneSchema:
     return SceneSchema(deformable=deformable, rigid=rigid, loads=loads, contacts=contacts)
 
 
-def unisoma_from_reference_kwargs(kwargs: Mapping[str, Any], fast: Any = True, **options: Any) -> Unisoma:
+def _structure(schema: SceneSchema) -> tuple:
+    """The schema without its names: what the authors' constructor arguments fix."""
+    solids = list(schema.deformable) + list(schema.rigid)
+    return (len(schema.deformable), len(schema.rigid), len(schema.loads),
+            [(solids.index(a), solids.index(b)) for a, b in schema.contacts])
+
+
+def unisoma_from_reference_kwargs(kwargs: Mapping[str, Any], fast: Any = True,
+                                  schema: Optional[SceneSchema] = None, **options: Any) -> Unisoma:
     """Our :class:`~torch_unisoma.Unisoma` computing the same function as the
     authors' ``Unisoma(**kwargs)``. Only ``act='gelu'``, ``bias=False`` and
     ``dropout=0`` (their defaults and the paper's settings) are supported.
-    ``fast`` and ``options`` (``memory``, ``block_points``, ...) are
-    :class:`~torch_unisoma.Unisoma`'s."""
+    ``schema`` names the solids (a dataset's own schema, for instance
+    :class:`~torch_unisoma.datasets.DeformingPlate`'s); it must have the
+    kwargs' solids, loads and contact pairs in their order (default: generated
+    names, :func:`schema_from_reference_kwargs`). ``fast`` and ``options``
+    (``memory``, ``block_points``, ...) are :class:`~torch_unisoma.Unisoma`'s."""
     if kwargs.get("act", "gelu") != "gelu" or kwargs.get("bias", False) or kwargs.get("dropout", 0.0):
         raise ValueError("unisoma_from_reference_kwargs: only act='gelu', bias=False, dropout=0 are supported")
+    generated = schema_from_reference_kwargs(kwargs)
+    if schema is not None and _structure(schema) != _structure(generated):
+        raise ValueError(f"unisoma_from_reference_kwargs: {schema!r} does not have the reference's structure "
+                         f"(deformable, rigid, loads, contact pairs by position: {_structure(generated)}, "
+                         f"got {_structure(schema)})")
     return Unisoma(
-        schema_from_reference_kwargs(kwargs),
+        schema if schema is not None else generated,
         in_channels={
             "deformable": kwargs["input_deformable_dim"],
             "rigid": kwargs["rigid_dim"],

@@ -207,6 +207,27 @@ class Trainer:
         return relative_l2_loss(out, target, store.object_id, getattr(store, "batch", None),
                                 self.schema.num_deformable, self.quantities)
 
+    def step(self, data, generator: Optional[torch.Generator] = None, batch: Optional[int] = None) -> float:
+        r"""One optimisation step on the batch ``data`` (already on the device) at the
+        schedule's learning rate; returns the loss. ``generator`` draws the rollout
+        noise. A NaN or Inf loss raises :class:`NonFiniteLossError`, naming epoch,
+        batch and scenes, before the weights change."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr()
+        loss = self._loss(data, generator if generator is not None else torch.Generator())
+        if not torch.isfinite(loss):
+            where = f" on rank {self.rank}" if self.world_size > 1 else ""
+            at = f", batch {batch}" if batch is not None else ""
+            raise NonFiniteLossError(
+                f"loss became {float(loss)} at epoch {self.state.epoch + 1}{at}{where} ({self._scenes(data)}); "
+                f"the last good checkpoint is {self._path('last.pt') or 'not written (no out_dir)'}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.config.clip:
+            torch.nn.utils.clip_grad_norm_(self.predictor.parameters(), self.config.clip)
+        self.optimizer.step()
+        return float(loss.detach())
+
     def _scenes(self, data) -> str:
         if "trajectory" in data:
             pairs = zip(data.trajectory.view(-1).tolist(), data.frame.view(-1).tolist())
@@ -247,26 +268,13 @@ class Trainer:
                 if self._out_of_budget():
                     break
                 start = time.perf_counter()
-                data = data.to(device)
-                for group in self.optimizer.param_groups:
-                    group["lr"] = self.lr()
-                loss = self._loss(data, noise)
-                if not torch.isfinite(loss):
-                    where = f" on rank {self.rank}" if self.world_size > 1 else ""
-                    raise NonFiniteLossError(
-                        f"loss became {float(loss)} at epoch {epoch + 1}, batch {b}{where} ({self._scenes(data)}); "
-                        f"the last good checkpoint is {self._path('last.pt') or 'not written (no out_dir)'}")
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if c.clip:
-                    torch.nn.utils.clip_grad_norm_(self.predictor.parameters(), c.clip)
-                self.optimizer.step()
+                loss = self.step(data.to(device), noise, batch=b)
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
                 self.state.seconds += time.perf_counter() - start
                 self.state.wall_seconds = self._agreed(self.clock.wall())
                 self.state.step += 1
-                losses.append(float(loss.detach()))
+                losses.append(loss)
                 bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
                 speed = self.state.step / max(self.state.seconds, 1e-9)
                 bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}, "
