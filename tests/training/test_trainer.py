@@ -1,6 +1,7 @@
 
 import pytest
 import torch
+from torch_geometric.loader import DataLoader
 
 from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, TrivialPredictor, build_predictor,
                                     evaluate, evaluate_rollout, predictor_from_checkpoint)
@@ -78,6 +79,35 @@ def test_training_lowers_the_training_loss(press, model):
     assert state.history[-1] < state.history[0]
     result = evaluate(predictor, evaluation)
     assert set(result["metrics"]["plate"]) == {"geometry", "stress"} and result["infer_ms"] > 0
+
+
+def test_one_step_at_a_time_is_what_the_loop_does(press):
+    # Trainer.step on the loop's batches, in the loop's order, reaches the loop's weights exactly
+    train, _ = press
+    looped, stepped = small(train), small(train)
+    settings = TrainConfig(epochs=1, flush_denormal=False, **CONFIG)
+    Trainer(looped, train, None, settings).train()
+    trainer = Trainer(stepped, train, None, settings)
+    trainer.sampler.set_epoch(0)
+    for data in DataLoader(train, batch_sampler=trainer.sampler):
+        loss = trainer.step(data)
+        trainer.state.step += 1
+        assert isinstance(loss, float) and loss > 0
+    for key, value in weights(looped).items():
+        torch.testing.assert_close(stepped.state_dict()[key], value, rtol=0, atol=0, msg=key)
+
+
+def test_a_non_finite_step_leaves_the_weights_as_they_were(press):
+    train, _ = press
+    predictor = small(train)
+    with torch.no_grad():
+        predictor.model.decoders[0].head.lin2.weight[0, 0] = float("inf")
+    before = weights(predictor)
+    batch = next(iter(DataLoader(train, batch_size=2)))
+    with pytest.raises(NonFiniteLossError, match=r"loss became (nan|inf) at epoch 1 \(trajectory \d+ frame 0"):
+        Trainer(predictor, train, None, TrainConfig(**CONFIG)).step(batch)
+    for key, value in before.items():
+        assert torch.equal(predictor.state_dict()[key], value), key
 
 
 def test_trivial_predictor_is_no_motion_and_mean_stress(press):
