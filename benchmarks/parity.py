@@ -27,6 +27,12 @@ calibration, and the wall-clock they actually took is reported beside it.
 
 ``--lockstep STEPS`` asks whether the two codes train the same function: both
 start from the same weights, statistics and order of scenes (see :func:`lockstep`).
+``--rescore`` scores a finished run's saved weights again (see :func:`rescore`).
+
+Besides the paper's figure (the mean over test scenes of each scene's relative L2)
+both codes get the median over scenes, through our evaluator: a scene that the tool
+barely presses has little stress, and its relative stress error can weigh on the
+mean far more than the others.
 """
 from __future__ import annotations
 
@@ -69,13 +75,10 @@ def ours(pickles: str, budget: float, out: str, seed: int) -> dict:
         "train.weight_decay=1e-5", f"train.budget={budget}", "train.epochs=1000000", f"train.seed={seed}",
         "train.progress=false", f"out={out!r}"])
     result = run_training(config, log=lambda message: None)
-    plate = result["metrics"]["plate"]
-    last = result["last"]["metrics"]["plate"]
     return {"code": "torch_unisoma", "budget": budget, "wall_seconds": result["wall_seconds"],
             "steps": result["steps"], "cpu_share": result["clocks"]["cpu_share"],
             "starved": result["clocks"]["starved"],
-            "best": {"geometry": plate["geometry"], "stress": plate["stress"]},
-            "last": {"geometry": last["geometry"], "stress": last["stress"]}}
+            "best": scores(result), "last": scores(result["last"])}
 
 
 class Theirs:
@@ -179,9 +182,21 @@ class Theirs:
         steps = sum(1 for row in log.getvalue().splitlines() if ", batch: " in row and "train_loss" in row)
         last_weights = copy.deepcopy(net.state_dict())
         best = self._test(pickles, net, normalizers, criterion, io.StringIO())
+        best_weights = copy.deepcopy(net.state_dict())         # their test() loaded their best checkpoint
         path = os.path.join(self.script.assets_root, "checkpoints", "Unisoma_longtime_best_model_parity.pth")
         torch.save(last_weights, path)                         # their test() reads this file: now the last weights
         last = self._test(pickles, net, normalizers, criterion, io.StringIO())
+        # the same weights through our evaluator: their means again (a check) and the medians
+        from torch_unisoma.datasets import DeformingPlate
+        from torch_unisoma.training import evaluate
+
+        kwargs = self.script.config["longtime"]["unisoma"]
+        train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
+        test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
+        for row, weights in ((best, best_weights), (last, last_weights)):
+            ours = scores(evaluate(as_ours(kwargs, train, weights, normalizers)[0], test))
+            row.update(median_geometry=ours["median_geometry"], median_stress=ours["median_stress"],
+                       our_evaluator={"geometry": ours["geometry"], "stress": ours["stress"]})
         return {"code": "authors", "epochs": epochs, "wall_seconds": seconds, "steps": steps, "best": best,
                 "last": last}
 
@@ -190,6 +205,74 @@ class Theirs:
 THEIR_STATISTICS = {"deformable": ("points", "init_deformable_0"), "rigid": ("points", "rigid_0"),
                     "load": ("points", "load_0"), "target": ("points", "target_deformable_0"),
                     "edge": ("edges", "init_deformable_0")}
+
+
+def as_ours(kwargs: dict, train, state_dict, normalizers):
+    r"""Their weights and their normalisation statistics in our :class:`Predictor`, so that
+    one evaluator tests both codes. Returns the predictor and, per statistic, how far
+    the statistics ours fits on ``train`` are from theirs (theirs are accumulated in
+    float32, ours in float64)."""
+    from torch_unisoma import compat
+    from torch_unisoma.training import Predictor
+    from torch_unisoma.training.normalize import SceneNormalizer
+
+    model = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
+                                             state_dict)
+    normalizer = SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(
+        train[i] for i in range(len(train)))
+    differences = {}
+    for name, (kind, key) in THEIR_STATISTICS.items():
+        theirs = normalizers[kind][key]
+        mean, std = getattr(normalizer, f"{name}_mean"), getattr(normalizer, f"{name}_std")
+        their_mean, their_std = theirs._mean(), theirs._std_with_epsilon()
+        # a constant channel: their std is their epsilon (1e-8), ours 1; both map it to 0
+        varying = their_std > 1e-7
+        differences[name] = {"mean_abs_diff": float((mean[0] - their_mean).abs().max()),
+                             "std_rel_diff": float(((std[0] - their_std) / their_std)[varying].abs().max())}
+        mean[0].copy_(their_mean)
+        std[0].copy_(their_std)
+    return Predictor(model, normalizer), differences
+
+
+def scores(result: dict) -> dict:
+    r"""Mean (the paper's figure) and median over test scenes of one evaluation."""
+    mean, median = result["metrics"]["plate"], result["median_metrics"]["plate"]
+    return {"geometry": mean["geometry"], "stress": mean["stress"],
+            "median_geometry": median["geometry"], "median_stress": median["stress"]}
+
+
+def rescore(out: str, reference: str, seed: int) -> dict:
+    r"""Scores (mean and median) of a finished run's saved weights on its test split,
+    through our evaluator: ours ``best`` and ``last``, theirs ``last`` (their best
+    checkpoint's file holds their last weights once :meth:`Theirs.run` is done).
+    For runs written before the medians were reported."""
+    import torch
+
+    from torch_unisoma.datasets import DeformingPlate
+    from torch_unisoma.training import evaluate, predictor_from_checkpoint
+
+    theirs = Theirs(reference)
+    pickles = os.path.join(out, "pickles")
+    net, normalizers, _ = theirs._setup(os.path.join(out, "rescore_authors"), 1, seed)
+    kwargs = theirs.script.config["longtime"]["unisoma"]
+    train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
+    test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
+    rows = {}
+    for run in sorted(os.listdir(out)):
+        if run.startswith("ours_"):
+            for name in ("best", "last"):
+                predictor, _ = predictor_from_checkpoint(os.path.join(out, run, f"{name}.pt"))
+                rows[f"{run}/{name}"] = scores(evaluate(predictor, test))
+        elif run.startswith("authors_") and run != "authors_calibration":
+            assets = os.path.join(out, run, "assets")
+            for kind in ("points", "edges"):
+                for key, norm in normalizers[kind].items():
+                    norm.load_variable(os.path.join(
+                        assets, "normalizers", f"Unisoma_longtime_{kind}_{key}_normalizer_parity.pth"))
+            weights = torch.load(os.path.join(assets, "checkpoints", "Unisoma_longtime_best_model_parity.pth"),
+                                 weights_only=True)
+            rows[f"{run}/last"] = scores(evaluate(as_ours(kwargs, train, weights, normalizers)[0], test))
+    return rows
 
 
 def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> dict:
@@ -209,8 +292,7 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
 
     from torch_unisoma import compat
     from torch_unisoma.datasets import DeformingPlate
-    from torch_unisoma.training import Predictor, TrainConfig, Trainer, evaluate
-    from torch_unisoma.training.normalize import SceneNormalizer
+    from torch_unisoma.training import TrainConfig, Trainer, evaluate
 
     theirs = Theirs(reference)
     net, normalizers, criterion = theirs._setup(os.path.join(out, "lockstep_authors"), 1, seed)
@@ -218,23 +300,8 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
     theirs.fit_normalizers(pickles, normalizers)
     train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
     test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
-    model = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
-                                             net.state_dict())
-    normalizer = SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(
-        train[i] for i in range(len(train)))
-    statistics = {}
-    for name, (kind, key) in THEIR_STATISTICS.items():
-        theirs_norm = normalizers[kind][key]
-        mean, std = getattr(normalizer, f"{name}_mean"), getattr(normalizer, f"{name}_std")
-        their_mean, their_std = theirs_norm._mean(), theirs_norm._std_with_epsilon()
-        # a constant channel: their std is their epsilon (1e-8), ours 1; both map it to 0
-        varying = their_std > 1e-7
-        statistics[name] = {
-            "mean_abs_diff": float((mean[0] - their_mean).abs().max()),
-            "std_rel_diff": float(((std[0] - their_std) / their_std)[varying].abs().max())}
-        mean[0].copy_(their_mean)
-        std[0].copy_(their_std)
-    predictor = Predictor(model, normalizer)
+    predictor, statistics = as_ours(kwargs, train, net.state_dict(), normalizers)
+    model = predictor.model
     trainer = Trainer(predictor, train, None, TrainConfig(lr=3e-4, min_lr_ratio=1.0, optimizer="adam",
                                                           weight_decay=1e-5, epochs=1, progress=False))
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-4, weight_decay=1e-5)
@@ -266,10 +333,8 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
     finally:
         if flush:
             torch.set_flush_denormal(False)
-    twin = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
-                                            net.state_dict())
-    tested = {"ours": evaluate(predictor, test)["metrics"]["plate"],
-              "theirs": evaluate(Predictor(twin, normalizer), test)["metrics"]["plate"]}
+    tested = {"ours": scores(evaluate(predictor, test)),
+              "theirs": scores(evaluate(as_ours(kwargs, train, net.state_dict(), normalizers)[0], test))}
     return {"steps": steps, "seed": seed, "statistics": statistics, "rows": rows, "test": tested}
 
 
@@ -285,8 +350,18 @@ def main() -> int:
     parser.add_argument("--lockstep", type=int, metavar="STEPS",
                         help="instead of the budgets: STEPS steps of both codes from the same weights, statistics "
                              "and scene order (needs --reference)")
+    parser.add_argument("--rescore", action="store_true",
+                        help="score the saved weights of a finished run in --out again, with medians")
     args = parser.parse_args()
     out = os.path.abspath(args.out)
+    if args.rescore:
+        if not args.reference:
+            parser.error("--rescore needs --reference")
+        rows = rescore(out, args.reference, args.seed)
+        with open(os.path.join(out, "rescore.json"), "w") as f:
+            json.dump(rows, f, indent=2)
+        print(json.dumps(rows, indent=2))
+        return 0
     pickles = write_scenes(out, {"train": args.num_train, "eval": args.num_eval, "test": args.num_test}, args.seed)
     if args.lockstep:
         if not args.reference:
@@ -316,12 +391,13 @@ def main() -> int:
             print(json.dumps(row), flush=True)
     with open(os.path.join(out, "parity.json"), "w") as f:
         json.dump({"rows": rows, "epoch_seconds_authors": epoch_seconds}, f, indent=2)
-    print("\n| code | budget s | wall s | steps | best geometry | best stress | last geometry | last stress |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| code | budget s | wall s | steps | best geometry | best stress | last geometry | last stress "
+          "| median stress, best / last |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['code']} | {r['budget']:g} | {r['wall_seconds']:.0f} | {r['steps']} | "
               f"{r['best']['geometry']:.4f} | {r['best']['stress']:.3f} | {r['last']['geometry']:.4f} | "
-              f"{r['last']['stress']:.3f} |")
+              f"{r['last']['stress']:.3f} | {r['best']['median_stress']:.3f} / {r['last']['median_stress']:.3f} |")
     return 0
 
 

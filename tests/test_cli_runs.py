@@ -28,7 +28,8 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     assert result["model"] == "unisoma" and result["epochs"] == 2 and "plate" in result["metrics"]
     assert main(["evaluate", "--config", config, "--checkpoint", str(run / "best.pt"), "--json",
                  str(tmp_path / "m.json")] + TINY) == 0
-    assert "plate: geometry" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "plate: geometry" in printed and "median over scenes: geometry" in printed
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert [(m["model"], m["checkpoint"]) for m in report["models"]] == [
@@ -41,6 +42,9 @@ def test_train_evaluate_and_report(tmp_path, capsys):
         assert os.path.getsize(tmp_path / "report" / plot) > 1000
     text = (tmp_path / "report" / "report.md").read_text()
     assert "unisoma (best)" in text and "unisoma (last)" in text and "Checkpoints: best.pt" in text
+    for row in report["models"]:
+        assert set(row["median_metrics"]["plate"]) == set(row["metrics"]["plate"]) == {"geometry", "stress"}
+    assert "The typical scene: the median over test scenes" in text
 
 
 def test_rollout_command(tmp_path, capsys):

@@ -66,6 +66,9 @@ def _print_metrics(result: dict) -> None:
         trivial = result.get("trivial", {}).get("metrics", {}).get(solid, {})
         base = ", ".join(f"{q} {v:.4g}" for q, v in trivial.items())
         print(f"{solid}: {values}" + (f"   (trivial: {base})" if base else ""))
+        median = result.get("median_metrics", {}).get(solid, {})
+        if median:
+            print(f"{' ' * len(solid)}  median over scenes: " + ", ".join(f"{q} {v:.4g}" for q, v in median.items()))
     if "rollout" in result:
         print(f"rollout RMSE-all {result['rollout']['rmse_all']:.4g}"
               f" (trivial {result['trivial']['rollout']['rmse_all']:.4g})")

@@ -104,7 +104,8 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))
     # best.pt from the final evaluation holds the final weights: no second test pass
     last = result if state.best_epoch == state.epoch else run_evaluation(config, os.path.join(out, "last.pt"))
-    result["last"] = {k: last[k] for k in ("metrics", "error") + (("rollout",) if "rollout" in last else ())}
+    kept = ("metrics", "error", "median_metrics") + (("rollout",) if "rollout" in last else ())
+    result["last"] = {k: last[k] for k in kept}
     with open(os.path.join(out, "result.json"), "w") as f:
         json.dump(result, f, indent=2)
     return result
@@ -125,8 +126,10 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
         result = evaluate(predictor, test_set, device)
         rollout = trivial_rollout = None
     trivial = evaluate(TrivialPredictor(predictor.normalizer), test_set, device)
-    out = {"metrics": result["metrics"], "error": result["error"], "infer_ms": result["infer_ms"],
-           "trivial": {"metrics": trivial["metrics"], "error": trivial["error"]}, "split": split,
+    out = {"metrics": result["metrics"], "error": result["error"], "median_metrics": result["median_metrics"],
+           "infer_ms": result["infer_ms"],
+           "trivial": {"metrics": trivial["metrics"], "error": trivial["error"],
+                       "median_metrics": trivial["median_metrics"]}, "split": split,
            "evaluated_at": time.strftime("%Y-%m-%d %H:%M:%S")}
     if rollout is not None:
         out["rollout"] = rollout

@@ -58,6 +58,13 @@ def _merge_metrics(runs: list[dict]) -> tuple[dict, Optional[dict]]:
     return mean, std
 
 
+def _medians(runs: list[dict]) -> Optional[dict]:
+    r"""The per-scene medians, averaged over seeds (``None`` for result files written before them)."""
+    if any("median_metrics" not in r for r in runs):
+        return None
+    return _merge_metrics([r["median_metrics"] for r in runs])[0]
+
+
 def _merge_clocks(runs: list[Optional[dict]]) -> Optional[dict]:
     if any(c is None for c in runs):
         return None
@@ -91,8 +98,8 @@ def _rows(results: Sequence[dict]) -> list[dict]:
             base[key] = None if any(v is None for v in values) else _mean_std(values)[0]
         base["best_epoch"] = [r.get("best_epoch") for r in runs] if len(runs) > 1 else first.get("best_epoch")
         metrics, std = _merge_metrics([r["metrics"] for r in runs])
-        row = dict(base, checkpoint="best", metrics=metrics, metrics_std=std, curve=_curve(first),
-                   curves=[_curve(r) for r in runs])
+        row = dict(base, checkpoint="best", metrics=metrics, metrics_std=std, median_metrics=_medians(runs),
+                   curve=_curve(first), curves=[_curve(r) for r in runs])
         if "rollout" in first:
             values = [r["rollout"]["rmse_all"] for r in runs]
             row["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
@@ -100,7 +107,8 @@ def _rows(results: Sequence[dict]) -> list[dict]:
         rows.append(row)
         if all("last" in r for r in runs):
             metrics, std = _merge_metrics([r["last"]["metrics"] for r in runs])
-            last = dict(base, checkpoint="last", metrics=metrics, metrics_std=std, curve=[], curves=[])
+            last = dict(base, checkpoint="last", metrics=metrics, metrics_std=std,
+                        median_metrics=_medians([r["last"] for r in runs]), curve=[], curves=[])
             if "rollout" in first["last"]:
                 values = [r["last"]["rollout"]["rmse_all"] for r in runs]
                 last["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
@@ -110,7 +118,7 @@ def _rows(results: Sequence[dict]) -> list[dict]:
         trivial = results[0]["trivial"]
         row = {"model": "trivial", "checkpoint": None, "params": 0, "wall_seconds": 0.0, "train_seconds": 0.0,
                "step_ms": None, "infer_ms": None, "clocks": None, "metrics": trivial["metrics"],
-               "metrics_std": None, "curve": [], "curves": []}
+               "metrics_std": None, "median_metrics": trivial.get("median_metrics"), "curve": [], "curves": []}
         if "rollout" in trivial:
             row["rollout"] = {"rmse_all": trivial["rollout"]["rmse_all"],
                               "rmse_per_step": trivial["rollout"]["rmse_per_step"]}
@@ -191,6 +199,16 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
             rollout = r.get("rollout", {})
             cells.append(_pm(rollout.get("rmse_all"), rollout.get("rmse_all_std")))
         lines.append("| " + " | ".join(cells) + " |")
+    medians = [r for r in rows if r.get("median_metrics")]
+    if medians:
+        lines += ["", "The typical scene: the median over test scenes of the same relative L2 (the table above "
+                  "is their mean, which scenes with little of a quantity, a solid barely stressed, can "
+                  "dominate).", "",
+                  "| " + " | ".join(["model"] + [f"{s} {q}" for s, q in columns]) + " |",
+                  "|" + "---|" * (1 + len(columns))]
+        for r in medians:
+            cells = [_fmt(r["median_metrics"].get(s, {}).get(q)) for s, q in columns]
+            lines.append("| " + " | ".join([_label(r)] + cells) + " |")
     lines += ["", "![validation error against wall-clock](error_vs_time.png)",
               "![validation error against steps](error_vs_steps.png)",
               "![validation error per solid and quantity](validation_curves.png)", ""]

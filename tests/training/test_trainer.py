@@ -110,6 +110,15 @@ def test_a_non_finite_step_leaves_the_weights_as_they_were(press):
         assert torch.equal(predictor.state_dict()[key], value), key
 
 
+def test_the_median_beside_the_mean_is_the_typical_scenes_error(press):
+    train, evaluation = press
+    result = evaluate(small(train), train)
+    per_scene = result["per_scene"]                               # [scenes, solids, quantities]
+    for i, q in enumerate(("geometry", "stress")):
+        assert result["median_metrics"]["plate"][q] == pytest.approx(float(per_scene[:, 0, i].quantile(0.5)))
+        assert result["metrics"]["plate"][q] == pytest.approx(float(per_scene[:, 0, i].mean()))
+
+
 def test_trivial_predictor_is_no_motion_and_mean_stress(press):
     train, _ = press
     predictor = small(train)

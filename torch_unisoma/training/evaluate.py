@@ -22,8 +22,13 @@ def metric_name(quantity: str) -> str:
 @torch.no_grad()
 def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_items: Optional[int] = None) -> dict:
     r"""``{"metrics": {solid: {quantity: mean relative L2}}, "error": mean over
-    solids and quantities, "per_scene": [B, O, Q], "infer_ms": per scene}``.
+    solids and quantities, "median_metrics": {solid: {quantity: median over
+    scenes}}, "per_scene": [B, O, Q], "infer_ms": per scene}``.
 
+    ``metrics`` is the paper's figure, the mean over scenes of each scene's
+    relative L2. A scene with little of a quantity (a plate barely touched, so
+    barely stressed) has a small denominator and can weigh on that mean far more
+    than the others; ``median_metrics`` is the typical scene's error beside it.
     A quantity whose targets are all zero for a solid (the PEEQ of an elastic
     insert) has no relative error and is left out of that solid's metrics."""
     if hasattr(predictor, "eval"):
@@ -48,12 +53,16 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
             nonzero = store.y[:, list(q.columns)].abs().amax(dim=1) > 0
             present[:, i] |= torch.bincount(store.object_id[nonzero].cpu(), minlength=len(present)) > 0
     per_scene = torch.cat(rows).double()                                   # [B, O, Q]
-    mean = per_scene.mean(dim=0)
-    metrics = {solid: {metric_name(q.name): float(mean[o, i]) for i, q in enumerate(dataset.quantities)
-                       if present[o, i]}
-               for o, solid in enumerate(dataset.schema.deformable)}
+
+    def per_quantity(values: torch.Tensor) -> dict:                        # [O, Q] -> {solid: {quantity}}
+        return {solid: {metric_name(q.name): float(values[o, i]) for i, q in enumerate(dataset.quantities)
+                        if present[o, i]}
+                for o, solid in enumerate(dataset.schema.deformable)}
+
+    metrics = per_quantity(per_scene.mean(dim=0))
     values = [v for m in metrics.values() for v in m.values()]
-    return {"metrics": metrics, "error": sum(values) / len(values), "per_scene": per_scene,
+    return {"metrics": metrics, "error": sum(values) / len(values),
+            "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0)), "per_scene": per_scene,
             "infer_ms": 1e3 * seconds / max(count, 1)}
 
 
