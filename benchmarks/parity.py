@@ -194,7 +194,7 @@ class Theirs:
         train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
         test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
         for row, weights in ((best, best_weights), (last, last_weights)):
-            ours = scores(evaluate(as_ours(kwargs, train, weights, normalizers)[0], test))
+            ours = scores(evaluate(as_ours(kwargs, train, weights, normalizers), test))
             row.update(median_geometry=ours["median_geometry"], median_stress=ours["median_stress"],
                        our_evaluator={"geometry": ours["geometry"], "stress": ours["stress"]})
         return {"code": "authors", "epochs": epochs, "wall_seconds": seconds, "steps": steps, "best": best,
@@ -209,29 +209,33 @@ THEIR_STATISTICS = {"deformable": ("points", "init_deformable_0"), "rigid": ("po
 
 def as_ours(kwargs: dict, train, state_dict, normalizers):
     r"""Their weights and their normalisation statistics in our :class:`Predictor`, so that
-    one evaluator tests both codes. Returns the predictor and, per statistic, how far
-    the statistics ours fits on ``train`` are from theirs (theirs are accumulated in
-    float32, ours in float64)."""
+    one evaluator tests both codes (``train`` gives the schema and widths)."""
     from torch_unisoma import compat
     from torch_unisoma.training import Predictor
     from torch_unisoma.training.normalize import SceneNormalizer
 
     model = compat.load_reference_state_dict(compat.unisoma_from_reference_kwargs(kwargs, schema=train.schema),
                                              state_dict)
-    normalizer = SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(
-        train[i] for i in range(len(train)))
-    differences = {}
+    normalizer = SceneNormalizer(train.schema, train.in_channels, train.out_channels)
     for name, (kind, key) in THEIR_STATISTICS.items():
-        theirs = normalizers[kind][key]
-        mean, std = getattr(normalizer, f"{name}_mean"), getattr(normalizer, f"{name}_std")
-        their_mean, their_std = theirs._mean(), theirs._std_with_epsilon()
+        getattr(normalizer, f"{name}_mean")[0].copy_(normalizers[kind][key]._mean())
+        getattr(normalizer, f"{name}_std")[0].copy_(normalizers[kind][key]._std_with_epsilon())
+    normalizer.fitted.fill_(True)
+    return Predictor(model, normalizer)
+
+
+def statistics_differences(ours, theirs) -> dict:
+    r"""Per statistic, how far our normaliser ``ours`` (float64 sums) is from ``theirs``
+    (their statistics in our layout, accumulated in float32)."""
+    differences = {}
+    for name in THEIR_STATISTICS:
+        mean, std = getattr(ours, f"{name}_mean")[0], getattr(ours, f"{name}_std")[0]
+        their_mean, their_std = getattr(theirs, f"{name}_mean")[0], getattr(theirs, f"{name}_std")[0]
         # a constant channel: their std is their epsilon (1e-8), ours 1; both map it to 0
         varying = their_std > 1e-7
-        differences[name] = {"mean_abs_diff": float((mean[0] - their_mean).abs().max()),
-                             "std_rel_diff": float(((std[0] - their_std) / their_std)[varying].abs().max())}
-        mean[0].copy_(their_mean)
-        std[0].copy_(their_std)
-    return Predictor(model, normalizer), differences
+        differences[name] = {"mean_abs_diff": float((mean - their_mean).abs().max()),
+                             "std_rel_diff": float(((std - their_std) / their_std)[varying].abs().max())}
+    return differences
 
 
 def scores(result: dict) -> dict:
@@ -271,7 +275,7 @@ def rescore(out: str, reference: str, seed: int) -> dict:
                         assets, "normalizers", f"Unisoma_longtime_{kind}_{key}_normalizer_parity.pth"))
             weights = torch.load(os.path.join(assets, "checkpoints", "Unisoma_longtime_best_model_parity.pth"),
                                  weights_only=True)
-            rows[f"{run}/last"] = scores(evaluate(as_ours(kwargs, train, weights, normalizers)[0], test))
+            rows[f"{run}/last"] = scores(evaluate(as_ours(kwargs, train, weights, normalizers), test))
     return rows
 
 
@@ -293,6 +297,7 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
     from torch_unisoma import compat
     from torch_unisoma.datasets import DeformingPlate
     from torch_unisoma.training import TrainConfig, Trainer, evaluate
+    from torch_unisoma.training.normalize import SceneNormalizer
 
     theirs = Theirs(reference)
     net, normalizers, criterion = theirs._setup(os.path.join(out, "lockstep_authors"), 1, seed)
@@ -300,8 +305,11 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
     theirs.fit_normalizers(pickles, normalizers)
     train = DeformingPlate(pickles, split="train", task="longtime", k=kwargs["k"])
     test = DeformingPlate(pickles, split="test", task="longtime", k=kwargs["k"])
-    predictor, statistics = as_ours(kwargs, train, net.state_dict(), normalizers)
+    predictor = as_ours(kwargs, train, net.state_dict(), normalizers)
     model = predictor.model
+    statistics = statistics_differences(
+        SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(train[i] for i in range(len(train))),
+        predictor.normalizer)
     trainer = Trainer(predictor, train, None, TrainConfig(lr=3e-4, min_lr_ratio=1.0, optimizer="adam",
                                                           weight_decay=1e-5, epochs=1, progress=False))
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-4, weight_decay=1e-5)
@@ -334,7 +342,7 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
         if flush:
             torch.set_flush_denormal(False)
     tested = {"ours": scores(evaluate(predictor, test)),
-              "theirs": scores(evaluate(as_ours(kwargs, train, net.state_dict(), normalizers)[0], test))}
+              "theirs": scores(evaluate(as_ours(kwargs, train, net.state_dict(), normalizers), test))}
     return {"steps": steps, "seed": seed, "statistics": statistics, "rows": rows, "test": tested}
 
 

@@ -186,7 +186,7 @@ class Trainer:
         return low + (c.lr - low) * 0.5 * (1 + math.cos(math.pi * self.progress()))
 
     # -- one step --------------------------------------------------------------------
-    def _loss(self, data, generator: torch.Generator):
+    def _loss(self, data, generator: Optional[torch.Generator]):
         norm = self.predictor.normalizer
         store = data["deformable"]
         target = norm.targets(store.y, store.object_id)
@@ -210,11 +210,12 @@ class Trainer:
     def step(self, data, generator: Optional[torch.Generator] = None, batch: Optional[int] = None) -> float:
         r"""One optimisation step on the batch ``data`` (already on the device) at the
         schedule's learning rate; returns the loss. ``generator`` draws the rollout
-        noise. A NaN or Inf loss raises :class:`NonFiniteLossError`, naming epoch,
-        batch and scenes, before the weights change."""
+        noise (default: torch's global generator). A NaN or Inf loss raises
+        :class:`NonFiniteLossError`, naming epoch, batch and scenes, before the
+        weights change."""
         for group in self.optimizer.param_groups:
             group["lr"] = self.lr()
-        loss = self._loss(data, generator if generator is not None else torch.Generator())
+        loss = self._loss(data, generator)
         if not torch.isfinite(loss):
             where = f" on rank {self.rank}" if self.world_size > 1 else ""
             at = f", batch {batch}" if batch is not None else ""
