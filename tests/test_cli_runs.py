@@ -1,6 +1,7 @@
 r"""The command line end to end on tiny simulated data: train, evaluate, rollout, report, demo."""
 import json
 import os
+import re
 
 import pytest
 
@@ -18,6 +19,11 @@ def config_file(tmp_path, scene="press", task="longtime"):
                     f'root = "{tmp_path / "data"}"\n[model]\nname = "unisoma"\nhidden_channels = 16\n'
                     'num_slices = 4\nheads = 2\n[train]\nepochs = 2\nbatch_size = 2\n')
     return str(path)
+
+
+def assert_every_linked_image_exists(folder):
+    linked = re.findall(r"!\[[^]]*\]\(([^)]+)\)", (folder / "report.md").read_text())
+    assert linked and [name for name in linked if not (folder / name).is_file()] == []
 
 
 def test_train_evaluate_and_report(tmp_path, capsys):
@@ -45,6 +51,7 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     for row in report["models"]:
         assert set(row["median_metrics"]["plate"]) == set(row["metrics"]["plate"]) == {"geometry", "stress"}
     assert "The typical scene: the median over test scenes" in text
+    assert_every_linked_image_exists(tmp_path / "report")
 
 
 def test_rollout_command(tmp_path, capsys):
@@ -76,6 +83,7 @@ def test_demo_writes_the_whole_report(tmp_path):
                  "vtu/unisoma/test000_plate.vtu",
                  "vtu/graphsage/test002.vtm"):
         assert (out / name).exists(), name
+    assert_every_linked_image_exists(out)
 
 
 def test_bad_data_is_one_line_not_a_traceback(tmp_path, capsys):

@@ -206,7 +206,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
     test_set = make_dataset(base, "test", progress=False)
     device = base["train"]["device"]
     dataset_name = f"{base['data']['source']} {base['data']['scene']} ({test_set.task}), {len(seeds)} seed(s)"
-    report = write_report(results, out, dataset_name, machine_info(device))
+    report = write_report(results, out, dataset_name, machine_info(device), error_map=True)
     scenes = [test_set[i] for i in range(min(num_maps, len(test_set)))]
     predictions = {}
     for name in models:

@@ -155,7 +155,7 @@ def _label(r: dict) -> str:
     return r["model"] if not r.get("checkpoint") else f"{r['model']} ({r['checkpoint']})"
 
 
-def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str]) -> str:
+def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str], error_map: bool) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
     head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
         f"{s} {q}" for s, q in columns]
@@ -178,7 +178,7 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
         lines += [f"Every number is the mean ± standard deviation over seeds {seeds} (training seed: "
                   "initialisation, data order); every seed's curve is plotted.", ""]
     if comparable:
-        lines += ["Timings: no run was starved by other work on the machine; its timings are comparable.", ""]
+        lines += ["Timings: no run was starved by other work on the machine, so the timings are comparable.", ""]
     elif comparable is None:
         lines += ["Timings: some runs did not record their CPU share (older result files); whether they "
                   "were starved by other work is unknown.", ""]
@@ -214,13 +214,17 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
               "![validation error per solid and quantity](validation_curves.png)", ""]
     if has_rollout:
         lines += ["![rollout error against step](rollout_error.png)", ""]
-    lines += ["![error maps](error_map.png)", ""]
+    if error_map:
+        lines += ["![error maps](error_map.png)", ""]
     return "\n".join(lines)
 
 
-def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: dict) -> dict:
+def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: dict,
+                 error_map: bool = False) -> dict:
     r"""Writes the report files for ``results`` (one dict per model, as
-    :func:`torch_unisoma.experiment.run_training` returns) into ``out_dir``."""
+    :func:`torch_unisoma.experiment.run_training` returns) into ``out_dir``;
+    ``error_map=True`` links ``error_map.png``, which the caller then writes
+    with :func:`plot_error_maps` (the demo does)."""
     os.makedirs(out_dir, exist_ok=True)
     rows = _rows(results)
     selection = next((r.get("selection") for r in results if r.get("selection")), None)
@@ -230,7 +234,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     with open(os.path.join(out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     with open(os.path.join(out_dir, "report.md"), "w") as f:
-        f.write(_markdown(rows, dataset, machine, selection))
+        f.write(_markdown(rows, dataset, machine, selection, error_map))
     plt = _plt()
     trained = [r for r in rows if r["curve"]]
     ylabel = "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error"

@@ -121,3 +121,21 @@ def test_ood_split_separates_materials(tmp_path):
 def test_unknown_scene_is_named(tmp_path):
     with pytest.raises(ValueError, match="scene must be one of"):
         SimulatedScenes(str(tmp_path), "squash")
+
+
+def test_a_diverged_simulation_is_refused_naming_the_sample(tmp_path, monkeypatch):
+    import torch_unisoma.datasets.simulated as simulated
+    real = simulated.run_scene
+
+    def diverging(spec):
+        out = real(spec)
+        out["solids"]["metal"]["stress"][3:] = np.nan         # stress blows up from frame 3
+        return out
+
+    monkeypatch.setattr(simulated, "run_scene", diverging)
+    with pytest.raises(RuntimeError, match=r"stamp sample test #2 \(seed 5\).*'metal' stress.*frame 3"):
+        simulated.simulate_sample("stamp", seed=5, split="test", index=2, cell=0.004, steps=40, frames=5,
+                                  ood=False)
+    with pytest.raises(RuntimeError, match="sample train #0"):
+        SimulatedScenes(str(tmp_path), scene="stamp", split="train", num_samples=1, seed=0, **FAST)
+    assert not [f for _, _, files in os.walk(tmp_path) for f in files if f.endswith(".pt")]

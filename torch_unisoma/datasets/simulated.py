@@ -30,7 +30,9 @@ _OOD_PARTS = {"train": (0.0, 0.7), "eval": (0.0, 0.7), "test": (0.7, 1.0)}
 
 def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, steps: int, frames: int,
                     ood: bool) -> dict:
-    """Simulates sample ``index`` of ``split``; returns it as a dataset sample (tensors) plus its materials."""
+    """Simulates sample ``index`` of ``split``; returns it as a dataset sample (tensors) plus its
+    materials. Raises ``RuntimeError`` naming the sample if the simulation diverged (non-finite
+    positions, stress or plastic strain)."""
     family = FAMILIES[scene]
     rng = np.random.default_rng(np.random.SeedSequence([seed, _SPLIT_INDEX[split], index]))
     spec, materials = family.build(rng, cell, family.profile, steps, frames, _OOD_PARTS[split] if ood else None)
@@ -47,10 +49,27 @@ def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, 
     for name in family.schema.rigid:
         shape = tool_points(tools[name], cell)                                  # [M, 3] about the centre
         rigid.append(tensor(out["tools"][name][:, None, :] + shape[None]))      # [F, M, 3]
-    return {"deformable": deformable, "rigid": rigid, "loads": [rigid[family.schema.rigid.index(n)]
-                                                                 for n in family.schema.loads],
-            "extra": extra or None, "materials": materials,
-            "tets": [torch.from_numpy(out["solids"][n]["tets"].astype(np.int64)) for n in family.schema.deformable]}
+    sample = {"deformable": deformable, "rigid": rigid, "loads": [rigid[family.schema.rigid.index(n)]
+                                                                   for n in family.schema.loads],
+              "extra": extra or None, "materials": materials,
+              "tets": [torch.from_numpy(out["solids"][n]["tets"].astype(np.int64))
+                       for n in family.schema.deformable]}
+    _check_finite(scene, seed, split, index, sample)
+    return sample
+
+
+def _check_finite(scene: str, seed: int, split: str, index: int, sample: dict) -> None:
+    """A simulation that diverged must not become a sample: it would train on NaN."""
+    fields = [(f"deformable '{name}' positions", t) for name, t in zip(FAMILIES[scene].schema.deformable,
+                                                                         sample["deformable"])]
+    fields += [(f"deformable '{name}' {', '.join(FAMILIES[scene].extra)}", t)
+               for name, t in zip(FAMILIES[scene].schema.deformable, sample["extra"] or [])]
+    for what, t in fields:
+        if not torch.isfinite(t).all():
+            frame = int((~torch.isfinite(t)).flatten(1).any(1).nonzero()[0])
+            raise RuntimeError(f"simulated {scene} sample {split} #{index} (seed {seed}): the simulation "
+                               f"diverged, {what} are not finite from frame {frame}; try another "
+                               f"seed, a smaller cell or more steps")
 
 
 def _write_atomic(obj, path: str) -> None:

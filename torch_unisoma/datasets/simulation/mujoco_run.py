@@ -85,14 +85,20 @@ _SEEN_WARNINGS: set = set()
 def _route_warnings(mujoco) -> None:
     """MuJoCo's warnings go to Python's ``warnings`` once per kind, not to MUJOCO_LOG.TXT in the cwd.
 
-    Its "ill-conditioned flex stiffness" warning at start-up is expected with stiff
-    solids and did not make results non-finite (simulation notes); tests check finiteness.
+    Its "ill-conditioned flex stiffness" and "inertia matrix too close to singular"
+    warnings come with stiff solids under the Newton solver, whose preconditioner
+    then falls back to a slower path for that step; the positions stay finite and
+    smooth, and :func:`~torch_unisoma.datasets.simulated.simulate_sample` refuses
+    a sample whose results are not finite, so a warning never leaves a bad sample.
     """
     def warn(message: str) -> None:
         kind = message.split(":")[0][:60]
         if kind not in _SEEN_WARNINGS:
             _SEEN_WARNINGS.add(kind)
-            warnings.warn(f"MuJoCo: {message.strip()}", RuntimeWarning, stacklevel=2)
+            known = "expected with stiff solids; " if ("ill-conditioned" in message
+                                                         or "singular" in message) else ""
+            warnings.warn(f"MuJoCo: {message.strip()} [torch_unisoma: {known}every sample is checked "
+                          f"for finite results]", RuntimeWarning, stacklevel=2)
 
     mujoco.set_mju_user_warning(warn)
 
