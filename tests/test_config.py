@@ -1,6 +1,9 @@
+import json
+
 import pytest
 
 from torch_unisoma.config import ConfigError, load_config
+from torch_unisoma.training import TrainConfig
 
 
 def write(tmp_path, name, text):
@@ -39,3 +42,21 @@ def test_missing_file_and_bad_override(tmp_path):
         load_config(str(tmp_path / "nope.toml"))
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         load_config(None, ["train.epochs"])
+
+
+BAD_TRAIN_VALUES = [("lr", -1), ("lr", 0), ("min_lr_ratio", 2), ("weight_decay", -1e-5), ("noise_std", -1.0),
+                    ("budget", -5), ("budget", 0), ("clip", 0), ("eval_items", 0), ("epochs", 2.5),
+                    ("bf16", 1), ("progress", "yes"), ("seed", 1.5), ("optimizer", "sgd")]
+
+
+@pytest.mark.parametrize("key, value", BAD_TRAIN_VALUES)
+def test_a_bad_training_value_is_refused_naming_its_key_in_the_config_and_the_api(key, value):
+    with pytest.raises(ConfigError, match=rf"config: 'train.{key}' must be"):
+        load_config(None, [f"train.{key}={json.dumps(value)}"])         # as the CLI's --set passes it
+    with pytest.raises(ValueError, match=rf"TrainConfig: {key} must be"):
+        TrainConfig(**{key: value})
+
+
+def test_every_default_training_value_passes_its_own_check():
+    defaults = TrainConfig()
+    assert load_config(None)["train"] == {f: getattr(defaults, f) for f in load_config(None)["train"]}

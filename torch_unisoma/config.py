@@ -33,7 +33,7 @@ import sys
 from typing import Any, Mapping, Optional, Sequence
 
 from .models import MODELS
-from .training.trainer import OPTIMIZERS, TrainConfig
+from .training.trainer import TrainConfig, train_setting_problem
 
 __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "ConfigError"]
 
@@ -136,13 +136,9 @@ def validate_config(config: dict) -> dict:
             raise ConfigError(f"config: 'model.{key}' is not a setting of {model['name']} "
                               f"(settings: {sorted(k for k in accepted if k not in ('schema', 'in_channels', 'out_channels'))})")
     for f in dataclasses.fields(TrainConfig):
-        value = train[f.name]
-        if f.name in ("epochs", "batch_size", "eval_every") and (not isinstance(value, int) or value < 1):
-            raise ConfigError(f"config: 'train.{f.name}' must be a positive integer, got {value!r}")
-        if f.name in ("lr", "min_lr_ratio", "noise_std", "weight_decay") and not isinstance(value, (int, float)):
-            raise ConfigError(f"config: 'train.{f.name}' must be a number, got {value!r}")
-        if f.name == "optimizer" and value not in OPTIMIZERS:
-            raise ConfigError(f"config: 'train.optimizer' must be one of {sorted(OPTIMIZERS)}, got {value!r}")
+        problem = train_setting_problem(f.name, train[f.name])
+        if problem:
+            raise ConfigError(f"config: 'train.{f.name}' {problem}")
     for key in ("num_train", "num_eval", "num_test"):
         if not isinstance(data[key], int) or data[key] < 1:
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")

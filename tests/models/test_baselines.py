@@ -74,6 +74,13 @@ def test_dense_scenes_of_different_scales_batch_exactly(name):
     assert int(torch.bincount(deformable_receivers).max()) > 4
 
 
+@pytest.mark.parametrize("model", [MeshGraphNet, GraphSAGE])
+@pytest.mark.parametrize("argument", ["num_layers", "hidden_channels", "max_world_neighbors"])
+def test_a_zero_size_is_named_at_construction(model, argument):
+    with pytest.raises(ValueError, match=rf"{model.__name__}: {argument} must be a positive integer, got 0"):
+        model(PLATE, IN_CHANNELS, 3, **{argument: 0})
+
+
 @pytest.mark.parametrize("name", BASELINES)
 def test_permuting_points_permutes_output(name):
     with torch.no_grad():

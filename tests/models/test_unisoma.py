@@ -139,6 +139,12 @@ def test_forward_rejects_a_non_heterodata():
         model_for(PLATE)(torch.zeros(3, 3))
 
 
+@pytest.mark.parametrize("argument", ["num_slices", "heads", "num_layers", "hidden_channels", "mlp_ratio"])
+def test_a_zero_size_is_named_at_construction(argument):
+    with pytest.raises(ValueError, match=rf"Unisoma: {argument} must be a positive integer, got 0"):
+        model_for(PLATE, **{argument: 0})
+
+
 def test_in_channels_must_cover_the_schema():
     with pytest.raises(ValueError, match="'load'"):
         Unisoma(PLATE, {"deformable": 3, "rigid": 3}, out_channels=3)

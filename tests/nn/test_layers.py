@@ -207,6 +207,20 @@ def test_attention_rejects_heads_that_do_not_divide_width():
         TokenAttention(10, heads=3)
 
 
+@pytest.mark.parametrize("make, argument", [
+    (lambda bad: EdgeAugmentedSlice(8, bad), "num_slices"),
+    (lambda bad: EdgeAugmentedSlice(bad, 4), "hidden_channels"),
+    (lambda bad: TokenAttention(8, heads=bad), "heads"),
+    (lambda bad: SliceDecoder(8, 3, mlp_ratio=bad), "mlp_ratio"),
+    (lambda bad: SliceAttention(4, bad), "out_channels"),
+    (lambda bad: SliceAttention(4, 4, num_slices=bad), "num_slices"),
+])
+@pytest.mark.parametrize("bad", [0, -2, 2.0])
+def test_a_size_that_is_not_a_positive_integer_is_named_at_construction(make, argument, bad):
+    with pytest.raises(ValueError, match=rf"{argument} must be a positive integer, got {bad!r}"):
+        make(bad)
+
+
 # --- the graph baselines' layers ----------------------------------------------------
 def test_baseline_layers_are_pyg_layers():
     torch.manual_seed(0)

@@ -18,6 +18,7 @@ from ..data.schema import SceneSchema
 from ..data.validate import MESH_EDGE
 from ..ops import radius, scatter_sum
 from ..transforms.knn import object_knn_graph
+from ..utils.checks import check_positive_ints
 from .base import SchemaModel
 from .inputs import check_node_inputs
 
@@ -185,6 +186,8 @@ class ImplicitGraphModel(SchemaModel):
                num_layers: int, world_radius: Optional[float], world_radius_factor: float, k: int,
                max_world_neighbors: int) -> None:
         self._set_schema(schema, in_channels)
+        check_positive_ints(type(self).__name__, out_channels=out_channels, hidden_channels=hidden_channels,
+                            num_layers=num_layers, k=k, max_world_neighbors=max_world_neighbors)
         self.out_channels = out_channels
         self.hidden_channels = hidden_channels
         self.num_layers = num_layers

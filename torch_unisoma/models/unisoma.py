@@ -16,6 +16,7 @@ from ..nn import low_memory
 from ..nn.init import reset_linear
 from ..nn.precision import autocast_off, float32
 from ..nn.segment import Segments
+from ..utils.checks import check_positive_ints
 from .base import SchemaModel
 from .inputs import check_node_inputs
 from .memory import check_fits
@@ -123,8 +124,9 @@ class Unisoma(SchemaModel):
         self.fast = fast_path.resolve(fast)
         if memory not in MEMORY_MODES:
             raise ValueError(f"Unisoma: memory must be one of {MEMORY_MODES}, got {memory!r}")
-        if block_points < 1:
-            raise ValueError(f"Unisoma: block_points must be >= 1, got {block_points}")
+        check_positive_ints("Unisoma", out_channels=out_channels, hidden_channels=hidden_channels,
+                            num_slices=num_slices, heads=heads, num_layers=num_layers, mlp_ratio=mlp_ratio,
+                            block_points=block_points)
         self.memory = memory
         self.block_points = int(block_points)
         self.low_memory_from = int(low_memory_from)

@@ -3,6 +3,7 @@ from __future__ import annotations
 from torch import Tensor, nn
 import torch.nn.functional as F
 
+from ..utils.checks import check_positive_ints
 from .init import reset_linear
 
 __all__ = ["TokenAttention"]
@@ -31,6 +32,7 @@ class TokenAttention(nn.Module):
 
     def __init__(self, channels: int, heads: int = 8) -> None:
         super().__init__()
+        check_positive_ints("TokenAttention", channels=channels, heads=heads)
         if channels % heads:
             raise ValueError(f"TokenAttention: heads={heads} must divide channels={channels}")
         self.channels = channels

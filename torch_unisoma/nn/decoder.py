@@ -5,6 +5,7 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
+from ..utils.checks import check_positive_ints
 from .fast import FastOption
 from .init import reset_placeholder
 from .mlp import FFN
@@ -45,6 +46,7 @@ class SliceDecoder(nn.Module):
 
     def __init__(self, channels: int, out_channels: int, mlp_ratio: int = 4, fast: FastOption = True) -> None:
         super().__init__()
+        check_positive_ints("SliceDecoder", channels=channels, out_channels=out_channels, mlp_ratio=mlp_ratio)
         self.channels = channels
         self.out_channels = out_channels
         self.placeholder = nn.Parameter(torch.empty(channels))

@@ -5,6 +5,7 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
+from ..utils.checks import check_positive_ints
 from . import fast as fast_path
 from .init import reset_linear, reset_placeholder
 from .precision import in_float32
@@ -57,6 +58,8 @@ class EdgeAugmentedSlice(nn.Module):
     def __init__(self, hidden_channels: int, num_slices: int, use_edges: bool = False,
                  edge_channels: int = 1, fast: fast_path.FastOption = True) -> None:
         super().__init__()
+        check_positive_ints("EdgeAugmentedSlice", hidden_channels=hidden_channels, num_slices=num_slices,
+                            edge_channels=edge_channels)
         self.hidden_channels = hidden_channels
         self.num_slices = num_slices
         self.use_edges = use_edges

@@ -4,6 +4,7 @@ from typing import Optional
 
 from torch import Tensor, nn
 
+from ..utils.checks import check_positive_ints
 from .attention import TokenAttention
 from .decoder import SliceDecoder
 from .fast import FastOption
@@ -55,6 +56,9 @@ class SliceAttention(nn.Module):
                  heads: int = 8, mlp_ratio: int = 4, use_edges: bool = False, edge_channels: int = 1,
                  fast: FastOption = True) -> None:
         super().__init__()
+        check_positive_ints("SliceAttention", in_channels=in_channels, out_channels=out_channels,
+                            hidden_channels=hidden_channels, num_slices=num_slices, heads=heads,
+                            mlp_ratio=mlp_ratio)
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.lin_in = nn.Linear(in_channels, hidden_channels)

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Callable, Optional
 
 import torch
@@ -92,8 +93,50 @@ class TrainConfig:
     progress: bool = True
     balance_points: bool = False
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            problem = train_setting_problem(f.name, getattr(self, f.name))
+            if problem:
+                raise ValueError(f"TrainConfig: {f.name} {problem}")
+
 
 OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1
+
+
+def train_setting_problem(name: str, value) -> Optional[str]:
+    """What is wrong with ``value`` for the :class:`TrainConfig` field ``name``, or ``None``;
+    the configuration's checks word their errors with it too."""
+    if name in ("epochs", "batch_size", "eval_every") and not _is_count(value):
+        return f"must be a positive integer, got {value!r}"
+    if name == "eval_items" and value is not None and not _is_count(value):
+        return f"must be a positive integer or None (unset), got {value!r}"
+    if name == "seed" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+        return f"must be an integer, got {value!r}"
+    if name == "lr" and not (_is_number(value) and value > 0):
+        return f"must be a number > 0, got {value!r}"
+    if name == "min_lr_ratio" and not (_is_number(value) and 0 <= value <= 1):
+        return f"must be a number in [0, 1], got {value!r}"
+    if name in ("weight_decay", "noise_std") and not (_is_number(value) and value >= 0):
+        return f"must be a number >= 0, got {value!r}"
+    if name == "clip" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a gradient norm > 0 or None (unset), got {value!r}"
+    if name == "budget" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a number of seconds > 0 or None (unset), got {value!r}"
+    if name == "optimizer" and value not in OPTIMIZERS:
+        return f"must be one of {sorted(OPTIMIZERS)}, got {value!r}"
+    if name in ("flush_denormal", "bf16", "progress", "balance_points") and not isinstance(value, bool):
+        return f"must be true or false, got {value!r}"
+    if name == "device" and not isinstance(value, str):
+        return f"must be a device name such as 'cpu' or 'cuda', got {value!r}"
+    return None
 
 
 # best.pt is chosen on the validation error smoothed by an exponential moving average

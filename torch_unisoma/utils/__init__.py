@@ -1,5 +1,6 @@
 r"""Small helpers the package's modules share."""
 from .atomic import atomic_path
+from .checks import check_positive_ints
 from .memory import release_freed_memory
 
-__all__ = ["atomic_path", "release_freed_memory"]
+__all__ = ["atomic_path", "check_positive_ints", "release_freed_memory"]
