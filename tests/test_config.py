@@ -46,7 +46,8 @@ def test_missing_file_and_bad_override(tmp_path):
 
 BAD_TRAIN_VALUES = [("lr", -1), ("lr", 0), ("min_lr_ratio", 2), ("weight_decay", -1e-5), ("noise_std", -1.0),
                     ("budget", -5), ("budget", 0), ("clip", 0), ("eval_items", 0), ("epochs", 2.5),
-                    ("bf16", 1), ("progress", "yes"), ("seed", 1.5), ("optimizer", "sgd")]
+                    ("bf16", 1), ("progress", "yes"), ("seed", 1.5), ("optimizer", "sgd"),
+                    ("device", "gpu")]
 
 
 @pytest.mark.parametrize("key, value", BAD_TRAIN_VALUES)
@@ -60,3 +61,13 @@ def test_a_bad_training_value_is_refused_naming_its_key_in_the_config_and_the_ap
 def test_every_default_training_value_passes_its_own_check():
     defaults = TrainConfig()
     assert load_config(None)["train"] == {f: getattr(defaults, f) for f in load_config(None)["train"]}
+
+
+def test_a_cuda_device_without_cuda_is_refused_before_anything_runs(monkeypatch):
+    import torch
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError, match=r"'train.device' is 'cuda:0', but CUDA is not available here.*use 'cpu'"):
+        load_config(None, ["train.device='cuda:0'"])
+    with pytest.raises(ValueError, match="TrainConfig: device is 'cuda', but CUDA is not available"):
+        TrainConfig(device="cuda")
+    assert TrainConfig(device="cpu").device == "cpu"

@@ -134,8 +134,24 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be one of {sorted(OPTIMIZERS)}, got {value!r}"
     if name in ("flush_denormal", "bf16", "progress", "balance_points") and not isinstance(value, bool):
         return f"must be true or false, got {value!r}"
-    if name == "device" and not isinstance(value, str):
-        return f"must be a device name such as 'cpu' or 'cuda', got {value!r}"
+    if name == "device":
+        return _device_problem(value)
+    return None
+
+
+def _device_problem(value) -> Optional[str]:
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError):
+        return f"must be a device name such as 'cpu', 'cuda' or 'cuda:1', got {value!r}"
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            return (f"is {value!r}, but CUDA is not available here (torch {torch.__version__}"
+                    f"{', built without CUDA' if torch.version.cuda is None else ', no GPU visible'}); use 'cpu'")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            return f"is {value!r}, but this machine has {torch.cuda.device_count()} CUDA device(s)"
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        return f"is {value!r}, but MPS is not available here; use 'cpu'"
     return None
 
 
