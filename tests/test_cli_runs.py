@@ -61,6 +61,16 @@ def test_rollout_command(tmp_path, capsys):
     assert "RMSE-all" in capsys.readouterr().out
 
 
+def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
+    from torch_unisoma.utils.lock import run_lock
+
+    os.makedirs(tmp_path / "run")
+    with run_lock(str(tmp_path / "run")):            # as a training still running would hold it
+        assert main(["train", "--config", config_file(tmp_path)] + TINY) == 2
+    assert "run is in use: process" in capsys.readouterr().err
+    assert not (tmp_path / "run" / "last.pt").exists() and not (tmp_path / "run" / "config.json").exists()
+
+
 def test_a_config_error_is_reported_with_its_key(tmp_path, capsys):
     assert main(["train", "--config", config_file(tmp_path), "--set", "train.epoch=2"]) == 2
     assert "unknown key 'train.epoch'" in capsys.readouterr().err

@@ -19,3 +19,25 @@ def test_a_failed_write_leaves_neither_the_file_nor_its_temporary(tmp_path):
         with open(tmp, "w") as f:
             f.write("new")
     assert target.read_text() == "new" and os.listdir(tmp_path) == ["out.txt"]
+
+
+def test_a_run_folder_is_held_by_one_process_at_a_time(tmp_path):
+    import subprocess
+    import sys
+
+    from torch_unisoma.utils.lock import RunFolderInUse, run_lock
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\n"
+                               "from torch_unisoma.utils.lock import run_lock\n"
+                               f"with run_lock({str(tmp_path)!r}):\n"
+                               "    print('held', flush=True); sys.stdin.readline()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunFolderInUse, match=rf"is in use: process {holder.pid} is training into it"):
+            with run_lock(str(tmp_path)):
+                pass
+    finally:
+        holder.communicate("\n", timeout=60)          # the holder lets go and exits
+    with run_lock(str(tmp_path)):                     # released with its process
+        pass

@@ -3,6 +3,7 @@ the command line calls. Each function takes the validated config dict of
 :mod:`torch_unisoma.config`."""
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
@@ -16,6 +17,7 @@ from .config import dumps, train_config
 from .datasets import PAPER_DATASETS, FileRuns, SimulatedScenes
 from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
                        predictor_from_checkpoint)
+from .utils.lock import run_lock
 
 __all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "run_demo", "demo_overrides",
            "machine_info"]
@@ -49,7 +51,13 @@ def _model_kwargs(config: dict) -> dict:
 
 def run_training(config: dict, resume: bool = False, log: Callable[[str], None] = print) -> dict:
     r"""Trains the configured model; writes ``out/{config.json,last.pt,best.pt,result.json}``
-    and returns the result (see :func:`run_evaluation`)."""
+    and returns the result (see :func:`run_evaluation`). A folder that another training
+    is writing to is refused (:class:`~torch_unisoma.utils.lock.RunFolderInUse`)."""
+    with contextlib.ExitStack() as hold:
+        return _run_training(config, resume, log, hold)
+
+
+def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: contextlib.ExitStack) -> dict:
     from .training import distributed
 
     out = config["out"]
@@ -68,6 +76,7 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
     if main:  # only once data and model are known to be good, so that a bad input leaves no run folder behind
         os.makedirs(out, exist_ok=True)
+        hold.enter_context(run_lock(out))
         with open(os.path.join(out, "config.json"), "w") as f:
             f.write(dumps(config))
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))

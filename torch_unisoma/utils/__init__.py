@@ -1,6 +1,7 @@
 r"""Small helpers the package's modules share."""
 from .atomic import atomic_path
 from .checks import check_positive_ints
+from .lock import RunFolderInUse, run_lock
 from .memory import release_freed_memory
 
-__all__ = ["atomic_path", "check_positive_ints", "release_freed_memory"]
+__all__ = ["atomic_path", "check_positive_ints", "release_freed_memory", "run_lock", "RunFolderInUse"]
