@@ -61,6 +61,30 @@ def test_rollout_command(tmp_path, capsys):
     assert "RMSE-all" in capsys.readouterr().out
 
 
+def test_sigterm_stops_train_with_one_line_and_resume_finishes_it(tmp_path, capsys, monkeypatch):
+    import signal
+
+    from torch_unisoma.training import Trainer
+
+    real_step = Trainer.step
+
+    def step(self, *args, **kwargs):
+        loss = real_step(self, *args, **kwargs)
+        if self.state.step == 0:                      # after the first step
+            os.kill(os.getpid(), signal.SIGTERM)
+        return loss
+
+    config = config_file(tmp_path)
+    monkeypatch.setattr(Trainer, "step", step)
+    assert main(["train", "--config", config] + TINY) == 128 + signal.SIGTERM
+    err = capsys.readouterr().err
+    assert "interrupted: training stopped by SIGTERM at epoch 1, batch 1 of 2" in err and "--resume" in err
+    assert not (tmp_path / "run" / "result.json").exists()
+    monkeypatch.setattr(Trainer, "step", real_step)
+    assert main(["train", "--config", config, "--resume"] + TINY) == 0
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["steps"] == 4
+
+
 def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
     from torch_unisoma.utils.lock import run_lock
 

@@ -220,6 +220,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args)
+    except KeyboardInterrupt as error:
+        # Trainer.train saved the step it reached and says so; elsewhere (data generation,
+        # evaluation) finished files are kept and the same command picks up from them
+        print(f"interrupted: {error or 'stopped; finished files are kept, run the command again to go on'}",
+              file=sys.stderr)
+        return 128 + getattr(error, "signum", 2)          # the shell's convention: 130 for Ctrl-C
     except (ValueError, FileNotFoundError, ImportError) as error:
         # bad input (a config key, a data file, a field, a missing extra) is said in one line;
         # TORCH_UNISOMA_DEBUG=1 shows the traceback instead

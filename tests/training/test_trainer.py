@@ -1,10 +1,12 @@
+import os
+import signal
 
 import pytest
 import torch
 from torch_geometric.loader import DataLoader
 
-from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, TrivialPredictor, build_predictor,
-                                    evaluate, evaluate_rollout, predictor_from_checkpoint)
+from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, TrainingInterrupted, TrivialPredictor,
+                                    build_predictor, evaluate, evaluate_rollout, predictor_from_checkpoint)
 
 SMALL = dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2)
 CONFIG = dict(batch_size=2, progress=False, seed=1)
@@ -233,3 +235,56 @@ def test_flushing_denormals_changes_weights_only_at_float_rounding(press):
         torch.testing.assert_close(value, runs[False][key], rtol=1e-4, atol=1e-6, msg=key)
     # switched off again after training: a denormal survives a multiplication
     assert float(torch.tensor([1e-40]) * 1.0) != 0.0
+
+
+def interrupting(trainer, at_step, interrupt):
+    """Makes ``trainer`` call ``interrupt()`` after its step number ``at_step`` (1-based)."""
+    real_step = trainer.step
+
+    def step(*args, **kwargs):
+        loss = real_step(*args, **kwargs)
+        if trainer.state.step + 1 == at_step:      # the loop counts the step after it returns
+            interrupt()
+        return loss
+
+    trainer.step = step
+    return trainer
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_signal_within_an_epoch_saves_that_step_and_resume_continues_from_it(grasp_rollout, tmp_path, signum):
+    train, evaluation = grasp_rollout                 # rollout: the step's noise must be drawn again alike
+    settings = TrainConfig(epochs=2, **CONFIG)
+    straight = small(train)
+    Trainer(straight, train, evaluation, settings, out_dir=str(tmp_path / "a")).train()
+    batches = len(Trainer(small(train), train, None, settings).sampler)
+    assert batches > 4
+    trainer = interrupting(Trainer(small(train), train, evaluation, settings, out_dir=str(tmp_path / "b")),
+                           batches + 3, lambda: os.kill(os.getpid(), signum))
+    name, before = signal.Signals(signum).name, signal.getsignal(signum)
+    with pytest.raises(TrainingInterrupted, match=rf"stopped by {name} at epoch 2, batch 3 of {batches} "
+                                                  rf"\(step {batches + 3}\).*--resume"):
+        trainer.train()
+    assert signal.getsignal(signum) is before                              # the handler is given back
+    state = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["progress"]["state"]
+    assert (state["epoch"], state["batch"], state["step"], len(state["epoch_losses"])) == (1, 3, batches + 3, 3)
+    resumed = small(train)
+    final = Trainer(resumed, train, evaluation, settings, out_dir=str(tmp_path / "b")).resume().train()
+    assert final.step == 2 * batches and final.batch == 0 and len(final.history) == 2
+    for key, value in weights(straight).items():
+        torch.testing.assert_close(resumed.state_dict()[key], value, rtol=0, atol=0, msg=key)
+
+
+def test_a_run_killed_without_warning_loses_at_most_checkpoint_every(press, tmp_path):
+    train, evaluation = press
+    settings = TrainConfig(epochs=2, checkpoint_every=1e-9, **CONFIG)      # a save after every step
+
+    def killed():
+        raise MemoryError("killed")                  # nothing of the loop runs after it
+
+    trainer = interrupting(Trainer(small(train), train, evaluation, settings, out_dir=str(tmp_path)), 2,
+                           killed)
+    with pytest.raises(MemoryError):
+        trainer.train()
+    state = torch.load(tmp_path / "last.pt", weights_only=False)["progress"]["state"]
+    assert (state["epoch"], state["batch"], state["step"]) == (0, 1, 1)       # the step before the kill

@@ -6,7 +6,7 @@ from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
 from .rollout import rollout, rollout_rmse
 from .setup import build_predictor, predictor_for
-from .trainer import NonFiniteLossError, TrainConfig, Trainer
+from .trainer import NonFiniteLossError, TrainConfig, Trainer, TrainingInterrupted
 
 __all__ = [
     "SceneNormalizer",
@@ -24,6 +24,7 @@ __all__ = [
     "TrainConfig",
     "Trainer",
     "NonFiniteLossError",
+    "TrainingInterrupted",
     "save_checkpoint",
     "load_checkpoint",
     "predictor_from_checkpoint",

@@ -7,6 +7,8 @@ import copy
 import math
 import numbers
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field, fields
 from typing import Callable, Optional
@@ -21,7 +23,7 @@ from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
 
-__all__ = ["TrainConfig", "Trainer", "NonFiniteLossError", "SELECTION_RULE"]
+__all__ = ["TrainConfig", "Trainer", "NonFiniteLossError", "TrainingInterrupted", "SELECTION_RULE"]
 
 
 def _item_sizes(dataset) -> list[int]:
@@ -35,6 +37,15 @@ def _item_sizes(dataset) -> list[int]:
 
 class NonFiniteLossError(FloatingPointError):
     """The loss became NaN or Inf; the message names epoch, batch and scenes."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped training after a whole step, which ``last.pt`` holds;
+    ``signum`` is the signal's number."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT) -> None:
+        super().__init__(message)
+        self.signum = int(signum)
 
 
 @dataclass
@@ -65,6 +76,10 @@ class TrainConfig:
         seed (int): data order, noise and initialisation. (default: ``0``)
         eval_every (int): epochs between evaluations. (default: ``1``)
         eval_items (int, optional): evaluate on at most this many items. (default: ``None``)
+        checkpoint_every (float, optional): wall-clock seconds between saves of
+            ``last.pt`` within an epoch, so that a run killed without warning (out of
+            memory, a lost machine) loses at most this much; ``None``: at epoch ends
+            only. Ctrl-C and SIGTERM always save the step reached. (default: ``600``)
         budget (float, optional): wall-clock seconds of the whole training loop
             (data loading, evaluation and checkpoints included: the time you
             wait); the schedule then follows the elapsed fraction of the budget.
@@ -88,6 +103,7 @@ class TrainConfig:
     seed: int = 0
     eval_every: int = 1
     eval_items: Optional[int] = None
+    checkpoint_every: Optional[float] = 600.0
     budget: Optional[float] = None
     device: str = "cpu"
     progress: bool = True
@@ -128,6 +144,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be a number >= 0, got {value!r}"
     if name == "clip" and value is not None and not (_is_number(value) and value > 0):
         return f"must be a gradient norm > 0 or None (unset), got {value!r}"
+    if name == "checkpoint_every" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a number of seconds > 0 or None (unset), got {value!r}"
     if name == "budget" and value is not None and not (_is_number(value) and value > 0):
         return f"must be a number of seconds > 0 or None (unset), got {value!r}"
     if name == "optimizer" and value not in OPTIMIZERS:
@@ -166,6 +184,8 @@ SELECTION_RULE = (f"best.pt: the lowest validation error smoothed by an exponent
 class TrainState:
     epoch: int = 0                 # epochs finished
     step: int = 0
+    batch: int = 0                 # batches done of the unfinished epoch (a checkpoint taken within it)
+    epoch_losses: list = field(default_factory=list)   # their losses
     seconds: float = 0.0           # compute: time inside training steps
     wall_seconds: float = 0.0      # wall-clock of the training loop (what train.budget counts)
     cpu_seconds: float = 0.0       # this process's CPU time over the loop
@@ -296,14 +316,47 @@ class Trainer:
 
     # -- the loop --------------------------------------------------------------------
     def train(self) -> TrainState:
+        r"""Runs the loop to ``config.epochs`` (or the budget). Ctrl-C or SIGTERM stops it
+        after the step under way, saves that step in ``last.pt`` and raises
+        :class:`TrainingInterrupted`; :meth:`resume` then continues from that very step
+        (a second Ctrl-C stops at once)."""
         # set_flush_denormal is process-wide and returns only whether the CPU supports it:
         # it is switched on for the loop and back off (torch's default) after it
         flush = self.config.flush_denormal and self.config.device == "cpu" and torch.set_flush_denormal(True)
+        restore = self._catch_signals()
         try:
             return self._train()
         finally:
+            restore()
             if flush:
                 torch.set_flush_denormal(False)
+
+    def _catch_signals(self) -> Callable[[], None]:
+        """Turns Ctrl-C and SIGTERM into a stop after the current step; returns what undoes it."""
+        self._signal: Optional[str] = None
+        self._signum = signal.SIGTERM         # what a stop asked for by another rank reports
+        self._stop_agreed = False
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+
+        def stop_after_this_step(signum, frame) -> None:
+            if self._signal is not None:          # asked twice: stop now
+                raise KeyboardInterrupt
+            self._signal, self._signum = signal.Signals(signum).name, signum
+            self.log(f"{self._signal}: saving after this step (again to stop at once)")
+
+        previous = {s: signal.signal(s, stop_after_this_step) for s in (signal.SIGINT, signal.SIGTERM)}
+        return lambda: [signal.signal(s, handler) for s, handler in previous.items()]
+
+    def _stopping(self) -> bool:
+        # under DDP every rank must stop at the same step: only the agreed flag counts
+        return self._stop_agreed if self.world_size > 1 else self._signal is not None
+
+    def _noise(self, epoch: int, batch: int) -> torch.Generator:
+        """The rollout noise of one step, seeded by (seed, epoch, batch, rank), so that a
+        run resumed at any step draws what the uninterrupted run drew."""
+        seed = ((self.config.seed * 1_000_003 + epoch) * 1_000_033 + batch) * 257 + self.rank
+        return torch.Generator().manual_seed(seed % (1 << 63))
 
     def _train(self) -> TrainState:
         from tqdm.auto import tqdm
@@ -317,29 +370,40 @@ class Trainer:
                    desc="training", unit="s" if c.budget else "step",
                    disable=None if c.progress and self.main else True,
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
+        saved_at = self.clock.wall()
         while self.state.epoch < c.epochs and not self._out_of_budget():
             epoch = self.state.epoch
             self.predictor.train()
-            noise = torch.Generator().manual_seed(c.seed * 100_019 + epoch + 7919 * self.rank)
             self.sampler.set_epoch(epoch)
-            loader = DataLoader(self.train_set, batch_sampler=self.sampler)
-            losses = []
-            for b, data in enumerate(loader):
-                if self._out_of_budget():
+            batches = list(self.sampler)
+            first = self.state.batch                 # > 0 when resumed from within this epoch
+            loader = DataLoader(self.train_set, batch_sampler=batches[first:])
+            losses = self.state.epoch_losses
+            for b, data in enumerate(loader, start=first):
+                if self._out_of_budget() or self._stopping():
                     break
                 start = time.perf_counter()
-                loss = self.step(data.to(device), noise, batch=b)
+                loss = self.step(data.to(device), self._noise(epoch, b), batch=b)
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
                 self.state.seconds += time.perf_counter() - start
-                self.state.wall_seconds = self._agreed(self.clock.wall())
+                self._agree()
                 self.state.step += 1
+                self.state.batch = b + 1
                 losses.append(loss)
                 bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
                 speed = self.state.step / max(self.state.seconds, 1e-9)
                 bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}, "
                                     f"{speed:.1f} steps/s", refresh=False)
+                if c.checkpoint_every and self.clock.wall() - saved_at >= c.checkpoint_every:
+                    self.clock.update()
+                    self._save("last.pt")
+                    saved_at = self.clock.wall()
+            if self._stopping():
+                bar.close()
+                self._save_interrupted(len(batches))
             self.state.epoch += 1
+            self.state.batch, self.state.epoch_losses = 0, []
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
             if self.main and self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
@@ -356,17 +420,34 @@ class Trainer:
                     self._save("best.pt")
             self.clock.update()
             self._save("last.pt")
+            saved_at = self.clock.wall()
             distributed.barrier()          # the other ranks wait for rank 0's evaluation and checkpoint
         bar.close()
         self.clock.update()
         return self.state
 
-    def _agreed(self, seconds: float) -> float:
-        """Under a budget every rank must stop at the same step: they all take rank 0's wall-clock."""
-        if self.world_size == 1 or not self.config.budget:
-            return seconds
-        value = torch.tensor([seconds if self.main else 0.0], dtype=torch.float64)
-        return float(distributed.all_reduce_sum(value))
+    def _agree(self) -> None:
+        """Every rank must stop at the same step: under a budget they all take rank 0's
+        wall-clock, and a signal that reached any rank stops them all."""
+        seconds = self.clock.wall()
+        if self.world_size == 1:
+            self.state.wall_seconds = seconds
+            return
+        value = torch.tensor([seconds if self.main else 0.0, float(self._signal is not None)], dtype=torch.float64)
+        value = distributed.all_reduce_sum(value)
+        self.state.wall_seconds = float(value[0]) if self.config.budget else seconds
+        self._stop_agreed = bool(value[1] > 0)
+
+    def _save_interrupted(self, batches: int) -> None:
+        self.clock.update()
+        self._save("last.pt")
+        distributed.barrier()
+        s = self.state
+        raise TrainingInterrupted(
+            f"training stopped by {self._signal or 'a signal to another rank'} at epoch {s.epoch + 1}, "
+            f"batch {s.batch} of {batches} (step {s.step}); "
+            + (f"{self._path('last.pt')} holds that step: run again with --resume to continue from it"
+               if self.out_dir else "no out_dir, so nothing was saved"), self._signum)
 
     def _out_of_budget(self) -> bool:
         return bool(self.config.budget) and self.state.wall_seconds >= self.config.budget
@@ -398,5 +479,6 @@ class Trainer:
         self.predictor.load_state_dict(payload["state_dict"])
         self.optimizer.load_state_dict(payload["optimizer"])
         self.state = TrainState(**payload["progress"]["state"])
-        self.log(f"resumed from {path} at epoch {self.state.epoch}")
+        within = f" (epoch {self.state.epoch + 1}, batch {self.state.batch})" if self.state.batch else ""
+        self.log(f"resumed from {path} at epoch {self.state.epoch}{within}")
         return self
