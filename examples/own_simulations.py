@@ -93,7 +93,7 @@ def main() -> int:
     parser.add_argument("--folder", default="data/own_runs", help="where the runs and the manifest go")
     parser.add_argument("--out", default="runs/own_simulations", help="run folder of the training")
     parser.add_argument("--runs", type=int, default=48)
-    parser.add_argument("--budget", type=float, default=180.0, help="seconds of training")
+    parser.add_argument("--budget", type=float, default=180.0, help="wall-clock seconds of the training loop")
     parser.add_argument("--smoke", action="store_true", help="6 runs and a tiny model, to check the setup")
     args = parser.parse_args()
     runs = 6 if args.smoke else args.runs

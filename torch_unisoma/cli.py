@@ -100,9 +100,9 @@ def _rollout(args: argparse.Namespace) -> int:
     dataset = make_dataset(config, args.split, task="rollout")
     device = config["train"]["device"]
     predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, schema=dataset.schema)
-    result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories)
+    result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories, progress=True)
     print(f"RMSE-all {result['rmse_all']:.4g} over {args.trajectories or dataset.num_trajectories} trajectories"
-          + ("" if result["finite"] else "  (the rollout left finite numbers: it exploded)"))
+          + ("" if result["finite"] else "  (the rollout did not stay finite: it exploded)"))
     print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
     return 0 if result["finite"] else 1
 

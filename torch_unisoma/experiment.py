@@ -128,11 +128,11 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=test_set.schema)
     if test_set.task == "rollout":
         # one-step metrics on the transitions, and the autoregressive rollout
-        result = evaluate(predictor, test_set, device)
-        rollout = evaluate_rollout(predictor, test_set, device)
+        result = evaluate(predictor, test_set, device, progress=True)
+        rollout = evaluate_rollout(predictor, test_set, device, progress=True)
         trivial_rollout = evaluate_rollout(TrivialPredictor(predictor.normalizer), test_set, device)
     else:
-        result = evaluate(predictor, test_set, device)
+        result = evaluate(predictor, test_set, device, progress=True)
         rollout = trivial_rollout = None
     trivial = evaluate(TrivialPredictor(predictor.normalizer), test_set, device)
     out = {"metrics": result["metrics"], "error": result["error"], "median_metrics": result["median_metrics"],

@@ -19,8 +19,16 @@ def metric_name(quantity: str) -> str:
     return "geometry" if quantity == "displacement" else quantity
 
 
+def _bar(items, progress: bool, desc: str, unit: str):
+    from tqdm.auto import tqdm
+
+    # disable=None: only on a terminal, so that logs and captured output stay clean
+    return tqdm(items, desc=desc, unit=unit, leave=False, disable=None if progress else True)
+
+
 @torch.no_grad()
-def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_items: Optional[int] = None) -> dict:
+def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_items: Optional[int] = None,
+             progress: bool = False) -> dict:
     r"""``{"metrics": {solid: {quantity: mean relative L2}}, "error": mean over
     solids and quantities, "median_metrics": {solid: {quantity: median over
     scenes}}, "per_scene": [B, O, Q], "infer_ms": per scene}``.
@@ -30,7 +38,8 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     barely stressed) has a small denominator and can weigh on that mean far more
     than the others; ``median_metrics`` is the typical scene's error beside it.
     A quantity whose targets are all zero for a solid (the PEEQ of an elastic
-    insert) has no relative error and is left out of that solid's metrics."""
+    insert) has no relative error and is left out of that solid's metrics.
+    ``progress`` shows a bar of scenes (on a terminal)."""
     if hasattr(predictor, "eval"):
         predictor.eval()
     items = range(len(dataset)) if max_items is None else range(min(max_items, len(dataset)))
@@ -38,7 +47,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     rows, seconds, count = [], 0.0, 0
     num_q = len(dataset.quantities)
     present = torch.zeros(dataset.schema.num_deformable, num_q, dtype=torch.bool)
-    for data in loader:
+    for data in _bar(loader, progress, "evaluating", "batch"):
         data = data.to(device)
         start = time.perf_counter()
         pred = predictor.predict(data)
@@ -67,15 +76,17 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
 
 
 @torch.no_grad()
-def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: Optional[int] = None) -> dict:
+def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: Optional[int] = None,
+                     progress: bool = False) -> dict:
     r"""``{"rmse_all": mean over trajectories of the mean per-frame RMSE,
     "rmse_per_step": [T] averaged over trajectories, "finite": bool}``; a
-    rollout that explodes is reported (``finite`` false, RMSE inf), not hidden."""
+    rollout that explodes is reported (``finite`` false, RMSE inf), not hidden.
+    ``progress`` shows a bar of trajectories (on a terminal)."""
     if hasattr(predictor, "eval"):
         predictor.eval()
     n = dataset.num_trajectories if max_trajectories is None else min(max_trajectories, dataset.num_trajectories)
     curves = []
-    for i in range(n):
+    for i in _bar(range(n), progress, "rolling out", "trajectory"):
         predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
         curves.append(rollout_rmse(predicted, truth).cpu().double())
     length = min(len(c) for c in curves)
