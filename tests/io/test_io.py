@@ -73,3 +73,25 @@ def test_export_round_trips_through_meshio(tmp_path):
         default.point_data)
     assert mesh.cells[0].type == "tetra"
     assert 's0_plate.vtu' in (tmp_path / "out" / "s0.vtm").read_text()
+
+
+def write_frames(folder, numbers):
+    points = np.random.default_rng(0).random((8, 3))
+    for n in numbers:
+        meshio.write(folder / f"plate_{n:03d}.vtu", meshio.Mesh(points, [("tetra", np.array([[0, 1, 2, 3],
+                                                                                           [4, 5, 6, 7]]))]))
+
+
+def test_frame_files_in_order_with_a_hole_or_a_double_named(tmp_path, recwarn):
+    from torch_unisoma.io.series import read_frames
+
+    write_frames(tmp_path, [0, 10, 20, 30])                   # output every 10 increments: even, no warning
+    assert len(read_frames("plate_{frame:03d}.vtu", str(tmp_path))) == 4
+    assert not [w for w in recwarn.list if "evenly numbered" in str(w.message)]
+    (tmp_path / "plate_020.vtu").unlink()
+    with pytest.warns(UserWarning, match=r"frames 0\.\.30 are not evenly numbered; 20 missing\?"):
+        assert len(read_frames("plate_{frame:03d}.vtu", str(tmp_path))) == 3
+    write_frames(tmp_path, [20])
+    (tmp_path / "plate_10.vtu").write_bytes((tmp_path / "plate_010.vtu").read_bytes())
+    with pytest.raises(ValueError, match=r"'plate_010\.vtu' and 'plate_10\.vtu' .* are both frame 10"):
+        read_frames("plate_{frame}.vtu", str(tmp_path))

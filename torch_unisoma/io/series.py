@@ -19,8 +19,10 @@ the solid in each.
 from __future__ import annotations
 
 import glob
+import math
 import os
 import re
+import warnings
 import xml.etree.ElementTree as ET
 from typing import Optional
 
@@ -35,6 +37,24 @@ _FIELD = re.compile(r"\{frame(?::[^}]*)?\}")
 
 def frame_pattern_files(pattern: str, folder: str) -> list[str]:
     r"""The files matching a ``{frame}`` pattern under ``folder``, ordered by frame number."""
+    return [p for _, p in _numbered_files(pattern, folder)]
+
+
+def _warn_if_frames_missing(numbers: list[int], pattern: str, folder: str, what: str) -> None:
+    """Frames are taken in order as equal time steps; a hole in an even numbering is most
+    likely a file that went missing, which would silently join two steps into one."""
+    steps = [b - a for a, b in zip(numbers, numbers[1:])]
+    if len(steps) < 2 or len(set(steps)) == 1:
+        return
+    stride = math.gcd(*steps)
+    missing = sorted(set(range(numbers[0], numbers[-1] + 1, stride)) - set(numbers))
+    shown = ", ".join(map(str, missing[:8])) + (", ..." if len(missing) > 8 else "")
+    warnings.warn(f"{what}: {os.path.join(folder, pattern)!r}: frames {numbers[0]}..{numbers[-1]} are not "
+                  f"evenly numbered; {shown} missing? The {len(numbers)} files found are taken in order as "
+                  f"consecutive frames", UserWarning, stacklevel=3)
+
+
+def _numbered_files(pattern: str, folder: str) -> list[tuple[int, str]]:
     pieces = _FIELD.split(pattern)
     wildcard = "*".join(glob.escape(p) for p in pieces)
     regex = re.compile("^" + r"(\d+)".join(re.escape(p) for p in pieces) + "$")
@@ -43,7 +63,7 @@ def frame_pattern_files(pattern: str, folder: str) -> list[str]:
         match = regex.match(os.path.relpath(path, folder).replace(os.sep, "/"))
         if match:
             found.append((int(match.group(1)), path))
-    return [p for _, p in sorted(found)]
+    return sorted(found)
 
 
 def _xml(path: str, what: str) -> ET.Element:
@@ -132,10 +152,15 @@ def read_frames(spec: str, folder: str, what: str = "read_frames", block: Option
                 instance: Optional[str] = None) -> list[SolidMesh]:
     r"""Every frame of ``spec`` (relative to ``folder``), in time order; see the module docstring."""
     if _FIELD.search(spec):
-        files = frame_pattern_files(spec, folder)
-        if not files:
+        numbered = _numbered_files(spec, folder)
+        if not numbered:
             raise FileNotFoundError(f"{what}: no file matches {os.path.join(folder, spec)!r}")
-        return [_read_one(f, block, what, instance) for f in files]
+        for (n, a), (m, b) in zip(numbered, numbered[1:]):
+            if n == m:
+                raise ValueError(f"{what}: {os.path.basename(a)!r} and {os.path.basename(b)!r} in {folder!r} "
+                                 f"are both frame {n} of {spec!r}")
+        _warn_if_frames_missing([n for n, _ in numbered], spec, folder, what)
+        return [_read_one(f, block, what, instance) for _, f in numbered]
     path = os.path.join(folder, spec)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{what}: file {path!r} does not exist")
