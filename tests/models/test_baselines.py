@@ -3,7 +3,7 @@ import torch
 
 from helpers import (DEVICES, IN_CHANNELS, PLATE, STAMP, assert_batch_matches_alone,
                      assert_every_parameter_gets_gradient, assert_permutation_equivariant, scene, to)
-from torch_unisoma import GraphSAGE, MeshGraphNet, make_scene, ops
+from torch_unisoma import GraphSAGE, MeshGraphNet, make_scene, ops, random_scene
 from torch_unisoma.models.implicit import build_implicit_graph
 from torch_unisoma.transforms import ObjectKNNGraph
 
@@ -206,3 +206,49 @@ def test_baselines_agree_on_extension_and_fallback_paths():
         with torch.no_grad():
             default = model(data)
         torch.testing.assert_close(default, pure)
+
+
+def saved_bytes(model, data):
+    """What autograd keeps for the backward pass of ``model(data)``, each storage once."""
+    storages = {}
+
+    def pack(t):
+        storages[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        model(data)
+    return sum(storages.values())
+
+
+@pytest.mark.parametrize("model", [MeshGraphNet, GraphSAGE])
+def test_the_memory_estimate_is_what_autograd_keeps(model):
+    from torch_unisoma.models import memory
+
+    torch.manual_seed(0)
+    net = model(PLATE, IN_CHANNELS, 3)                      # the default (paper) widths the figures are for
+    data = ObjectKNNGraph(k=3)(random_scene(PLATE, num_points=1500, num_rigid_points=200, out_channels=3,
+                                            generator=torch.Generator().manual_seed(0)))
+    graph = net.graph(data)
+    edges = graph.mesh_index.size(1) + graph.world_index.size(1)
+    estimate = memory.estimate_graph_bytes(net, graph.x.size(0), edges, training=True) / memory.GRAPH_TRAIN_PEAK
+    assert 0.85 < estimate / saved_bytes(net, data) < 1.15
+
+
+@pytest.mark.parametrize("model", [MeshGraphNet, GraphSAGE])
+def test_a_graph_too_large_for_the_free_memory_is_refused_before_it_allocates(model, monkeypatch):
+    from torch_unisoma.models import memory
+
+    net = model(PLATE, IN_CHANNELS, 3, hidden_channels=16, num_layers=2)
+    data = ObjectKNNGraph(k=3)(random_scene(PLATE, num_points=400, num_rigid_points=50, out_channels=3,
+                                            generator=torch.Generator().manual_seed(0)))
+    asked = []
+    monkeypatch.setattr(memory, "available_bytes", lambda device: asked.append(device) or 0)
+    net(data)                                             # a small graph: not even checked
+    assert asked == []
+    monkeypatch.setattr(memory, "GRAPH_CHECK_FROM", 0)
+    with pytest.raises(memory.SceneTooLarge, match=rf"{model.__name__}: a training step on a graph of [\d,]+ "
+                                                   r"points and [\d,]+ edges .* but 0\.0 GiB is free.*Unisoma"):
+        net(data)
+    with torch.no_grad(), pytest.raises(memory.SceneTooLarge, match="a prediction on a graph"):
+        net(data)

@@ -10,6 +10,7 @@ from torch_geometric.nn.models import GraphSAGE as PyGGraphSAGE
 from ..data.schema import SceneSchema
 from ..nn.interaction import NormedMLP
 from .implicit import ImplicitGraphModel
+from .memory import check_graph_fits
 
 __all__ = ["GraphSAGE"]
 
@@ -70,5 +71,6 @@ class GraphSAGE(ImplicitGraphModel):
     def forward(self, data: HeteroData) -> Tensor:
         graph = self.graph(data)
         edge_index = torch.cat([graph.mesh_index, graph.world_index], dim=1)
+        check_graph_fits(self, graph.x.size(0), edge_index.size(1), graph.x.device)
         x = self.processor(self.encoder(graph.x), edge_index)
         return self.decoder(x[:graph.num_deformable])

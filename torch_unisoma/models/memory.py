@@ -15,7 +15,8 @@ from typing import Optional, Sequence
 
 import torch
 
-__all__ = ["SceneTooLarge", "estimate_bytes", "available_bytes", "check_fits"]
+__all__ = ["SceneTooLarge", "estimate_bytes", "available_bytes", "check_fits", "estimate_graph_bytes",
+           "check_graph_fits"]
 
 # below this many deformable points a call is never checked (the check reads /proc)
 CHECK_FROM = 100_000
@@ -100,3 +101,41 @@ def check_fits(model, object_sizes: Sequence[int], streamed: Sequence[bool], dev
         advice = "; split the scene, or use a machine with more memory"
     raise SceneTooLarge(f"Unisoma: {what} on {points:,} deformable points needs about {_gib(need)} on "
                         f"{device}, but {_gib(free)} is free{advice}")
+
+
+# The baselines keep, per layer, activations of every node and edge of their merged graph.
+# Floats kept for the backward pass per hidden channel and layer, counted exactly with
+# autograd's saved-tensor hooks (benchmarks/RESULTS.md, "The baselines' memory"):
+# MeshGraphNet's edge and node MLPs with their layer norms, GraphSAGE's node features
+# (its mean aggregation keeps nothing per edge).
+GRAPH_SAVED_FLOATS = {"MeshGraphNet": (5.4, 6.2), "GraphSAGE": (2.4, 0.0)}     # (per node, per edge)
+# a training step's peak RSS over the saved tensors (gradients, optimizer), as measured
+GRAPH_TRAIN_PEAK = 1.4
+# estimates below this are not checked (the check reads /proc)
+GRAPH_CHECK_FROM = 512 * 2**20
+
+
+def estimate_graph_bytes(model, num_nodes: int, num_edges: int, training: bool) -> int:
+    """Bytes a baseline's forward (and, ``training``, backward) pass adds for a merged
+    graph of ``num_nodes`` points and ``num_edges`` edges (mesh and world)."""
+    node, edge = GRAPH_SAVED_FLOATS[type(model).__name__]
+    per_layer = 4 * model.hidden_channels * (node * num_nodes + edge * num_edges)
+    # without autograd only about two layers' activations are alive at once
+    return int(GRAPH_TRAIN_PEAK * per_layer * (model.num_layers if training else 2))
+
+
+def check_graph_fits(model, num_nodes: int, num_edges: int, device: torch.device) -> None:
+    """Raises :class:`SceneTooLarge` when a baseline's estimate exceeds the free memory."""
+    training = torch.is_grad_enabled()
+    need = estimate_graph_bytes(model, num_nodes, num_edges, training)
+    if need < GRAPH_CHECK_FROM:
+        return
+    free = available_bytes(device)
+    if free is None or need <= free:
+        return
+    name = type(model).__name__
+    raise SceneTooLarge(
+        f"{name}: {'a training step' if training else 'a prediction'} on a graph of {num_nodes:,} points and "
+        f"{num_edges:,} edges ({model.num_layers} layers of {model.hidden_channels} channels) needs about "
+        f"{_gib(need)} on {device}, but {_gib(free)} is free; fewer layers or channels, a smaller scene, or "
+        f"Unisoma, whose memory does not grow with its layers (memory='low': about 0.5 KB a point)")

@@ -9,6 +9,7 @@ from torch_geometric.data import HeteroData
 from ..data.schema import SceneSchema
 from ..nn.interaction import EdgeInteraction, NormedMLP
 from .implicit import ImplicitGraphModel
+from .memory import check_graph_fits
 
 __all__ = ["MeshGraphNet"]
 
@@ -140,6 +141,7 @@ class MeshGraphNet(ImplicitGraphModel):
 
     def encode(self, data: HeteroData):
         graph = self.graph(data, self.world_edges != "none")
+        check_graph_fits(self, graph.x.size(0), graph.mesh_index.size(1) + graph.world_index.size(1), graph.x.device)
         x = self.node_encoder(graph.x)
         world_attr = None
         if self.world_edges == "shared":
