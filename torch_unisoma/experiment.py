@@ -82,6 +82,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
     if resume and os.path.exists(os.path.join(out, "last.pt")):
         trainer.resume()
+    elif main and os.path.exists(os.path.join(out, "last.pt")):
+        log(f"{out} holds an earlier run: training again from the start over it (--resume continues it instead)")
     state = trainer.train()
     if not main:
         return {"rank": rank}

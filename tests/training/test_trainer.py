@@ -288,3 +288,16 @@ def test_a_run_killed_without_warning_loses_at_most_checkpoint_every(press, tmp_
         trainer.train()
     state = torch.load(tmp_path / "last.pt", weights_only=False)["progress"]["state"]
     assert (state["epoch"], state["batch"], state["step"]) == (0, 1, 1)       # the step before the kill
+
+
+def test_resuming_with_other_model_settings_names_them(press, tmp_path):
+    train, evaluation = press
+    settings = TrainConfig(epochs=1, **CONFIG)
+    Trainer(small(train), train, evaluation, settings, out_dir=str(tmp_path)).train()
+    wider = build_predictor("unisoma", train, dict(SMALL, hidden_channels=32), seed=0)
+    with pytest.raises(ValueError, match=r"holds a unisoma with hidden_channels=16, but this run builds a unisoma "
+                                         r"with hidden_channels=32; resume with the settings"):
+        Trainer(wider, train, evaluation, settings, out_dir=str(tmp_path)).resume()
+    other = small(train, "graphsage")
+    with pytest.raises(ValueError, match=r"holds a unisoma with .* but this run builds a graphsage"):
+        Trainer(other, train, evaluation, settings, out_dir=str(tmp_path)).resume()

@@ -13,7 +13,8 @@ from .normalize import SceneNormalizer
 from .predictor import Predictor
 from ..utils.atomic import atomic_path
 
-__all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "CHECKPOINT_FORMAT"]
+__all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "check_same_model",
+           "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -22,7 +23,7 @@ def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.o
                     **progress: Any) -> str:
     """Writes ``path`` through a temporary file and a rename, so that a crash never leaves half a file."""
     model = predictor.model
-    name = next(key for key, cls in MODELS.items() if type(model) is cls)
+    name = _model_name(model)
     norm = predictor.normalizer
     payload = {
         "format": CHECKPOINT_FORMAT,
@@ -38,6 +39,26 @@ def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.o
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return path
+
+
+def _model_name(model) -> str:
+    return next(key for key, cls in MODELS.items() if type(model) is cls)
+
+
+def check_same_model(payload: dict, model, path: str) -> None:
+    """Raises ``ValueError`` naming the settings that differ unless the checkpoint
+    ``payload`` (read from ``path``) holds a model built as ``model`` is."""
+    name, saved, current = _model_name(model), dict(payload["config"]), model.config()
+    if payload["model"] == name and saved == current:
+        return
+    changed = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+
+    def settings(config: dict) -> str:
+        return ", ".join(f"{k}={config.get(k)!r}" if k != "schema" else "another schema" for k in changed)
+
+    raise ValueError(f"{path!r} holds a {payload['model']} with {settings(saved)}, but this run builds a "
+                     f"{name} with {settings(current)}; resume with the settings it was trained with, "
+                     f"or give this run another out")
 
 
 def load_checkpoint(path: str, map_location: str = "cpu") -> dict:

@@ -17,7 +17,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from . import distributed
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import check_same_model, load_checkpoint, save_checkpoint
 from .clock import RunClock
 from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
@@ -476,6 +476,7 @@ class Trainer:
         """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
         path = path or self._path("last.pt")
         payload = load_checkpoint(path, map_location=self.config.device)
+        check_same_model(payload, self.predictor.model, path)
         self.predictor.load_state_dict(payload["state_dict"])
         self.optimizer.load_state_dict(payload["optimizer"])
         self.state = TrainState(**payload["progress"]["state"])
