@@ -23,3 +23,13 @@ def test_a_checkpoint_of_the_earlier_version_loads_and_predicts_the_same(model, 
                 module.fast = None
     expected = torch.load(FIXTURES / "expected.pt")[model]
     torch.testing.assert_close(predictor.predict(scene(STAMP, seed=0)), expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("model", ["unisoma", "meshgraphnet", "graphsage"])
+def test_a_run_of_the_earlier_version_can_be_resumed(model):
+    # settings newer than the checkpoint (fast, memory, ...) are missing from it, not different
+    from torch_unisoma.training.checkpoint import check_same_model
+
+    predictor, payload = predictor_from_checkpoint(str(FIXTURES / f"{model}.pt"), schema=STAMP)
+    assert set(predictor.model.config()) >= set(payload["config"])      # unisoma: strictly more
+    check_same_model(payload, predictor.model, f"{model}.pt")

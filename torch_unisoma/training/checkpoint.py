@@ -49,9 +49,10 @@ def check_same_model(payload: dict, model, path: str) -> None:
     """Raises ``ValueError`` naming the settings that differ unless the checkpoint
     ``payload`` (read from ``path``) holds a model built as ``model`` is."""
     name, saved, current = _model_name(model), dict(payload["config"]), model.config()
-    if payload["model"] == name and saved == current:
+    # a setting newer than the checkpoint is missing from it: it was built with its default
+    changed = sorted(k for k in saved if k not in current or saved[k] != current[k])
+    if payload["model"] == name and not changed:
         return
-    changed = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
 
     def settings(config: dict) -> str:
         return ", ".join(f"{k}={config.get(k)!r}" if k != "schema" else "another schema" for k in changed)
