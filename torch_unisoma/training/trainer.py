@@ -446,7 +446,8 @@ class Trainer:
         raise TrainingInterrupted(
             f"training stopped by {self._signal or 'a signal to another rank'} at epoch {s.epoch + 1}, "
             f"batch {s.batch} of {batches} (step {s.step}); "
-            + (f"{self._path('last.pt')} holds that step: run again with --resume to continue from it"
+            + (f"{self._path('last.pt')} holds that step: continue from it with train --resume (the demo: "
+               f"the same command again; the API: Trainer.resume())"
                if self.out_dir else "no out_dir, so nothing was saved"), self._signum)
 
     def _out_of_budget(self) -> bool:
