@@ -220,8 +220,8 @@ def test_the_authors_adam_couples_weight_decay_into_the_gradient(press):
         runs[name] = weights(predictor)
     # the same data and seed: only the place of the decay differs
     assert any(not torch.allclose(runs["adam"][k], runs["adamw"][k]) for k in runs["adam"])
-    with pytest.raises(ValueError, match="optimizer must be one of"):
-        Trainer(small(train), train, None, TrainConfig(epochs=1, optimizer="sgd", **CONFIG))
+    with pytest.raises(ValueError, match="TrainConfig: optimizer must be one of"):
+        TrainConfig(epochs=1, optimizer="sgd", **CONFIG)
 
 
 def test_flushing_denormals_changes_weights_only_at_float_rounding(press):

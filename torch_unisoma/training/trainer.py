@@ -244,8 +244,6 @@ class Trainer:
             self.network = DistributedDataParallel(self.predictor, device_ids=device_ids)
         params = [p for p in predictor.parameters() if p.requires_grad]
         fused = config.device.startswith("cuda") or config.device == "cpu"
-        if config.optimizer not in OPTIMIZERS:
-            raise ValueError(f"Trainer: optimizer must be one of {sorted(OPTIMIZERS)}, got {config.optimizer!r}")
         self.optimizer = OPTIMIZERS[config.optimizer](params, lr=config.lr, weight_decay=config.weight_decay,
                                                       fused=fused)
         self.steps_per_epoch = len(self.sampler)
