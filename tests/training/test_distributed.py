@@ -23,10 +23,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch(root, out, nproc, batch_size, *extra, ok=True):
+def launch(root, out, nproc, batch_size, *extra, ok=True, env=None):
     cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}", "--master_addr=127.0.0.1",
            f"--master_port={free_port()}", WORKER, root, out, str(batch_size), *extra]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     if ok:
         assert done.returncode == 0, done.stderr[-4000:]
@@ -54,6 +54,23 @@ def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
         torch.testing.assert_close(r0[key], single[key], atol=1e-5, rtol=1e-4, msg=key)
     # normaliser statistics reduced across ranks equal the single-process ones
     torch.testing.assert_close(r0["normalizer.target_std"], single["normalizer.target_std"], rtol=1e-6, atol=0)
+
+
+def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step_and_resume_finishes_alike(tmp_path):
+    root = tiny_dataset(tmp_path)
+    launch(root, str(tmp_path), 2, 2)                                  # uninterrupted: 2 epochs of 2 steps
+    launch(root, str(tmp_path), 2, 2, env={"STOP_RANK": "1", "STOP_STEP": "3"})
+    for rank in (0, 1):                                                # rank 0 stopped too, at the same step
+        said = (tmp_path / f"stopped_rank{rank}.txt").read_text()
+        assert said.startswith("TrainingInterrupted: training stopped by") and "batch 1 of 2 (step 3)" in said
+    state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)["progress"]["state"]
+    assert (state["epoch"], state["batch"], state["step"]) == (1, 1, 3)
+    launch(root, str(tmp_path), 2, 2, env={"RESUME": "1"})
+    straight = torch.load(tmp_path / "rank0_of2.pt")
+    for rank in (0, 1):
+        resumed = torch.load(tmp_path / f"rank{rank}_of2_resumed.pt")
+        for key in straight:
+            torch.testing.assert_close(resumed[key], straight[key], rtol=0, atol=0, msg=key)
 
 
 def test_the_low_memory_form_trains_the_same_under_ddp(tmp_path):
