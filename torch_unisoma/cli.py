@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import signal
 import sys
 from typing import Optional, Sequence
 
@@ -225,7 +226,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         # evaluation) finished files are kept and the same command picks up from them
         print(f"interrupted: {error or 'stopped; finished files are kept, run the command again to go on'}",
               file=sys.stderr)
-        return 128 + getattr(error, "signum", 2)          # the shell's convention: 130 for Ctrl-C
+        return 128 + getattr(error, "signum", signal.SIGINT)   # the shell's convention: 130 for Ctrl-C
     except (ValueError, FileNotFoundError, ImportError) as error:
         # bad input (a config key, a data file, a field, a missing extra) is said in one line;
         # TORCH_UNISOMA_DEBUG=1 shows the traceback instead

@@ -34,6 +34,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 from .models import MODELS
 from .training.trainer import TrainConfig, train_setting_problem
+from .utils.checks import is_positive_int
 
 __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "ConfigError"]
 
@@ -140,7 +141,7 @@ def validate_config(config: dict) -> dict:
         if problem:
             raise ConfigError(f"config: 'train.{f.name}' {problem}")
     for key in ("num_train", "num_eval", "num_test"):
-        if not isinstance(data[key], int) or data[key] < 1:
+        if not is_positive_int(data[key]):
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")
     return config
 

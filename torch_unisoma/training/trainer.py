@@ -17,6 +17,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from . import distributed
+from ..utils.checks import is_positive_int
 from .checkpoint import check_same_model, load_checkpoint, save_checkpoint
 from .clock import RunClock
 from .evaluate import evaluate, evaluate_rollout
@@ -123,16 +124,12 @@ def _is_number(value) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
-def _is_count(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1
-
-
 def train_setting_problem(name: str, value) -> Optional[str]:
     """What is wrong with ``value`` for the :class:`TrainConfig` field ``name``, or ``None``;
     the configuration's checks word their errors with it too."""
-    if name in ("epochs", "batch_size", "eval_every") and not _is_count(value):
+    if name in ("epochs", "batch_size", "eval_every") and not is_positive_int(value):
         return f"must be a positive integer, got {value!r}"
-    if name == "eval_items" and value is not None and not _is_count(value):
+    if name == "eval_items" and value is not None and not is_positive_int(value):
         return f"must be a positive integer or None (unset), got {value!r}"
     if name == "seed" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
         return f"must be an integer, got {value!r}"
