@@ -80,9 +80,10 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         with open(os.path.join(out, "config.json"), "w") as f:
             f.write(dumps(config))
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
-    if resume and os.path.exists(os.path.join(out, "last.pt")):
+    earlier = os.path.exists(os.path.join(out, "last.pt"))
+    if resume and earlier:
         trainer.resume()
-    elif main and os.path.exists(os.path.join(out, "last.pt")):
+    elif main and earlier:
         log(f"{out} holds an earlier run: training again from the start over it (--resume continues it instead)")
     state = trainer.train()
     if not main:

@@ -60,10 +60,10 @@ def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, 
 
 def _check_finite(scene: str, seed: int, split: str, index: int, sample: dict) -> None:
     """A simulation that diverged must not become a sample: it would train on NaN."""
-    fields = [(f"deformable '{name}' positions", t) for name, t in zip(FAMILIES[scene].schema.deformable,
-                                                                         sample["deformable"])]
-    fields += [(f"deformable '{name}' {', '.join(FAMILIES[scene].extra)}", t)
-               for name, t in zip(FAMILIES[scene].schema.deformable, sample["extra"] or [])]
+    family = FAMILIES[scene]
+    fields = [(f"deformable '{name}' positions", t) for name, t in zip(family.schema.deformable, sample["deformable"])]
+    fields += [(f"deformable '{name}' {', '.join(family.extra)}", t)
+               for name, t in zip(family.schema.deformable, sample["extra"] or [])]
     for what, t in fields:
         if not torch.isfinite(t).all():
             frame = int((~torch.isfinite(t)).flatten(1).any(1).nonzero()[0])
