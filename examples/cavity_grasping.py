@@ -35,8 +35,10 @@ config = TrainConfig(epochs=1 if args.smoke else 200, batch_size=2 if args.smoke
                      optimizer='adam', weight_decay=1e-5, min_lr_ratio=0.1, progress=not args.smoke)
 Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
 
-# test error (relative L2 per solid and quantity) of the best checkpoint
-best, _ = predictor_from_checkpoint(os.path.join(args.out, "best.pt"))
-result = evaluate(best, splits["test"])
-for solid, metrics in result["metrics"].items():
-    print(solid, ", ".join(f"{q} {v:.4g}" for q, v in metrics.items()))
+# test error (relative L2 per solid and quantity) of both checkpoints: best.pt has the lowest
+# smoothed validation error, last.pt the final weights (on a small validation split, read both)
+for name in ("best.pt", "last.pt"):
+    predictor, _ = predictor_from_checkpoint(os.path.join(args.out, name))
+    result = evaluate(predictor, splits["test"])
+    for solid, metrics in result["metrics"].items():
+        print(name, solid, ", ".join(f"{q} {v:.4g}" for q, v in metrics.items()))

@@ -34,7 +34,9 @@ config = TrainConfig(epochs=1 if args.smoke else 20, batch_size=2 if args.smoke 
                      progress=not args.smoke)
 Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
 
-# test rollout from the first frame, by the best checkpoint
-best, _ = predictor_from_checkpoint(os.path.join(args.out, "best.pt"))
-result = evaluate_rollout(best, splits["test"], max_trajectories=2 if args.smoke else None)
-print(f"rollout RMSE {result['rmse_all']:.4g} (finite: {result['finite']})")
+# rollout error of both checkpoints: best.pt has the lowest smoothed validation error,
+# last.pt the final weights (on a small validation split, read both)
+for name in ("best.pt", "last.pt"):
+    predictor, _ = predictor_from_checkpoint(os.path.join(args.out, name))
+    result = evaluate_rollout(predictor, splits["test"], max_trajectories=2 if args.smoke else None)
+    print(f"{name}: rollout RMSE {result['rmse_all']:.4g} (finite: {result['finite']})")

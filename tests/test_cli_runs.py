@@ -32,10 +32,19 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     run = tmp_path / "run"
     result = json.loads((run / "result.json").read_text())
     assert result["model"] == "unisoma" and result["epochs"] == 2 and "plate" in result["metrics"]
+    printed = capsys.readouterr().out.splitlines()          # a table: both checkpoints and the trivial row
+    header = printed.index("test error, relative L2: mean over scenes (median in brackets)")
+    assert printed[header + 1].split() == ["plate", "geometry", "stress"]
+    rows = {line.split("  ")[1].strip(): line for line in printed[header + 2:header + 5]}
+    assert set(rows) == {f"best.pt (epoch {result['best_epoch']}"
+                         + (", the last)" if result["best_epoch"] == 2 else " of 2)"), "last.pt", "trivial"}
+    last = f"{result['last']['metrics']['plate']['geometry']:.4g} ({result['last']['median_metrics']['plate']['geometry']:.4g})"
+    assert last in rows["last.pt"] and printed[header + 5] == result["selection"]
     assert main(["evaluate", "--config", config, "--checkpoint", str(run / "best.pt"), "--json",
                  str(tmp_path / "m.json")] + TINY) == 0
     printed = capsys.readouterr().out
-    assert "plate: geometry" in printed and "median over scenes: geometry" in printed
+    assert printed.splitlines()[1].split() == ["plate", "geometry", "stress"]
+    assert printed.splitlines()[2].split()[0] == "best.pt" and printed.splitlines()[3].split()[0] == "trivial"
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert [(m["model"], m["checkpoint"]) for m in report["models"]] == [

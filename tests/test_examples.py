@@ -1,6 +1,7 @@
 r"""Every example script runs end to end in its smoke mode on tiny data."""
 import os
 import pickle
+import re
 import subprocess
 import sys
 
@@ -35,10 +36,12 @@ def test_paper_example_smoke(name, tmp_path):
     assert (tmp_path / "run" / "best.pt").exists()
     from torch_unisoma.config import load_config
 
-    if load_config(os.path.join(EXAMPLES, "configs", f"{SCRIPT[name]}.toml"))["data"]["task"] == "longtime":
-        assert layout.schema.deformable[0] in out          # the test error of each solid
-    else:
-        assert "rollout RMSE" in out
+    longtime = load_config(os.path.join(EXAMPLES, "configs", f"{SCRIPT[name]}.toml"))["data"]["task"] == "longtime"
+    for checkpoint in ("best.pt", "last.pt"):                # both are reported
+        if longtime:                                         # the test error of each solid
+            assert all(f"{checkpoint} {solid} " in out for solid in layout.schema.deformable), out
+        else:
+            assert f"{checkpoint}: rollout RMSE" in out, out
 
 
 @pytest.mark.parametrize("config", sorted(os.listdir(os.path.join(EXAMPLES, "configs"))))
@@ -71,8 +74,9 @@ def test_pyg_drop_in_example_trains_both_layers():
 @pytest.mark.parametrize("script", ["simulated_press", "simulated_grasp", "simulated_stamp", "simulated_layers"])
 def test_simulated_example_smoke(script, tmp_path):
     pytest.importorskip("mujoco")
-    run(script, "--root", str(tmp_path / "data"), "--out", str(tmp_path / "run"))
+    out = run(script, "--root", str(tmp_path / "data"), "--out", str(tmp_path / "run"))
     assert (tmp_path / "run" / "best.pt").exists()
+    assert all(re.search(rf"^{name}[ :]", out, re.M) for name in ("best.pt", "last.pt")), out
 
 
 def test_own_simulations_example_smoke(tmp_path):

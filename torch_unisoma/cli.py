@@ -57,32 +57,44 @@ def _train(args: argparse.Namespace) -> int:
     finally:
         distributed.teardown()
     if "metrics" in result:
-        _print_metrics(result)
+        best, epochs = result["best_epoch"], result["epochs"]
+        rows = [("last.pt", result["last"]), ("trivial", result["trivial"])]
+        if best:    # without a validation split there is no best.pt, and result is last.pt's
+            rows.insert(0, (f"best.pt (epoch {best}{f' of {epochs}' if best != epochs else ', the last'})", result))
+        _print_metrics(rows, result["split"])
+        if best:
+            print(result["selection"])
     return 0
 
 
-def _print_metrics(result: dict) -> None:
-    for solid, metrics in result["metrics"].items():
-        values = ", ".join(f"{q} {v:.4g}" for q, v in metrics.items())
-        trivial = result.get("trivial", {}).get("metrics", {}).get(solid, {})
-        base = ", ".join(f"{q} {v:.4g}" for q, v in trivial.items())
-        print(f"{solid}: {values}" + (f"   (trivial: {base})" if base else ""))
-        median = result.get("median_metrics", {}).get(solid, {})
-        if median:
-            print(f"{' ' * len(solid)}  median over scenes: " + ", ".join(f"{q} {v:.4g}" for q, v in median.items()))
-    if "rollout" in result:
-        print(f"rollout RMSE-all {result['rollout']['rmse_all']:.4g}"
-              f" (trivial {result['trivial']['rollout']['rmse_all']:.4g})")
+def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
+    r"""A table per solid: one row per checkpoint (``(label, result)``, each with
+    ``metrics`` and ``median_metrics``), a column per quantity."""
+    print(f"{split} error, relative L2: mean over scenes (median in brackets)")
+    width = max(len(label) for label, _ in rows) + 2
+    for solid, first in rows[0][1]["metrics"].items():
+        quantities = list(first)
+        cells = [[f"{entry['metrics'][solid][q]:.4g}"
+                  + (f" ({entry['median_metrics'][solid][q]:.4g})" if "median_metrics" in entry else "")
+                  for q in quantities] for _, entry in rows]
+        widths = [max(len(q), *(len(row[i]) for row in cells)) + 2 for i, q in enumerate(quantities)]
+        print(f"{solid:{width + 2}s}" + "".join(f"{q:{w}s}" for q, w in zip(quantities, widths)).rstrip())
+        for (label, _), row in zip(rows, cells):
+            print(f"  {label:{width}s}" + "".join(f"{c:{w}s}" for c, w in zip(row, widths)).rstrip())
+    if "rollout" in rows[0][1]:
+        print("rollout RMSE-all: " + ", ".join(f"{label} {entry['rollout']['rmse_all']:.4g}"
+                                              for label, entry in rows if "rollout" in entry))
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     import json
+    import os
 
     from .experiment import export_predictions, run_evaluation
 
     config = _config(args)
     result = run_evaluation(config, args.checkpoint, split=args.split)
-    _print_metrics(result)
+    _print_metrics([(os.path.basename(args.checkpoint), result), ("trivial", result["trivial"])], args.split)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
