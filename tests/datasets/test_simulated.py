@@ -139,3 +139,26 @@ def test_a_diverged_simulation_is_refused_naming_the_sample(tmp_path, monkeypatc
     with pytest.raises(RuntimeError, match="sample train #0"):
         SimulatedScenes(str(tmp_path), scene="stamp", split="train", num_samples=1, seed=0, **FAST)
     assert not [f for _, _, files in os.walk(tmp_path) for f in files if f.endswith(".pt")]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_mujoco_warnings_come_once_per_split_with_their_counts(tmp_path, monkeypatch, workers):
+    import warnings
+
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        # press train #2 at 40 steps is one of the samples stiff enough for MuJoCo to warn
+        data = SimulatedScenes(str(tmp_path / "data"), scene="press", split="train", num_samples=3, seed=0,
+                               **{**FAST, "workers": workers})
+    mujoco_warnings = [str(w.message) for w in caught if "MuJoCo" in str(w.message)]
+    assert len(mujoco_warnings) == 1, mujoco_warnings
+    assert mujoco_warnings[0].startswith("MuJoCo warned while simulating press (train): 'Flex stiffness is "
+                                         "too ill-conditioned for the effective-metric block preconditioner' "
+                                         "in 1 of 3 samples; 'Inertia matrix is too close to singular' in 1 of 3")
+    assert [bool(s["solver_warnings"]) for s in data.samples] == [False, False, True]
+    assert not os.path.exists(tmp_path / "MUJOCO_LOG.TXT")
+    with warnings.catch_warnings(record=True) as caught:      # read from the cache: nothing simulated, no warning
+        warnings.simplefilter("always")
+        SimulatedScenes(str(tmp_path / "data"), scene="press", split="train", num_samples=3, seed=0, **FAST)
+    assert not [w for w in caught if "MuJoCo" in str(w.message)]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import os.path as osp
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Optional
 
@@ -31,7 +32,7 @@ _OOD_PARTS = {"train": (0.0, 0.7), "eval": (0.0, 0.7), "test": (0.7, 1.0)}
 def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, steps: int, frames: int,
                     ood: bool) -> dict:
     """Simulates sample ``index`` of ``split``; returns it as a dataset sample (tensors) plus its
-    materials. Raises ``RuntimeError`` naming the sample if the simulation diverged (non-finite
+    materials and the kinds of warning MuJoCo gave (``solver_warnings``). Raises ``RuntimeError`` naming the sample if the simulation diverged (non-finite
     positions, stress or plastic strain)."""
     family = FAMILIES[scene]
     rng = np.random.default_rng(np.random.SeedSequence([seed, _SPLIT_INDEX[split], index]))
@@ -53,7 +54,8 @@ def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, 
                                                                    for n in family.schema.loads],
               "extra": extra or None, "materials": materials,
               "tets": [torch.from_numpy(out["solids"][n]["tets"].astype(np.int64))
-                       for n in family.schema.deformable]}
+                       for n in family.schema.deformable],
+              "solver_warnings": out["warnings"]}
     _check_finite(scene, seed, split, index, sample)
     return sample
 
@@ -77,10 +79,28 @@ def _write_atomic(obj, path: str) -> None:
         torch.save(obj, tmp)
 
 
-def _generate_one(args) -> str:
+def _generate_one(args) -> dict[str, int]:
     path, kwargs = args
-    _write_atomic(simulate_sample(**kwargs), path)
-    return path
+    sample = simulate_sample(**kwargs)
+    _write_atomic(sample, path)
+    return sample["solver_warnings"]
+
+
+def _warn_once(scene: str, split: str, samples: int, warned: list[dict[str, int]]) -> None:
+    """One line for the MuJoCo warnings of a whole split, rather than a few per worker
+    process that break the progress bar."""
+    counts: dict[str, int] = {}
+    for kinds in warned:
+        for kind in kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+    if not counts:
+        return
+    known = all("ill-conditioned" in kind or "singular" in kind for kind in counts)
+    listed = "; ".join(f"'{kind}' in {n} of {samples} samples" for kind, n in counts.items())
+    warnings.warn(f"MuJoCo warned while simulating {scene} ({split}): {listed}. "
+                  + ("This comes with stiff solids under the Newton solver, which then takes a slower path "
+                     "for that step; " if known else "")
+                  + "every sample was checked for finite results", RuntimeWarning, stacklevel=3)
 
 
 class SimulatedScenes(SceneDataset):
@@ -180,15 +200,18 @@ class SimulatedScenes(SceneDataset):
         bar = tqdm(total=len(todo), desc=f"simulating {self.scene} ({self.split})", disable=not self.progress,
                    unit="sample")
         workers = self.workers or os.cpu_count() or 1
+        warned = []
         if workers == 1 or len(todo) == 1:
             for item in todo:
-                _generate_one(item)
+                warned.append(_generate_one(item))
                 bar.update()
         else:
             with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
-                for _ in pool.map(_generate_one, todo):
+                for kinds in pool.map(_generate_one, todo):
+                    warned.append(kinds)
                     bar.update()
         bar.close()
+        _warn_once(self.scene, self.split, len(todo), warned)
 
     def target_frame(self, sample: dict) -> int:
         rigid = sample["rigid"][0]

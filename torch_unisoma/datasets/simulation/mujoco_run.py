@@ -7,7 +7,8 @@ the slow tool paths stay quasi-static.
 """
 from __future__ import annotations
 
-import warnings
+import contextlib
+import re
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -79,41 +80,53 @@ def scene_xml(spec: SceneSpec) -> str:
             f'<flag refsafe="disable"/></option><worldbody>{"".join(bodies)}</worldbody></mujoco>')
 
 
-_SEEN_WARNINGS: set = set()
+def warning_kinds(messages: list[str]) -> dict[str, int]:
+    """How often each kind of MuJoCo warning came: the kind is the message's first clause,
+    without the step, DOF and residual that make every message different."""
+    kinds: dict[str, int] = {}
+    for message in messages:
+        kind = re.split(r"[:,]", message, maxsplit=1)[0].strip()
+        kinds[kind] = kinds.get(kind, 0) + 1
+    return kinds
 
 
-def _route_warnings(mujoco) -> None:
-    """MuJoCo's warnings go to Python's ``warnings`` once per kind, not to MUJOCO_LOG.TXT in the cwd.
+@contextlib.contextmanager
+def _collected_warnings(mujoco):
+    """MuJoCo's warnings during one run, into a list instead of MUJOCO_LOG.TXT in the cwd.
 
     Its "ill-conditioned flex stiffness" and "inertia matrix too close to singular"
     warnings come with stiff solids under the Newton solver, whose preconditioner
     then falls back to a slower path for that step; the positions stay finite and
     smooth, and :func:`~torch_unisoma.datasets.simulated.simulate_sample` refuses
     a sample whose results are not finite, so a warning never leaves a bad sample.
+    Dataset generation reports them once per split, with the number of samples.
     """
-    def warn(message: str) -> None:
-        kind = message.split(":")[0][:60]
-        if kind not in _SEEN_WARNINGS:
-            _SEEN_WARNINGS.add(kind)
-            known = "expected with stiff solids; " if ("ill-conditioned" in message
-                                                         or "singular" in message) else ""
-            warnings.warn(f"MuJoCo: {message.strip()} [torch_unisoma: {known}every sample is checked "
-                          f"for finite results]", RuntimeWarning, stacklevel=2)
-
-    mujoco.set_mju_user_warning(warn)
+    messages: list[str] = []
+    mujoco.set_mju_user_warning(lambda message: messages.append(message.strip()))
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(None)
 
 
 def run_scene(spec: SceneSpec) -> dict:
     r"""Simulates ``spec``; returns per solid its positions ``[F, N, 3]``, von Mises
     stress and equivalent plastic strain ``[F, N]``, and per tool its centre
-    ``[F, 3]``, at ``spec.frames`` evenly spaced steps (frame 0 at rest)."""
+    ``[F, 3]``, at ``spec.frames`` evenly spaced steps (frame 0 at rest), and under
+    ``"warnings"`` the kinds of MuJoCo warning the run gave, with their counts."""
     try:
         import mujoco
     except ImportError:
         raise ImportError("the built-in scenes need MuJoCo: pip install 'torch_unisoma[sim]' "
                           "(it pins mujoco==4.0.1)") from None
 
-    _route_warnings(mujoco)
+    with _collected_warnings(mujoco) as messages:
+        out = _simulate(mujoco, spec)
+    out["warnings"] = warning_kinds(messages)
+    return out
+
+
+def _simulate(mujoco, spec: SceneSpec) -> dict:
     model = mujoco.MjModel.from_xml_string(scene_xml(spec))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)      # positions of the rest state for frame 0
