@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --upgrade pip setuptools wheel ninja
+	$(PIP) install --upgrade pip "setuptools>=77" wheel ninja
 
 # torch is installed first and pinned to the CPU wheel on disk; torch-scatter and
 # torch-cluster compile against it (their build imports torch, hence
