@@ -63,11 +63,37 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     assert_every_linked_image_exists(tmp_path / "report")
 
 
-def test_rollout_command(tmp_path, capsys):
+def test_rollout_command_and_its_time_series_for_paraview(tmp_path, capsys):
+    import numpy as np
+
+    from torch_unisoma.datasets import SimulatedScenes
+    from torch_unisoma.io import read_frames
+
     config = config_file(tmp_path, "grasp", "rollout")
     assert main(["train", "--config", config] + TINY) == 0
-    assert main(["rollout", "--config", config, "--checkpoint", str(tmp_path / "run" / "best.pt")] + TINY) == 0
-    assert "RMSE-all" in capsys.readouterr().out
+    vtu = tmp_path / "vtu"
+    assert main(["rollout", "--config", config, "--checkpoint", str(tmp_path / "run" / "best.pt"),
+                 "--vtu", str(vtu), "--vtu-limit", "1"] + TINY) == 0
+    printed = capsys.readouterr().out
+    assert "RMSE-all" in printed and f"1 rollouts written to {vtu}" in printed
+    assert sorted(p.name for p in vtu.glob("*.pvd")) == ["test000.pvd"]
+    cavity = read_frames("test000.pvd", str(vtu), block="cavity")       # every frame, 0 to the last
+    jaw = read_frames("test000.pvd", str(vtu), block="jaw1")
+    sample = SimulatedScenes(str(tmp_path / "data"), "grasp", split="test", task="rollout", num_samples=2,
+                             frames=5, progress=False).samples[0]
+    positions = sample["deformable"][0].double().numpy()               # [F, N, 3]: the simulation
+    assert len(cavity) == len(positions) == 5
+    for t, frame in enumerate(cavity):
+        assert frame.cells[0][0] == "tetra"                            # the scene's own tetrahedra
+        np.testing.assert_allclose(frame.points, positions[0], atol=1e-6)     # the frame-0 mesh
+        np.testing.assert_allclose(frame.point_data["target_displacement"], positions[t] - positions[0], atol=1e-6)
+        error = frame.point_data["prediction_displacement"] - frame.point_data["target_displacement"]
+        np.testing.assert_allclose(frame.point_data["error_displacement"][:, 0], np.linalg.norm(error, axis=1),
+                                   atol=1e-6)
+    assert not cavity[0].point_data["prediction_displacement"].any()   # frame 0 is the start, not a prediction
+    assert cavity[-1].point_data["prediction_displacement"].any()
+    np.testing.assert_allclose(jaw[-1].points, sample["rigid"][0][-1].numpy(), atol=1e-6)  # the jaws move
+    assert np.abs(jaw[-1].points - jaw[0].points).max() > 1e-4
 
 
 def test_sigterm_stops_train_with_one_line_and_resume_finishes_it(tmp_path, capsys, monkeypatch):

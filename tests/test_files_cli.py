@@ -4,10 +4,12 @@ import os
 import pickle
 
 import meshio
+import numpy as np
 import pytest
 
-from cae_runs import write_runs
+from cae_runs import write_run, write_runs
 from torch_unisoma.cli import main
+from torch_unisoma.io import read_frames
 
 
 def config(tmp_path, manifest):
@@ -30,8 +32,16 @@ def test_train_evaluate_export_and_report_from_a_manifest(tmp_path, capsys):
     assert "1 scenes written" in capsys.readouterr().out
     plate = meshio.read(str(vtu / "run_003_frame000_plate.vtu"))
     assert plate.cells[0].type == "hexahedron" and "prediction_S" in plate.point_data
-    assert main(["rollout", "--config", cfg, "--checkpoint", str(run / "best.pt")]) in (0, 1)
+    assert main(["rollout", "--config", cfg, "--checkpoint", str(run / "best.pt"),
+                 "--vtu", str(tmp_path / "roll")]) in (0, 1)
     assert "RMSE per step" in capsys.readouterr().out
+    # the rollout of run_003 as a time series on its original hexahedra, in millimetres at the site
+    frames = read_frames("run_003.pvd", str(tmp_path / "roll"), block="plate")
+    truth = write_run(str(tmp_path / "again"), 3, frames=3)
+    assert len(frames) == 3 and all(f.cells[0][0] == "hexahedron" for f in frames)
+    for t, frame in enumerate(frames):
+        np.testing.assert_allclose(frame.points, truth["points"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(frame.point_data["target_displacement"], truth["U"][t], atol=1e-4)
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "report.md").exists()
 

@@ -117,6 +117,13 @@ def _rollout(args: argparse.Namespace) -> int:
     print(f"RMSE-all {result['rmse_all']:.4g} over {args.trajectories or dataset.num_trajectories} trajectories"
           + ("" if result["finite"] else "  (the rollout did not stay finite: it exploded)"))
     print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
+    if args.vtu:
+        from .experiment import export_rollouts
+
+        limit = args.vtu_limit if args.vtu_limit is not None else args.trajectories
+        written = export_rollouts(config, args.checkpoint, args.vtu, split=args.split, limit=limit)
+        print(f"{sum(p.endswith('.pvd') for p in written)} rollouts written to {args.vtu} "
+              "(open the .pvd files in ParaView and play them)")
     return 0 if result["finite"] else 1
 
 
@@ -208,6 +215,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--split", default="test", choices=["train", "eval", "test"])
     p.add_argument("--trajectories", type=int)
+    p.add_argument("--vtu", metavar="DIR", help="also write each rollout as a time series (.pvd) of predicted "
+                   "and true displacement, for ParaView (your own runs: on their original meshes)")
+    p.add_argument("--vtu-limit", dest="vtu_limit", type=int,
+                   help="at most this many trajectories in --vtu (default: those rolled out)")
     p.set_defaults(run=_rollout)
     p = sub.add_parser("report", help="a report (md, json, plots) from trained run folders")
     p.add_argument("runs", nargs="+", help="run folders holding result.json")

@@ -19,8 +19,8 @@ from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, eva
                        predictor_from_checkpoint)
 from .utils.lock import run_lock
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "run_demo", "demo_overrides",
-           "machine_info"]
+__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "export_rollouts", "run_demo",
+           "demo_overrides", "machine_info"]
 
 
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
@@ -176,6 +176,47 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
         data = dataset[i]
         prediction = predictor.predict(data.to(device)).cpu()
         written += export_item(dataset, data.cpu(), prediction, directory, f"{split}{i:03d}")
+    return written
+
+
+def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = "test",
+                    limit: Optional[int] = None) -> list[str]:
+    r"""Rolls the checkpoint out over each trajectory of ``split`` (the first ``limit``)
+    and writes it as a time series ParaView plays: ``{trajectory}.pvd`` over one
+    ``.vtm`` per frame (0 to the last), with ``prediction_displacement`` and
+    ``target_displacement`` from frame 0 and ``error_displacement`` (their difference's
+    norm) on the frame-0 mesh (*Warp By Vector* moves it), and the tools where they are
+    at that frame. A dataset of your own runs writes onto each solid's original mesh,
+    the simulated scenes onto their tetrahedra. Returns the paths written."""
+    from .datasets.scenes import Quantity
+    from .io import export_scene, write_pvd
+    from .training.rollout import rollout
+
+    device = config["train"]["device"]
+    dataset = make_dataset(config, split, task="rollout", progress=False)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
+    predictor.eval()
+    displacement = (Quantity("displacement", (0, 1, 2)),)
+    written = []
+    n = dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)
+    for i in range(n):
+        trajectory = dataset.trajectory(i)
+        predicted, truth = rollout(predictor, trajectory, dataset.mesh_edges, device)
+        rest = trajectory[0]["deformable"].pos
+        predicted = torch.cat([rest[None], predicted.cpu()]) - rest          # [T + 1, N, 3] from frame 0
+        truth = torch.cat([rest[None], truth.cpu()]) - rest
+        sample = dataset.samples[i]
+        name = sample.get("name", f"{split}{i:03d}")
+        cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
+        frames = []
+        for t in range(len(predicted)):
+            data = dataset.frame(i, t)
+            data["deformable"].pos, data["deformable"].y = rest, truth[t]
+            paths = export_scene(data, dataset.schema, directory, predicted[t], displacement,
+                                 stem=f"{name}_frame{t:03d}", **cells)
+            frames.append((t, os.path.basename(paths[-1])))
+            written += paths
+        written.append(write_pvd(os.path.join(directory, f"{name}.pvd"), frames))
     return written
 
 

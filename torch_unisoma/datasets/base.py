@@ -122,6 +122,11 @@ class SceneDataset(Dataset):
         """Every transition of trajectory ``i`` in order (frame 0 → 1, 1 → 2, ...)."""
         return [self._scene(i, t, t + 1) for t in range(trajectory_length(self.samples[i]) - 1)]
 
+    def frame(self, i: int, t: int) -> HeteroData:
+        """Trajectory ``i`` as it is at frame ``t`` (``t`` up to its last frame; targets zero):
+        the solids and tools where they are then, for writing a rollout frame by frame."""
+        return self._scene(i, t, t)
+
     @property
     def num_trajectories(self) -> int:
         return len(self._items) if self._items is not None else len(self.samples)

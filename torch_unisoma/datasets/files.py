@@ -519,6 +519,9 @@ class FileRuns(SceneDataset):
     def trajectory(self, i: int) -> list[HeteroData]:
         return [self._decorate(d, i) for d in super().trajectory(i)]
 
+    def frame(self, i: int, t: int) -> HeteroData:
+        return self._decorate(super().frame(i, t), i)
+
     @property
     def run_names(self) -> list[str]:
         return list(self._split_runs)

@@ -23,7 +23,7 @@ from ..data.schema import SceneSchema
 from ..datasets.scenes import Quantity
 from ..utils.atomic import atomic_path
 
-__all__ = ["write_vtu", "export_scene", "safe_name", "default_quantities"]
+__all__ = ["write_vtu", "write_pvd", "export_scene", "safe_name", "default_quantities"]
 
 
 def safe_name(name: str) -> str:
@@ -51,6 +51,17 @@ def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray
             for k, v in ((k, np.asarray(v)) for k, v in point_data.items())}
     with atomic_path(path, suffix=".vtu") as tmp:
         meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
+    return path
+
+
+def write_pvd(path: str, frames: Sequence[tuple[float, str]]) -> str:
+    r"""A ParaView collection (``.pvd``): ``frames`` are ``(time, file)`` pairs, the
+    files (``.vtu`` or ``.vtm``) given relative to the collection's folder. ParaView
+    opens it as one dataset whose time slider steps through the files."""
+    entries = "".join(f'<DataSet timestep="{time:g}" part="0" file={quoteattr(file)}/>\n' for time, file in frames)
+    with atomic_path(path, ) as tmp, open(tmp, "w") as f:
+        f.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
+                f"{entries}</Collection>\n</VTKFile>\n")
     return path
 
 
