@@ -97,3 +97,61 @@ def test_a_corrupt_processed_run_or_result_is_one_error_line_naming_it(tmp_path,
     assert main(["report", str(tmp_path / "bad"), "--out", str(tmp_path / "rep")]) == 2
     assert "result.json is not a readable result" in capsys.readouterr().err
     assert not (tmp_path / "rep").exists()
+
+
+def design_of(run, folder):
+    r"""``run``'s folder as a new design would come: its plate at frame 0 with no fields, the
+    punch and its motion, and no results."""
+    import shutil
+
+    os.makedirs(folder)
+    plate = meshio.read(str(run / "plate_000.vtu"))
+    meshio.write(str(folder / "plate_000.vtu"), meshio.Mesh(plate.points, plate.cells))
+    for name in ("punch.stl", "punch.csv"):
+        shutil.copy(run / name, folder / name)
+    return folder
+
+
+@pytest.mark.parametrize("task", ["longtime", "rollout"])
+def test_predict_a_new_design_as_the_same_run_with_results_is_predicted(tmp_path, capsys, task):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg, "--set", f"data.task={task!r}"]) == 0
+    best = str(tmp_path / "run" / "best.pt")
+    design = design_of(tmp_path / "runs" / "run_003", tmp_path / "designs" / "run_003")
+    assert main(["predict", "--config", cfg, "--checkpoint", best, str(design), "--vtu", str(tmp_path / "new"),
+                 "--task", task]) == 0
+    assert "1 design(s) predicted" in capsys.readouterr().out
+    # run_003 with its results, predicted by evaluate / rollout: the design must get the same
+    if task == "longtime":
+        assert main(["evaluate", "--config", cfg, "--checkpoint", best, "--vtu", str(tmp_path / "known")]) == 0
+        known = read_frames("run_003_frame000.vtm", str(tmp_path / "known"), block="plate")
+        new = read_frames("run_003.vtm", str(tmp_path / "new"), block="plate")
+        fields = ("prediction_displacement", "prediction_S")
+    else:
+        assert main(["rollout", "--config", cfg, "--checkpoint", best, "--set", "data.task='rollout'",
+                     "--vtu", str(tmp_path / "known")]) in (0, 1)
+        known = read_frames("run_003.pvd", str(tmp_path / "known"), block="plate")
+        new = read_frames("run_003.pvd", str(tmp_path / "new"), block="plate")
+        fields = ("prediction_displacement",)
+    assert len(new) == len(known) == (1 if task == "longtime" else 3)
+    for a, b in zip(known, new):
+        assert b.cells[0][0] == "hexahedron"
+        np.testing.assert_allclose(b.points, a.points)                  # the file's own points, in mm
+        assert not [k for k in b.point_data if k.startswith(("target_", "error_"))]   # no results to compare
+        for key in fields:
+            np.testing.assert_allclose(b.point_data[key], a.point_data[key], rtol=1e-5, atol=1e-6)
+    assert np.abs(new[-1].point_data["prediction_displacement"]).max() > 0
+
+
+def test_a_design_whose_tools_do_not_move_is_one_error_line(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg]) == 0
+    design = design_of(tmp_path / "runs" / "run_003", tmp_path / "designs" / "still")
+    os.remove(design / "punch.csv")
+    capsys.readouterr()
+    assert main(["predict", "--config", cfg, "--checkpoint", str(tmp_path / "run" / "best.pt"), str(design),
+                 "--vtu", str(tmp_path / "new")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: run 'still': tool 'punch':") and "punch.csv" in err and "does not exist" in err

@@ -127,6 +127,16 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0 if result["finite"] else 1
 
 
+def _predict(args: argparse.Namespace) -> int:
+    from .experiment import predict_designs
+
+    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task)
+    series = [p for p in written if p.endswith(".pvd")] or [p for p in written if p.endswith(".vtm")]
+    print(f"{len(series)} design(s) predicted into {args.vtu} (open the "
+          f"{'.pvd' if series and series[0].endswith('.pvd') else '.vtm'} files in ParaView)")
+    return 0
+
+
 def _report(args: argparse.Namespace) -> int:
     import json
     import os
@@ -220,6 +230,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int,
                    help="at most this many trajectories in --vtu (default: those rolled out)")
     p.set_defaults(run=_rollout)
+    p = sub.add_parser("predict", help="predict new designs (run folders without results) of your own runs' "
+                       "manifest onto their meshes")
+    _add_config_flags(p)
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run folders laid out as the manifest says; each "
+                   "solid's input frame and each tool's motion are read, no results needed")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
+    p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
+    p.set_defaults(run=_predict)
     p = sub.add_parser("report", help="a report (md, json, plots) from trained run folders")
     p.add_argument("runs", nargs="+", help="run folders holding result.json")
     p.add_argument("--out", default="report")

@@ -19,8 +19,8 @@ from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, eva
                        predictor_from_checkpoint)
 from .utils.lock import run_lock
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "export_rollouts", "run_demo",
-           "demo_overrides", "machine_info"]
+__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "export_rollouts",
+           "predict_designs", "run_demo", "demo_overrides", "machine_info"]
 
 
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
@@ -179,6 +179,29 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     return written
 
 
+def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], predicted, truth=None,
+                   **cells) -> list[str]:
+    r"""One rollout as ``{name}.pvd`` over a ``.vtm`` per frame: ``frame(t)`` is the scene at
+    frame t (its tools), ``predicted`` / ``truth`` the positions of frames 1..T [T, N, 3]."""
+    from .datasets.scenes import Quantity
+    from .io import export_scene, write_pvd
+
+    rest = frame(0)["deformable"].pos
+    predicted = torch.cat([rest[None], predicted.cpu()]) - rest          # [T + 1, N, 3] from frame 0
+    truth = torch.cat([rest[None], truth.cpu()]) - rest if truth is not None else None
+    written, frames = [], []
+    for t in range(len(predicted)):
+        data = frame(t)
+        data["deformable"].pos = rest
+        if truth is not None:
+            data["deformable"].y = truth[t]
+        paths = export_scene(data, schema, directory, predicted[t], (Quantity("displacement", (0, 1, 2)),),
+                             stem=f"{name}_frame{t:03d}", **cells)
+        frames.append((t, os.path.basename(paths[-1])))
+        written += paths
+    return written + [write_pvd(os.path.join(directory, f"{name}.pvd"), frames)]
+
+
 def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = "test",
                     limit: Optional[int] = None) -> list[str]:
     r"""Rolls the checkpoint out over each trajectory of ``split`` (the first ``limit``)
@@ -188,35 +211,77 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
     norm) on the frame-0 mesh (*Warp By Vector* moves it), and the tools where they are
     at that frame. A dataset of your own runs writes onto each solid's original mesh,
     the simulated scenes onto their tetrahedra. Returns the paths written."""
-    from .datasets.scenes import Quantity
-    from .io import export_scene, write_pvd
     from .training.rollout import rollout
 
     device = config["train"]["device"]
     dataset = make_dataset(config, split, task="rollout", progress=False)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
     predictor.eval()
-    displacement = (Quantity("displacement", (0, 1, 2)),)
     written = []
-    n = dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)
-    for i in range(n):
-        trajectory = dataset.trajectory(i)
-        predicted, truth = rollout(predictor, trajectory, dataset.mesh_edges, device)
-        rest = trajectory[0]["deformable"].pos
-        predicted = torch.cat([rest[None], predicted.cpu()]) - rest          # [T + 1, N, 3] from frame 0
-        truth = torch.cat([rest[None], truth.cpu()]) - rest
+    for i in range(dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)):
+        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
         sample = dataset.samples[i]
-        name = sample.get("name", f"{split}{i:03d}")
         cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
-        frames = []
-        for t in range(len(predicted)):
-            data = dataset.frame(i, t)
-            data["deformable"].pos, data["deformable"].y = rest, truth[t]
-            paths = export_scene(data, dataset.schema, directory, predicted[t], displacement,
-                                 stem=f"{name}_frame{t:03d}", **cells)
-            frames.append((t, os.path.basename(paths[-1])))
-            written += paths
-        written.append(write_pvd(os.path.join(directory, f"{name}.pvd"), frames))
+        written += _write_rollout(directory, sample.get("name", f"{split}{i:03d}"), dataset.schema,
+                                  lambda t: dataset.frame(i, t), predicted, truth, **cells)
+    return written
+
+
+def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], directory: str,
+                    task: Optional[str] = None) -> list[str]:
+    r"""Predicts new designs: run folders laid out as the manifest of ``config``
+    (``data.source = "files"``) says, without results. Each solid is read at its
+    input frame, the tools along their motion (:func:`~torch_unisoma.datasets.files.read_run`
+    with ``design=True``), and the predictions go onto each solid's original mesh,
+    numbering and units: ``{run}.vtm`` of the target frame for ``task='longtime'``,
+    ``{run}.pvd`` over every frame for ``'rollout'`` (default: the configuration's
+    task, else the manifest's first). Returns the paths written."""
+    from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
+    from .datasets.scenes import Quantity, scene_from_frames
+    from .io import export_scene
+    from .io.write import default_quantities
+    from .training.rollout import rollout
+    from .transforms import ObjectKNNGraph
+
+    if config["data"]["source"] != "files":
+        raise ValueError(f"predict: new designs are read by the manifest of data.source = \"files\", "
+                         f"but this configuration's data.source is {config['data']['source']!r}")
+    manifest = read_manifest(config["data"]["manifest"])
+    task = task or config["data"]["task"] or manifest["samples"]["task"][0]
+    if task not in manifest["samples"]["task"]:
+        raise ValueError(f"predict: task {task!r} is not one of the manifest's {list(manifest['samples']['task'])}")
+    schema = manifest["schema"]
+    device = config["train"]["device"]
+    predictor, payload = predictor_from_checkpoint(checkpoint, map_location=device, schema=schema)
+    predictor.eval()
+    saved = payload["progress"].get("quantities")
+    width = predictor.normalizer.out_channels
+    quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
+    knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
+    written = []
+    for folder in folders:
+        name = os.path.basename(os.path.normpath(folder))
+        item = read_run(manifest, name, folder, design=True)
+        sample = item["sample"]
+        given, taken = item["info"]["in_channels"]["deformable"], predictor.normalizer.in_channels["deformable"]
+        if given != taken:
+            raise ValueError(f"predict: run {name!r}: the checkpoint takes {taken} input channels per point, "
+                             f"the design gives {given} (its coordinates and the manifest's inputs)")
+        meshes = original_meshes(item["meshes"], sample, schema)
+
+        def scene(t: int, target: int):
+            data = with_file_frame(scene_from_frames(schema, sample, t, target, knn), sample, manifest)
+            del data["deformable"].y                      # a design has no results
+            return data
+
+        if task == "longtime":
+            data = scene(0, target_frame(manifest, sample))
+            prediction = predictor.predict(data.to(device)).cpu()
+            written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
+            continue
+        steps = [scene(t, t + 1) for t in range(len(sample["deformable"][0]) - 1)]
+        predicted, _ = rollout(predictor, steps, knn, device)
+        written += _write_rollout(directory, name, schema, lambda t: scene(t, t), predicted, meshes=meshes)
     return written
 
 

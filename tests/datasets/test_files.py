@@ -8,7 +8,7 @@ import torch
 
 from cae_runs import SITE, write_run, write_runs
 from torch_unisoma import validate_scene
-from torch_unisoma.datasets import FileRuns, read_manifest
+from torch_unisoma.datasets import FileRuns, files, read_manifest
 
 
 def test_runs_become_scenes_in_metres_about_a_local_origin(tmp_path):
@@ -73,7 +73,7 @@ def test_processed_once_and_rebuilt_when_a_run_changes(tmp_path, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("processed again")
 
-    monkeypatch.setattr(FileRuns, "_read_run_unchecked", fail)
+    monkeypatch.setattr(files, "_read_run_unchecked", fail)
     assert len(FileRuns(manifest, "eval", progress=False)) == 1          # from processed/
     monkeypatch.undo()
     write_run(str(tmp_path / "run_000"), 7, 3)                           # the run changes on disk
@@ -137,3 +137,33 @@ def test_fraction_splits_are_disjoint_and_seeded(tmp_path):
     splits = {s: FileRuns(str(tmp_path / "frac.toml"), s, progress=False).run_names for s in ("train", "eval", "test")}
     assert [len(splits[s]) for s in ("train", "eval", "test")] == [4, 2, 2]
     assert sorted(sum(splits.values(), [])) == [f"run_{i:03d}" for i in range(8)]
+
+
+def test_a_design_is_read_at_its_input_frame_with_the_tools_motion(tmp_path):
+    import shutil
+
+    manifest = write_runs(str(tmp_path), 1, 4)
+    design = tmp_path / "new"
+    design.mkdir()
+    plate = meshio.read(str(tmp_path / "run_000" / "plate_000.vtu"))
+    meshio.write(str(design / "plate_000.vtu"), meshio.Mesh(plate.points, plate.cells))   # a mesh, no fields
+    shutil.copy(tmp_path / "run_000" / "punch.stl", design / "punch.stl")
+    motion = np.array([[0.0, 0.0, -0.3 * t] for t in range(6)])        # longer than the training runs
+    np.savetxt(design / "punch.csv", motion, delimiter=",")
+    item = files.read_run(read_manifest(manifest), "new", str(design), design=True)
+    sample = item["sample"]
+    assert sample["extra"] is None and item["info"]["quantities"] == [("displacement", [0, 1, 2])]
+    positions, punch = sample["deformable"][0], sample["rigid"][0]
+    assert positions.shape[0] == punch.shape[0] == 6                    # the frames of the motion
+    assert torch.equal(positions, positions[:1].expand_as(positions))   # later positions unknown: frame 0's
+    torch.testing.assert_close(punch[-1] - punch[0], torch.tensor([0.0, 0.0, -1.5e-3]).expand_as(punch[0]))
+    assert files.target_frame(read_manifest(manifest), sample) == 5     # max_load: where the punch is deepest
+
+    static = tmp_path / "static.toml"
+    static.write_text(open(manifest).read().replace('translation = "punch.csv"\n', "").replace(
+        'folders = "run_*"', 'folders = ["run_000"]'))
+    with pytest.raises(ValueError, match="run 'new': a design's frames come from its tools' motion, but no tool moves"):
+        files.read_run(read_manifest(str(static)), "new", str(design), design=True)
+    with pytest.raises(ValueError, match=r"run 'new': solid 'plate': .* gives 1 frame\(s\); a sample needs frames 0 "
+                                         r"and later \(a new design without results is predicted by `predict`\)"):
+        files.read_run(read_manifest(manifest), "new", str(design))

@@ -71,7 +71,7 @@ from .base import TASKS, SceneDataset, load_processed
 from .scenes import Quantity, scene_from_frames, trajectory_length
 from ..utils.atomic import atomic_path
 
-__all__ = ["FileRuns", "read_manifest"]
+__all__ = ["FileRuns", "read_manifest", "read_run", "target_frame", "with_file_frame", "original_meshes"]
 
 _SECTIONS = {"schema", "runs", "samples", "solids", "tools"}
 _RUNS = {"folders": None, "eval": 0.0, "test": 0.0, "seed": 0, "length_scale": 1.0}
@@ -262,6 +262,208 @@ def _transforms(flat: np.ndarray, what: str) -> np.ndarray:
     return matrices
 
 
+def target_frame(manifest: dict, sample: dict) -> int:
+    r"""The frame (counted from the input frame) that a long-time item of ``sample`` predicts."""
+    setting = manifest["samples"]["target_frame"]
+    length = trajectory_length(sample)
+    if setting == "last":
+        return length - 1
+    if setting == "max_load":
+        if not sample["loads"]:
+            return length - 1
+        moved = torch.stack([(p - p[:1]).norm(dim=-1).mean(dim=-1) for p in sample["loads"]]).sum(0)
+        return int(torch.argmax(moved))
+    first = manifest["samples"]["input_frame"]
+    frame = setting - first
+    if not 0 < frame < length:
+        raise ValueError(f"run {sample['name']!r}: target_frame {setting} is outside frames "
+                         f"{first + 1}..{first + length - 1}")
+    return frame
+
+
+def with_file_frame(data: HeteroData, sample: dict, manifest: dict) -> HeteroData:
+    r"""``data`` with what export needs to go back to the files: each point's index in
+    its file (``node_id``), the run's ``origin`` and the manifest's ``length_scale``."""
+    data["deformable"].node_id = torch.cat(sample["node_id"])
+    data.origin = sample["origin"].view(1, 3)
+    data.length_scale = torch.tensor([float(manifest["runs"]["length_scale"])], dtype=torch.float64)
+    return data
+
+
+def original_meshes(meshes: dict, sample: dict, schema: SceneSchema) -> dict[str, SolidMesh]:
+    r"""Per deformable solid, its original mesh as :func:`read_run` kept it (``item["meshes"]``)."""
+    out = {}
+    for solid, m in meshes.items():
+        cells = [(kind, index.numpy()) for kind, index in m["cells"]]
+        used = sample["node_id"][schema.deformable.index(solid)].numpy()
+        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used)
+    return out
+
+
+def read_run(manifest: dict, name: str, folder: str, design: bool = False) -> dict:
+    r"""One run folder read as ``manifest`` (from :func:`read_manifest`) says:
+    ``{"sample", "meshes", "info"}``; an error names the run, the file and the field.
+
+    ``design=True`` reads a new design, a run without results: each solid only at
+    the input frame (its ``displacement`` field there where the file has it, else its
+    mesh points), no targets, and the frames from the tools' motion; the solids'
+    later positions are unknown and stay at the input frame's.
+    """
+    try:
+        return _read_run_unchecked(manifest, name, folder, design)
+    except FileNotFoundError as error:
+        raise FileNotFoundError(f"run {name!r}: {error}") from None
+    except ValueError as error:
+        raise ValueError(f"run {name!r}: {error}") from None
+
+
+def _read_solid_frames(spec: dict, folder: str, what: str, first: int, design: bool) -> list[SolidMesh]:
+    frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"])
+    needed = first + 1 if design else first + 2
+    if len(frames) < needed:
+        raise ValueError(f"{what}: {spec['file']!r} gives {len(frames)} frame(s); "
+                         + (f"a design needs its input frame {first}" if design
+                            else f"a sample needs frames {first} and later (a new design without results "
+                                 "is predicted by `predict`)"))
+    frames = frames[first:first + 1] if design else frames[first:]
+    base = frames[0]
+    for t, frame in enumerate(frames):
+        if len(frame.points) != len(base.points) or not np.array_equal(frame.used, base.used):
+            raise ValueError(f"{what}: {frame.path!r} (frame {first + t}) has {len(frame.used)} points, "
+                             f"but frame {first} has {len(base.used)}: every frame needs the same mesh")
+    return frames
+
+
+def _read_run_unchecked(manifest: dict, name: str, folder: str, design: bool) -> dict:
+    m, schema = manifest, manifest["schema"]
+    scale = float(m["runs"]["length_scale"])
+    first = m["samples"]["input_frame"]
+    solids, meshes, quantities, in_width = {}, {}, None, None
+    for solid in schema.deformable:
+        spec = m["solids"][solid]
+        what = f"solid {solid!r}"
+        frames = _read_solid_frames(spec, folder, what, first, design)
+        base = frames[0]
+        if base.num_orphans:
+            warnings.warn(f"run {name!r}: {base.path}: {base.num_orphans} point(s) used by no cell dropped")
+        given = spec["displacement"] if not design or spec["displacement"] in base.field_names() else None
+        positions = _frame_positions(frames, given, what)
+        targets = [] if design else spec["targets"]
+        extra = [np.stack([_finite_field(f, key, what) for f in frames]) for key in targets]
+        inputs = [np.stack([_finite_field(f, key, what) for f in frames]) for key in spec["inputs"]]
+        q = [("displacement", [0, 1, 2])]
+        column = 3
+        for key, value in zip(targets, extra):
+            q.append((key, list(range(column, column + value.shape[-1]))))
+            column += value.shape[-1]
+        if quantities is None:
+            quantities = q
+        elif [cols for _, cols in q] != [cols for _, cols in quantities]:
+            raise ValueError(f"{what}: its targets {spec['targets']} give columns {q}, but the first solid's "
+                             f"give {quantities}: every solid needs the same target widths")
+        width = 3 + sum(v.shape[-1] for v in inputs)
+        if in_width is not None and width != in_width:
+            raise ValueError(f"{what}: its inputs give {width} channels, the first solid's {in_width}")
+        in_width = width
+        solids[solid] = (positions, extra, inputs, base)
+    first_positions = solids[schema.deformable[0]][0]            # [T, N, 3]
+    centre = (first_positions[0].min(0) + first_positions[0].max(0)) / 2
+    to_scene = lambda p: torch.from_numpy(((p - centre) * scale).astype(np.float32))  # noqa: E731
+    num_frames = len(first_positions)
+    for solid, (positions, *_) in solids.items():
+        if len(positions) != num_frames:
+            raise ValueError(f"solid {solid!r}: {len(positions)} frames, but solid "
+                             f"{schema.deformable[0]!r} has {num_frames}")
+    tools = {tool: _read_tool(m, tool, folder, first) for tool in schema.rigid}
+    if design:
+        num_frames = _design_frames(tools)
+        frames_of = lambda a: np.broadcast_to(a, (num_frames,) + a.shape[1:])  # noqa: E731
+        solids = {solid: (frames_of(positions), extra, [frames_of(v) for v in inputs], base)
+                  for solid, (positions, extra, inputs, base) in solids.items()}
+    rigid = {}
+    for tool, points in tools.items():
+        if points.ndim == 2:                                                # a static tool
+            points = np.broadcast_to(points, (num_frames,) + points.shape)
+        if len(points) != num_frames:
+            spec = m["tools"][tool]
+            per_frame = _tool_per_frame(spec)
+            raise ValueError(f"tool {tool!r}: {len(points)} frames (from {spec['file']!r}"
+                             + (" and its motion" if not per_frame else "") + f"), but the solids have {num_frames}")
+        rigid[tool] = points
+    sample = {
+        "deformable": [to_scene(solids[s][0]) for s in schema.deformable],
+        "rigid": [to_scene(rigid[t]) for t in schema.rigid],
+        "extra": ([torch.from_numpy(np.concatenate(solids[s][1], axis=-1).astype(np.float32))
+                   for s in schema.deformable] if quantities and len(quantities) > 1 else None),
+        "inputs": ([torch.from_numpy(np.concatenate(solids[s][2], axis=-1).astype(np.float32))
+                    for s in schema.deformable] if in_width > 3 else None),
+        "node_id": [torch.from_numpy(solids[s][3].used) for s in schema.deformable],
+        "origin": torch.from_numpy(centre),
+        "name": name,
+    }
+    sample["loads"] = [sample["rigid"][schema.rigid.index(n)] for n in schema.loads]
+    for solid in schema.deformable:
+        base = solids[solid][3]
+        meshes[solid] = {"path": base.path, "points": torch.from_numpy(base.points),
+                         "cells": [(kind, torch.from_numpy(index)) for kind, index in base.cells]}
+    info = {"quantities": quantities, "in_channels": {"deformable": in_width, "rigid": 3, "load": 6}}
+    item = {"sample": sample, "meshes": meshes, "info": info}
+    _check(manifest, item, design)
+    return item
+
+
+def _design_frames(tools: dict) -> int:
+    r"""A design's frames: those of its tools' motion, on which every moving tool agrees."""
+    lengths = {tool: len(points) for tool, points in tools.items() if points.ndim == 3}
+    if not lengths:
+        raise ValueError("a design's frames come from its tools' motion, but no tool moves "
+                         "(give a tool a translation, transform or frame files)")
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"the tools' motions have different numbers of frames: {lengths}")
+    return next(iter(lengths.values()))
+
+
+def _tool_per_frame(spec: dict) -> bool:
+    return "{frame" in spec["file"] or spec["file"].lower().endswith((".pvd", ".xdmf", ".xmf"))
+
+
+def _read_tool(manifest: dict, tool: str, folder: str, first: int) -> np.ndarray:
+    r"""A tool's points per frame [T, M, 3] from the input frame on, or [M, 3] for a static tool."""
+    spec = manifest["tools"][tool]
+    what = f"tool {tool!r}"
+    if _tool_per_frame(spec):
+        if spec["points"] is not None:
+            raise ValueError(f"{what}: 'points' samples a single surface; frames from files give their own points")
+        frames = read_frames(spec["file"], folder, what, spec["block"])[first:]
+        return _frame_positions(frames, spec["displacement"], what)
+    surface = read_tool(osp.join(folder, spec["file"]), spec["points"], seed=spec["seed"])
+    if spec["translation"] is not None:
+        offsets = _table(spec["translation"], folder, (3,), what)[first:]
+        return surface[None] + offsets[:, None, :]
+    if spec["transform"] is not None:
+        matrices = _transforms(_table(spec["transform"], folder, (12, 16), what), what)[first:]
+        return np.einsum("tij,nj->tni", matrices[:, :, :3], surface) + matrices[:, None, :, 3]
+    if spec["displacement"]:
+        raise ValueError(f"{what}: 'displacement' needs the tool's frames as files (a {{frame}} pattern, "
+                         ".pvd or XDMF)")
+    return surface
+
+
+def _check(manifest: dict, item: dict, design: bool = False) -> None:
+    info = item["info"]
+    sample = item["sample"]
+    quantities = [Quantity(n, tuple(c)) for n, c in info["quantities"]]
+    out_channels = None if design else 1 + max(c for q in quantities for c in q.columns)
+    target = target_frame(manifest, sample)
+    data = scene_from_frames(manifest["schema"], sample, 0, target)
+    if design:
+        del data["deformable"].y
+    try:
+        validate_scene(data, manifest["schema"], info["in_channels"], out_channels)
+    except ValueError as error:
+        raise ValueError(f"the scene at frames 0 -> {target}: {error}") from None
+
+
 class FileRuns(SceneDataset):
     r"""Scenes from a folder of your own FE runs, described by a TOML manifest
     (see the module docstring for its keys).
@@ -351,7 +553,7 @@ class FileRuns(SceneDataset):
         todo = [(n, p) for n, p in zip(self._names, self._runs) if not osp.exists(self._run_path(n))]
         info = None
         for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
-            item = self._read_run(name, folder)
+            item = read_run(self.manifest, name, folder)
             if info is not None and item["info"] != info:
                 raise ValueError(f"run {name!r}: its fields give {item['info']}, but other runs give {info}")
             info = item["info"]
@@ -361,156 +563,16 @@ class FileRuns(SceneDataset):
             json.dump({k: v for k, v in self.manifest.items() if k != "schema"} | {"schema": self.schema.to_dict()},
                       f, indent=1, default=str)
 
-    # -- reading one run -----------------------------------------------------------
-    def _read_run(self, name: str, folder: str) -> dict:
-        try:
-            return self._read_run_unchecked(name, folder)
-        except FileNotFoundError as error:
-            raise FileNotFoundError(f"run {name!r}: {error}") from None
-        except ValueError as error:
-            raise ValueError(f"run {name!r}: {error}") from None
-
-    def _read_run_unchecked(self, name: str, folder: str) -> dict:
-        m = self.manifest
-        scale = float(m["runs"]["length_scale"])
-        first = m["samples"]["input_frame"]
-        solids, meshes, quantities, in_width = {}, {}, None, None
-        for solid in self.schema.deformable:
-            spec = m["solids"][solid]
-            what = f"solid {solid!r}"
-            frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"])
-            if len(frames) <= first + 1:
-                raise ValueError(f"{what}: {spec['file']!r} gives {len(frames)} frame(s); a sample needs "
-                                 f"frames {first} and later")
-            frames = frames[first:]
-            base = frames[0]
-            for t, frame in enumerate(frames):
-                if len(frame.points) != len(base.points) or not np.array_equal(frame.used, base.used):
-                    raise ValueError(f"{what}: {frame.path!r} (frame {first + t}) has {len(frame.used)} points, "
-                                     f"but frame {first} has {len(base.used)}: every frame needs the same mesh")
-            if base.num_orphans:
-                warnings.warn(f"run {name!r}: {base.path}: {base.num_orphans} point(s) used by no cell dropped")
-
-            positions = _frame_positions(frames, spec["displacement"], what)
-            extra = [np.stack([_finite_field(f, key, what) for f in frames]) for key in spec["targets"]]
-            inputs = [np.stack([_finite_field(f, key, what) for f in frames]) for key in spec["inputs"]]
-            q = [("displacement", [0, 1, 2])]
-            column = 3
-            for key, value in zip(spec["targets"], extra):
-                q.append((key, list(range(column, column + value.shape[-1]))))
-                column += value.shape[-1]
-            if quantities is None:
-                quantities = q
-            elif [cols for _, cols in q] != [cols for _, cols in quantities]:
-                raise ValueError(f"{what}: its targets {spec['targets']} give columns {q}, but the first solid's "
-                                 f"give {quantities}: every solid needs the same target widths")
-            width = 3 + sum(v.shape[-1] for v in inputs)
-            if in_width is not None and width != in_width:
-                raise ValueError(f"{what}: its inputs give {width} channels, the first solid's {in_width}")
-            in_width = width
-            solids[solid] = (positions, extra, inputs, base)
-        first_positions = solids[self.schema.deformable[0]][0]            # [T, N, 3]
-        centre = (first_positions[0].min(0) + first_positions[0].max(0)) / 2
-        to_scene = lambda p: torch.from_numpy(((p - centre) * scale).astype(np.float32))  # noqa: E731
-        num_frames = len(first_positions)
-        for solid, (positions, *_) in solids.items():
-            if len(positions) != num_frames:
-                raise ValueError(f"solid {solid!r}: {len(positions)} frames, but solid "
-                                 f"{self.schema.deformable[0]!r} has {num_frames}")
-        rigid = {}
-        for tool in self.schema.rigid:
-            rigid[tool] = self._read_tool(tool, folder, num_frames, first)
-        sample = {
-            "deformable": [to_scene(solids[s][0]) for s in self.schema.deformable],
-            "rigid": [to_scene(rigid[t]) for t in self.schema.rigid],
-            "extra": ([torch.from_numpy(np.concatenate(solids[s][1], axis=-1).astype(np.float32))
-                       for s in self.schema.deformable] if quantities and len(quantities) > 1 else None),
-            "inputs": ([torch.from_numpy(np.concatenate(solids[s][2], axis=-1).astype(np.float32))
-                        for s in self.schema.deformable] if in_width > 3 else None),
-            "node_id": [torch.from_numpy(solids[s][3].used) for s in self.schema.deformable],
-            "origin": torch.from_numpy(centre),
-            "name": name,
-        }
-        sample["loads"] = [sample["rigid"][self.schema.rigid.index(n)] for n in self.schema.loads]
-        for solid in self.schema.deformable:
-            base = solids[solid][3]
-            meshes[solid] = {"path": base.path, "points": torch.from_numpy(base.points),
-                             "cells": [(kind, torch.from_numpy(index)) for kind, index in base.cells]}
-        info = {"quantities": quantities, "in_channels": {"deformable": in_width, "rigid": 3, "load": 6}}
-        item = {"sample": sample, "meshes": meshes, "info": info}
-        self._check(item, name)
-        return item
-
-    def _read_tool(self, tool: str, folder: str, num_frames: int, first: int) -> np.ndarray:
-        spec = self.manifest["tools"][tool]
-        what = f"tool {tool!r}"
-        per_frame = "{frame" in spec["file"] or spec["file"].lower().endswith((".pvd", ".xdmf", ".xmf"))
-        if per_frame:
-            if spec["points"] is not None:
-                raise ValueError(f"{what}: 'points' samples a single surface; frames from files give their own points")
-            frames = read_frames(spec["file"], folder, what, spec["block"])[first:]
-            points = _frame_positions(frames, spec["displacement"], what)
-        else:
-            path = osp.join(folder, spec["file"])
-            surface = read_tool(path, spec["points"], seed=spec["seed"])
-            if spec["translation"] is not None:
-                offsets = _table(spec["translation"], folder, (3,), what)[first:]
-                points = surface[None] + offsets[:, None, :]
-            elif spec["transform"] is not None:
-                matrices = _transforms(_table(spec["transform"], folder, (12, 16), what), what)[first:]
-                points = np.einsum("tij,nj->tni", matrices[:, :, :3], surface) + matrices[:, None, :, 3]
-            elif spec["displacement"]:
-                raise ValueError(f"{what}: 'displacement' needs the tool's frames as files (a {{frame}} pattern, "
-                                 ".pvd or XDMF)")
-            else:
-                points = np.broadcast_to(surface, (num_frames,) + surface.shape)   # a static tool
-        if len(points) != num_frames:
-            raise ValueError(f"{what}: {len(points)} frames (from {spec['file']!r}"
-                             + (" and its motion" if not per_frame else "") + f"), but the solids have {num_frames}")
-        return points
-
-    def _check(self, item: dict, name: str) -> None:
-        info = item["info"]
-        sample = item["sample"]
-        quantities = [Quantity(n, tuple(c)) for n, c in info["quantities"]]
-        out_channels = 1 + max(c for q in quantities for c in q.columns)
-        target = self._target(sample)
-        data = scene_from_frames(self.schema, sample, 0, target)
-        try:
-            validate_scene(data, self.schema, info["in_channels"], out_channels)
-        except ValueError as error:
-            raise ValueError(f"the scene at frames 0 -> {target}: {error}") from None
-
     # -- items -------------------------------------------------------------------
-    def _target(self, sample: dict) -> int:
-        setting = self.manifest["samples"]["target_frame"]
-        length = trajectory_length(sample)
-        if setting == "last":
-            return length - 1
-        if setting == "max_load":
-            if not sample["loads"]:
-                return length - 1
-            moved = torch.stack([(p - p[:1]).norm(dim=-1).mean(dim=-1) for p in sample["loads"]]).sum(0)
-            return int(torch.argmax(moved))
-        frame = setting - self.manifest["samples"]["input_frame"]
-        if not 0 < frame < length:
-            raise ValueError(f"run {sample['name']!r}: target_frame {setting} is outside frames "
-                             f"{self.manifest['samples']['input_frame'] + 1}..{self.manifest['samples']['input_frame'] + length - 1}")
-        return frame
-
     def target_frame(self, sample: dict) -> int:
-        return self._target(sample)
+        return target_frame(self.manifest, sample)
 
     @property
     def in_channels(self) -> dict[str, int]:
         return dict(self._in_channels)
 
     def _decorate(self, data: HeteroData, i: int) -> HeteroData:
-        sample = self.samples[i]
-        data["deformable"].node_id = torch.cat(sample["node_id"])
-        data.origin = sample["origin"].view(1, 3)
-        data.length_scale = torch.tensor([float(self.manifest["runs"]["length_scale"])], dtype=torch.float64)
-        return data
+        return with_file_frame(data, self.samples[i], self.manifest)
 
     def get(self, idx: int) -> HeteroData:
         data = super().get(idx)
@@ -528,12 +590,7 @@ class FileRuns(SceneDataset):
 
     def meshes(self, i: int) -> dict:
         r"""The original meshes (:class:`~torch_unisoma.io.read.SolidMesh`) of run ``i`` of this split."""
-        out = {}
-        for solid, m in self._meshes[i].items():
-            cells = [(kind, index.numpy()) for kind, index in m["cells"]]
-            used = self.samples[i]["node_id"][self.schema.deformable.index(solid)].numpy()
-            out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used)
-        return out
+        return original_meshes(self._meshes[i], self.samples[i], self.schema)
 
     def export(self, data: HeteroData, prediction: torch.Tensor, directory: str, stem: Optional[str] = None) -> list[str]:
         r"""Writes ``prediction`` for item ``data`` onto its run's original meshes

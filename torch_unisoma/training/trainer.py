@@ -465,8 +465,10 @@ class Trainer:
         path = self._path(name)
         if path is None or not self.main:
             return
+        # the output columns' names, so that a prediction without a dataset can be written out
+        quantities = [(q.name, list(q.columns)) for q in getattr(self.train_set, "quantities", ())]
         save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
-                        config=asdict(self.config), task=self.task)
+                        config=asdict(self.config), task=self.task, quantities=quantities)
 
     def resume(self, path: Optional[str] = None) -> "Trainer":
         """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
