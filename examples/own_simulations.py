@@ -14,6 +14,7 @@ indenter as an STL surface and its translation per frame as a CSV, plus one
     python -m torch_unisoma train    --config run.toml
     python -m torch_unisoma evaluate --config run.toml --checkpoint OUT/best.pt --vtu OUT/vtu
     python -m torch_unisoma report   OUT --out OUT/report
+    python -m torch_unisoma predict  --config run.toml --checkpoint OUT/best.pt designs/run_* --vtu OUT/designs
 """
 import argparse
 import os
@@ -55,8 +56,9 @@ translation = "indenter.csv"
 """
 
 
-def write_runs(folder: str, count: int, seed: int) -> None:
-    """Simulates ``count`` press scenes and writes them as CAE output."""
+def write_runs(folder: str, count: int, seed: int, design: bool = False) -> None:
+    """Simulates ``count`` press scenes and writes them as CAE output; a ``design`` as its
+    pre-processor would, before any solve: the mesh, the indenter and its motion."""
     from torch_unisoma.datasets import SimulatedScenes
 
     scenes = SimulatedScenes(os.path.join(folder, ".simulated"), "press", task="rollout", num_samples=count,
@@ -68,12 +70,11 @@ def write_runs(folder: str, count: int, seed: int) -> None:
         mises = sample["extra"][0][..., 0].double().numpy()            # [T, N] in Pa
         tets = sample["tets"][0].numpy()
         mesh_mm = frames_m[0] * 1e3 + SITE_MM
-        for t in range(len(frames_m)):
+        for t in range(1 if design else len(frames_m)):
             u_mm = (frames_m[t] - frames_m[0]) * 1e3
             s_cells = mises[t][tets].mean(axis=1)                      # the element's value, as solvers store it
-            meshio.write(os.path.join(run, f"plate_{t:03d}.vtu"),
-                         meshio.Mesh(mesh_mm, [("tetra", tets)], point_data={"U": u_mm},
-                                     cell_data={"S": [s_cells]}))
+            results = {} if design else dict(point_data={"U": u_mm}, cell_data={"S": [s_cells]})
+            meshio.write(os.path.join(run, f"plate_{t:03d}.vtu"), meshio.Mesh(mesh_mm, [("tetra", tets)], **results))
         tool_m = sample["rigid"][0].double().numpy()                   # [T, M, 3]
         low, high = tool_m[0].min(0), tool_m[0].max(0)
         box = trimesh.creation.box(extents=(high - low) * 1e3)
@@ -115,8 +116,13 @@ def main() -> int:
     cli("train", "--config", config)
     cli("evaluate", "--config", config, "--checkpoint", os.path.join(out, "best.pt"), "--vtu", os.path.join(out, "vtu"))
     cli("report", out, "--out", os.path.join(out, "report"), "--dataset", "own runs (press, VTU + STL)")
-    print(f"ParaView: open {os.path.join(out, 'vtu')}/*.vtm (fields prediction_*, target_*, error_* on the "
-          "original tetrahedra, in mm at the original site)")
+    designs = os.path.join(folder, "designs")                          # new plates and strokes, not solved
+    write_runs(designs, 2, seed=1, design=True)
+    cli("predict", "--config", config, "--checkpoint", os.path.join(out, "best.pt"),
+        *sorted(os.path.join(designs, d) for d in os.listdir(designs) if d.startswith("run_")),
+        "--vtu", os.path.join(out, "designs"))
+    print(f"ParaView: open {out}/vtu/*.vtm (prediction_*, target_*, error_* on the original tetrahedra, in mm "
+          f"at the original site) and {out}/designs/*.vtm (the new designs' prediction_*)")
     return 0
 
 

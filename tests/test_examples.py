@@ -93,3 +93,7 @@ def test_own_simulations_example_smoke(tmp_path):
     assert plate.cells[0].type == "tetra" and "prediction_S" in plate.point_data
     assert plate.points[:, 0].min() > 2.4e7                      # back at the site, in millimetres
     assert (tmp_path / "out" / "report" / "report.md").exists()
+    design = meshio.read(str(tmp_path / "out" / "designs" / "run_000_plate.vtu"))    # a new design, no results
+    assert design.cells[0].type == "tetra" and design.points[:, 0].min() > 2.4e7
+    assert {"prediction_displacement", "prediction_S"} <= set(design.point_data)
+    assert not [k for k in design.point_data if k.startswith(("target_", "error_"))]
