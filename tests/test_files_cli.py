@@ -155,3 +155,20 @@ def test_a_design_whose_tools_do_not_move_is_one_error_line(tmp_path, capsys):
                  "--vtu", str(tmp_path / "new")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: run 'still': tool 'punch':") and "punch.csv" in err and "does not exist" in err
+
+
+def test_a_design_outside_the_training_runs_is_warned_about(tmp_path, recwarn):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg]) == 0
+    best = str(tmp_path / "run" / "best.pt")
+    usual = design_of(tmp_path / "runs" / "run_000", tmp_path / "designs" / "usual")     # a training run's
+    deep = design_of(tmp_path / "runs" / "run_000", tmp_path / "designs" / "deep")
+    motion = np.loadtxt(deep / "punch.csv", delimiter=",")
+    np.savetxt(deep / "punch.csv", 10 * motion, delimiter=",")                # pressed ten times as deep
+    recwarn.clear()
+    assert main(["predict", "--config", cfg, "--checkpoint", best, str(usual), "--vtu", str(tmp_path / "new")]) == 0
+    assert not [w for w in recwarn if "outside the training runs" in str(w.message)]
+    with pytest.warns(RuntimeWarning, match=r"design 'deep' lies outside the training runs \(.*load 'punch' "
+                                            r"motion z: [0-9.]+ sigma.*\): the prediction extrapolates"):
+        assert main(["predict", "--config", cfg, "--checkpoint", best, str(deep), "--vtu", str(tmp_path / "new")]) == 0

@@ -9,6 +9,7 @@ import json
 import os
 import platform
 import time
+import warnings
 from typing import Callable, Optional, Sequence
 
 import torch
@@ -235,7 +236,10 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     with ``design=True``), and the predictions go onto each solid's original mesh,
     numbering and units: ``{run}.vtm`` of the target frame for ``task='longtime'``,
     ``{run}.pvd`` over every frame for ``'rollout'`` (default: the configuration's
-    task, else the manifest's first). Returns the paths written."""
+    task, else the manifest's first). A design whose inputs lie more than 6 standard
+    deviations of the training runs from their mean (a tool pressed far deeper, a
+    solid far larger) is warned about, naming the object and channel. Returns the
+    paths written."""
     from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
     from .datasets.scenes import Quantity, scene_from_frames
     from .io import export_scene
@@ -274,12 +278,20 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
             del data["deformable"].y                      # a design has no results
             return data
 
+        def warn_if_far(scenes) -> None:
+            far = sorted({where for data in scenes for where in predictor.normalizer.far_from_training(data)})
+            if far:
+                warnings.warn(f"predict: design {name!r} lies outside the training runs ({', '.join(far)} from "
+                              "their mean): the prediction extrapolates and may be far off", RuntimeWarning)
+
         if task == "longtime":
             data = scene(0, target_frame(manifest, sample))
+            warn_if_far([data])
             prediction = predictor.predict(data.to(device)).cpu()
             written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
             continue
         steps = [scene(t, t + 1) for t in range(len(sample["deformable"][0]) - 1)]
+        warn_if_far(steps)          # the tools' path; the solids' later positions are the model's own
         predicted, _ = rollout(predictor, steps, knn, device)
         written += _write_rollout(directory, name, schema, lambda t: scene(t, t), predicted, meshes=meshes)
     return written

@@ -121,6 +121,23 @@ class SceneNormalizer(nn.Module):
             out[MESH_EDGE].edge_attr = self._standardise("edge", edges.edge_attr, data["deformable"].object_id[edges.edge_index[1]])
         return out
 
+    @torch.no_grad()
+    def far_from_training(self, data: HeteroData, sigmas: float = 6.0) -> list[str]:
+        r"""Where the inputs of ``data`` lie more than ``sigmas`` standard deviations
+        of the training split from its mean, per object and channel, as
+        ``"load 'punch' motion z: 9.3 sigma"``; empty when nowhere. A prediction
+        there is an extrapolation."""
+        names = {"deformable": self.schema.deformable, "rigid": self.schema.rigid, "load": self.schema.loads}
+        far = []
+        for t in self.node_types:
+            store = data[t]
+            z = self._standardise(t, store.x.double(), store.object_id).abs()
+            worst = torch.zeros(self.schema.num_objects(t), z.size(1), dtype=z.dtype, device=z.device)
+            worst = worst.scatter_reduce(0, store.object_id[:, None].expand_as(z), z, "amax")
+            for o, c in (worst > sigmas).nonzero().tolist():
+                far.append(f"{t} {names[t][o]!r} {_channel_name(t, c)}: {float(worst[o, c]):.1f} sigma")
+        return far
+
     def targets(self, y: Tensor, object_id: Tensor) -> Tensor:
         return self._standardise("target", y, object_id)
 
@@ -135,3 +152,9 @@ class SceneNormalizer(nn.Module):
     def extra_repr(self) -> str:
         return f"node_types={self.node_types}, out_channels={self.out_channels}, fitted={bool(self.fitted)}"
 
+
+def _channel_name(node_type: str, c: int) -> str:
+    axis = "xyz"
+    if node_type == "load":
+        return f"{'position' if c < 3 else 'motion'} {axis[c % 3]}" if c < 6 else f"channel {c}"
+    return f"coordinate {axis[c]}" if c < 3 else f"input {c - 3}"
