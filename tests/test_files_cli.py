@@ -155,6 +155,9 @@ def test_a_design_whose_tools_do_not_move_is_one_error_line(tmp_path, capsys):
                  "--vtu", str(tmp_path / "new")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: run 'still': tool 'punch':") and "punch.csv" in err and "does not exist" in err
+    assert main(["predict", "--config", cfg, "--checkpoint", str(tmp_path / "run" / "best.pt"), str(tmp_path / "nope"),
+                 "--vtu", str(tmp_path / "new")]) == 2
+    assert capsys.readouterr().err.startswith(f"error: predict: run folder(s) ['{tmp_path / 'nope'}'] do not exist")
 
 
 def test_a_design_outside_the_training_runs_is_warned_about(tmp_path, recwarn):

@@ -263,6 +263,9 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
     knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
     written = []
+    missing = [folder for folder in folders if not os.path.isdir(folder)]
+    if missing:
+        raise FileNotFoundError(f"predict: run folder(s) {missing} do not exist")
     for folder in folders:
         name = os.path.basename(os.path.normpath(folder))
         item = read_run(manifest, name, folder, design=True)
