@@ -144,7 +144,7 @@ def test_predict_a_new_design_as_the_same_run_with_results_is_predicted(tmp_path
     assert np.abs(new[-1].point_data["prediction_displacement"]).max() > 0
 
 
-def test_a_design_whose_tools_do_not_move_is_one_error_line(tmp_path, capsys):
+def test_a_design_without_its_tool_motion_or_its_folder_is_one_error_line(tmp_path, capsys):
     manifest = write_runs(str(tmp_path / "runs"), 4, 3)
     cfg = config(tmp_path, manifest)
     assert main(["train", "--config", cfg]) == 0
