@@ -112,6 +112,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         "best_epoch": state.best_epoch,
         "curve": state.curve,
         "world_size": world_size,
+        "seed": settings.seed,
+        "config": config,        # what the report groups seeds of one experiment by
     }
     best = os.path.join(out, "best.pt")
     result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))

@@ -78,19 +78,56 @@ def _merge_clocks(runs: list[Optional[dict]]) -> Optional[dict]:
     return out
 
 
-def _group(results: Sequence[dict]) -> list[list[dict]]:
-    r"""Results of one model (its seeds) together, in first-seen order."""
+# settings that do not make a run another experiment: its seed, its folder, how it shows progress
+_NOT_THE_EXPERIMENT = ("out", "train.seed", "train.progress", "train.checkpoint_every")
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in config.items():
+        out.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return out
+
+
+def _settings(result: dict) -> dict:
+    r"""The settings that make a run the experiment it is (empty for result files written
+    before runs recorded their configuration)."""
+    return {k: v for k, v in _flat(result.get("config") or {}).items() if k not in _NOT_THE_EXPERIMENT}
+
+
+def _check_one_dataset(results: Sequence[dict]) -> None:
+    r"""A report compares models on one dataset: runs on different data are refused."""
+    data = [({k: v for k, v in _settings(r).items() if k.startswith("data.")}, r) for r in results if r.get("config")]
+    differing = sorted({k for d, _ in data for k in d if any(e.get(k) != d.get(k) for e, _ in data)})
+    if differing:
+        where = "; ".join(f"{k}: " + ", ".join(f"{d.get(k)!r} in {r['config'].get('out')}" for d, r in data)
+                          for k in differing)
+        raise ValueError(f"report: the runs were trained on different data ({where}); a report compares "
+                         "models on one dataset, so report each dataset's runs on their own")
+
+
+def _group(results: Sequence[dict]) -> list[tuple[str, list[dict]]]:
+    r"""Runs of one experiment (one model with the same settings, its seeds) together, in
+    first-seen order, each group with the label that tells its rows apart: the model, and
+    the settings in which runs of the same model differ."""
     groups: dict[str, list[dict]] = {}
     for r in results:
-        groups.setdefault(r["model"], []).append(r)
-    return list(groups.values())
+        groups.setdefault(json.dumps([r["model"], _settings(r)], sort_keys=True, default=str), []).append(r)
+    out = []
+    for runs in groups.values():
+        mine = _settings(runs[0])
+        others = [_settings(o[0]) for o in groups.values() if o[0]["model"] == runs[0]["model"] and o is not runs]
+        differing = sorted({k for o in others for k in set(o) | set(mine) if o.get(k) != mine.get(k)})
+        settings = ", ".join(f"{k.split('.')[-1]}={mine.get(k)}" for k in differing)
+        out.append((runs[0]["model"] + (f" ({settings})" if settings else ""), runs))
+    return out
 
 
 def _rows(results: Sequence[dict]) -> list[dict]:
     rows = []
-    for runs in _group(results):
+    for label, runs in _group(results):
         first = runs[0]
-        base = {"model": first["model"], "params": first.get("params"),
+        base = {"model": first["model"], "label": label, "params": first.get("params"),
                 "seeds": [r.get("seed") for r in runs] if len(runs) > 1 else None,
                 "clocks": _merge_clocks([r.get("clocks") for r in runs])}
         for key in ("wall_seconds", "train_seconds", "step_ms", "infer_ms"):
@@ -116,9 +153,10 @@ def _rows(results: Sequence[dict]) -> list[dict]:
             rows.append(last)
     if results and "trivial" in results[0]:
         trivial = results[0]["trivial"]
-        row = {"model": "trivial", "checkpoint": None, "params": 0, "wall_seconds": 0.0, "train_seconds": 0.0,
-               "step_ms": None, "infer_ms": None, "clocks": None, "metrics": trivial["metrics"],
-               "metrics_std": None, "median_metrics": trivial.get("median_metrics"), "curve": [], "curves": []}
+        row = {"model": "trivial", "label": "trivial", "checkpoint": None, "seeds": None, "params": 0,
+               "wall_seconds": 0.0, "train_seconds": 0.0, "step_ms": None, "infer_ms": None, "clocks": None,
+               "metrics": trivial["metrics"], "metrics_std": None, "median_metrics": trivial.get("median_metrics"),
+               "curve": [], "curves": []}
         if "rollout" in trivial:
             row["rollout"] = {"rmse_all": trivial["rollout"]["rmse_all"],
                               "rmse_per_step": trivial["rollout"]["rmse_per_step"]}
@@ -152,7 +190,8 @@ def _pm(value, std) -> str:
 
 
 def _label(r: dict) -> str:
-    return r["model"] if not r.get("checkpoint") else f"{r['model']} ({r['checkpoint']})"
+    name = r.get("label", r["model"])
+    return name if not r.get("checkpoint") else f"{name} ({r['checkpoint']})"
 
 
 def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str], error_map: bool) -> str:
@@ -225,6 +264,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     :func:`torch_unisoma.experiment.run_training` returns) into ``out_dir``;
     ``error_map=True`` links ``error_map.png``, which the caller then writes
     with :func:`plot_error_maps` (the demo does)."""
+    _check_one_dataset(results)
     os.makedirs(out_dir, exist_ok=True)
     rows = _rows(results)
     selection = next((r.get("selection") for r in results if r.get("selection")), None)
@@ -246,7 +286,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
                 points = [(c[key], c["error"]) for c in curve if c.get(key) is not None]
                 if points:
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", alpha=0.8,
-                            label=r["model"] if k == 0 else None)
+                            label=r.get("label", r["model"]) if k == 0 else None)
         trivial = next((r for r in rows if r["model"] == "trivial"), None)
         if trivial is not None and trained:
             ax.axhline(_mean_error(trivial["metrics"]), color="grey", ls="--", label="trivial (test)")
@@ -282,7 +322,7 @@ def _plot_quantities(plt, rows: list[dict], path: str) -> None:
                     points = [(c["wall_seconds"], c["metrics"][solid][q]) for c in curve
                               if solid in (c.get("metrics") or {}) and q in c["metrics"][solid]]
                 if points:
-                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r["model"] if k == 0 else None)
+                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r.get("label", r["model"]) if k == 0 else None)
         ax.set_title(f"{solid} {q}", fontsize=9)
         ax.set_xlabel("wall-clock (s)")
         ax.set_yscale("log")

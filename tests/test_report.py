@@ -1,0 +1,68 @@
+r"""report: runs grouped into experiments (seeds of one setting together, other settings
+apart and labelled), and runs on different data refused."""
+import copy
+import json
+
+import pytest
+
+from torch_unisoma.config import DEFAULTS
+from torch_unisoma.report import write_report
+
+
+def result(model="unisoma", seed=0, geometry=0.02, **changes):
+    config = copy.deepcopy(DEFAULTS)
+    config["model"]["name"] = model
+    config["train"]["seed"] = seed
+    config["out"] = f"runs/{model}_{seed}_{'_'.join(map(str, changes.values()))}"
+    for key, value in changes.items():
+        section, name = key.split("__")
+        config[section][name] = value
+    metrics = {"plate": {"geometry": geometry, "stress": 0.5}}
+    return {"model": model, "seed": seed, "config": config, "params": 1000, "train_seconds": 1.0,
+            "wall_seconds": 1.5, "step_ms": 10.0, "infer_ms": 1.0, "metrics": metrics,
+            "median_metrics": metrics, "last": {"metrics": metrics, "median_metrics": metrics},
+            "trivial": {"metrics": {"plate": {"geometry": 0.04, "stress": 0.7}}},
+            "curve": [{"step": 10, "seconds": 1.0, "wall_seconds": 1.5, "error": 0.3, "metrics": {}}]}
+
+
+def rows(tmp_path, results):
+    write_report(results, str(tmp_path), "test data", {"platform": "test"})
+    return [r for r in json.loads((tmp_path / "report.json").read_text())["models"] if r["checkpoint"] != "last"]
+
+
+def test_seeds_of_one_setting_are_one_row_with_their_spread(tmp_path):
+    best = rows(tmp_path, [result(seed=0, geometry=0.01), result(seed=1, geometry=0.03),
+                           result("graphsage", seed=0)])
+    assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [0, 1]), ("graphsage", None), ("trivial", None)]
+    assert best[0]["metrics"]["plate"]["geometry"] == pytest.approx(0.02)
+    assert best[0]["metrics_std"]["plate"]["geometry"] == pytest.approx(0.0141, rel=1e-2)
+    assert "| unisoma (best) |" in (tmp_path / "report.md").read_text()
+
+
+def test_runs_of_one_model_with_other_settings_are_rows_of_their_own(tmp_path):
+    best = rows(tmp_path, [result(seed=0, model__hidden_channels=64), result(seed=1, model__hidden_channels=64),
+                           result(seed=0, model__hidden_channels=128, train__lr=1e-3)])
+    assert [(r["label"], r["seeds"]) for r in best[:2]] == [
+        ("unisoma (hidden_channels=64, lr=0.0003)", [0, 1]), ("unisoma (hidden_channels=128, lr=0.001)", None)]
+    text = (tmp_path / "report.md").read_text()
+    assert "| unisoma (hidden_channels=64, lr=0.0003) (best) |" in text
+    # how a run shows its progress does not make it another experiment
+    best = rows(tmp_path, [result(seed=0), result(seed=1, train__progress=False)])
+    assert [(r["label"], r["seeds"]) for r in best[:1]] == [("unisoma", [0, 1])]
+
+
+def test_runs_on_different_data_are_refused_naming_the_key_and_the_runs(tmp_path):
+    press, grasp = result(), result(seed=1, data__scene="grasp")
+    with pytest.raises(ValueError, match=r"report: the runs were trained on different data \(data.scene: 'press' "
+                                         r"in runs/unisoma_0_, 'grasp' in runs/unisoma_1_grasp\)"):
+        write_report([press, grasp], str(tmp_path), "test data", {"platform": "test"})
+    assert not (tmp_path / "report.md").exists()
+
+
+def test_result_files_written_before_runs_kept_their_configuration_group_by_model(tmp_path):
+    old = [result(seed=s) for s in (0, 1)] + [result("graphsage")]
+    for r in old:
+        del r["config"], r["seed"]
+    best = rows(tmp_path, old)
+    assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [None, None]), ("graphsage", None),
+                                                        ("trivial", None)]
