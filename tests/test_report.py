@@ -66,3 +66,5 @@ def test_result_files_written_before_runs_kept_their_configuration_group_by_mode
     best = rows(tmp_path, old)
     assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [None, None]), ("graphsage", None),
                                                         ("trivial", None)]
+    best = rows(tmp_path, old[:1] + [result(seed=2)])                   # a demo resumed across the upgrade
+    assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [None, 2]), ("trivial", None)]

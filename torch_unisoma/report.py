@@ -110,16 +110,19 @@ def _group(results: Sequence[dict]) -> list[tuple[str, list[dict]]]:
     r"""Runs of one experiment (one model with the same settings, its seeds) together, in
     first-seen order, each group with the label that tells its rows apart: the model, and
     the settings in which runs of the same model differ."""
+    # a result file written before runs kept their configuration (a demo resumed across the
+    # upgrade) cannot be told apart by settings: then every run groups by its model alone
+    settings = _settings if all(r.get("config") for r in results) else (lambda r: {})
     groups: dict[str, list[dict]] = {}
     for r in results:
-        groups.setdefault(json.dumps([r["model"], _settings(r)], sort_keys=True, default=str), []).append(r)
+        groups.setdefault(json.dumps([r["model"], settings(r)], sort_keys=True, default=str), []).append(r)
     out = []
     for runs in groups.values():
-        mine = _settings(runs[0])
-        others = [_settings(o[0]) for o in groups.values() if o[0]["model"] == runs[0]["model"] and o is not runs]
+        mine = settings(runs[0])
+        others = [settings(o[0]) for o in groups.values() if o[0]["model"] == runs[0]["model"] and o is not runs]
         differing = sorted({k for o in others for k in set(o) | set(mine) if o.get(k) != mine.get(k)})
-        settings = ", ".join(f"{k.split('.')[-1]}={mine.get(k)}" for k in differing)
-        out.append((runs[0]["model"] + (f" ({settings})" if settings else ""), runs))
+        label = ", ".join(f"{k.split('.')[-1]}={mine.get(k)}" for k in differing)
+        out.append((runs[0]["model"] + (f" ({label})" if label else ""), runs))
     return out
 
 
