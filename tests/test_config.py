@@ -71,3 +71,14 @@ def test_a_cuda_device_without_cuda_is_refused_before_anything_runs(monkeypatch)
     with pytest.raises(ValueError, match="TrainConfig: device is 'cuda', but CUDA is not available"):
         TrainConfig(device="cuda")
     assert TrainConfig(device="cpu").device == "cpu"
+
+
+def test_a_runs_config_json_reads_back_as_the_configuration_it_was(tmp_path):
+    from torch_unisoma.config import dumps
+
+    original = load_config(overrides=["model.hidden_channels=64", "data.scene='grasp'", "train.budget=30.0"])
+    (tmp_path / "config.json").write_text(dumps(original))
+    assert load_config(str(tmp_path / "config.json")) == original
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ConfigError, match="bad.json: not valid JSON"):
+        load_config(str(tmp_path / "bad.json"))

@@ -175,3 +175,21 @@ def test_a_design_outside_the_training_runs_is_warned_about(tmp_path, recwarn):
     with pytest.warns(RuntimeWarning, match=r"design 'deep' lies outside the training runs \(.*load 'punch' "
                                             r"motion z: [0-9.]+ sigma.*\): the prediction extrapolates"):
         assert main(["predict", "--config", cfg, "--checkpoint", best, str(deep), "--vtu", str(tmp_path / "new")]) == 0
+
+
+def test_a_checkpoint_brings_its_run_configuration_when_none_is_given(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    assert main(["train", "--config", config(tmp_path, manifest)]) == 0
+    best = str(tmp_path / "run" / "best.pt")
+    capsys.readouterr()
+    # without --config the defaults would be simulated press scenes: these are the run's own runs
+    assert main(["evaluate", "--checkpoint", best, "--json", str(tmp_path / "m.json")]) == 0
+    assert f"config: {tmp_path / 'run' / 'config.json'} (the run's own" in capsys.readouterr().err
+    assert set(json.loads((tmp_path / "m.json").read_text())["metrics"]["plate"]) == {"geometry", "S"}
+    design = design_of(tmp_path / "runs" / "run_003", tmp_path / "designs" / "new")
+    assert main(["predict", "--checkpoint", best, str(design), "--vtu", str(tmp_path / "new")]) == 0
+    assert (tmp_path / "new" / "new.vtm").exists()
+    # an explicit --config still wins, and a flag still overrides
+    assert main(["evaluate", "--checkpoint", best, "--config", config(tmp_path, manifest), "--set",
+                 "data.task='rollout'", "--json", str(tmp_path / "r.json")]) == 0
+    assert "rollout" in json.loads((tmp_path / "r.json").read_text())

@@ -35,8 +35,17 @@ def _smoke(args: argparse.Namespace) -> int:
 
 
 def _config(args: argparse.Namespace) -> dict:
+    import os
+
     from .config import load_config
 
+    path = args.config
+    checkpoint = getattr(args, "checkpoint", None)
+    if path is None and checkpoint:      # the run's own configuration, which train wrote beside it
+        saved = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "config.json")
+        if os.path.isfile(saved):
+            path = saved
+            print(f"config: {saved} (the run's own; --config gives another)", file=sys.stderr)
     overrides = list(args.set or [])
     for flag, key in (("model", "model.name"), ("epochs", "train.epochs"), ("budget", "train.budget"),
                       ("batch_size", "train.batch_size"), ("lr", "train.lr"), ("device", "train.device"),
@@ -44,7 +53,7 @@ def _config(args: argparse.Namespace) -> dict:
         value = getattr(args, flag, None)
         if value is not None:
             overrides.append(f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
-    return load_config(args.config, overrides)
+    return load_config(path, overrides)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -186,7 +195,8 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="a TOML or YAML run configuration (see torch_unisoma.config)")
+    p.add_argument("--config", help="a TOML, YAML or JSON run configuration (see torch_unisoma.config); with "
+                   "--checkpoint, by default the run's config.json beside it")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. train.epochs=5")
     p.add_argument("--model", help="unisoma, meshgraphnet or graphsage")
     p.add_argument("--epochs", type=int)

@@ -65,7 +65,12 @@ def _read(path: str) -> dict:
         raise ConfigError(f"config file {path!r} does not exist")
     with open(path, "rb") as f:
         raw = f.read()
-    if path.endswith((".yaml", ".yml")):
+    if path.endswith(".json"):                # a run's own config.json, as train writes it
+        try:
+            loaded = json.loads(raw)
+        except ValueError as error:
+            raise ConfigError(f"{path}: not valid JSON: {error}") from None
+    elif path.endswith((".yaml", ".yml")):
         import yaml
 
         try:
