@@ -9,6 +9,7 @@ import pytest
 
 from cae_runs import write_run, write_runs
 from torch_unisoma.cli import main
+from torch_unisoma.datasets import FileRuns
 from torch_unisoma.io import read_frames
 
 
@@ -39,9 +40,16 @@ def test_train_evaluate_export_and_report_from_a_manifest(tmp_path, capsys):
     frames = read_frames("run_003.pvd", str(tmp_path / "roll"), block="plate")
     truth = write_run(str(tmp_path / "again"), 3, frames=3)
     assert len(frames) == 3 and all(f.cells[0][0] == "hexahedron" for f in frames)
+    test = FileRuns(manifest, "test", task="rollout", progress=False)
     for t, frame in enumerate(frames):
         np.testing.assert_allclose(frame.points, truth["points"], rtol=0, atol=1e-9)
         np.testing.assert_allclose(frame.point_data["target_displacement"], truth["U"][t], atol=1e-4)
+        # the stress as it is at each frame: the cell field S averaged onto the points, and its prediction
+        np.testing.assert_allclose(frame.point_data["target_S"][:, 0], test.frame(0, t)["deformable"].y[:, 3],
+                                   rtol=1e-5)
+        assert np.isfinite(frame.point_data["prediction_S"]).all()
+    np.testing.assert_array_equal(frames[0].point_data["prediction_S"], frames[0].point_data["target_S"])  # the start
+    assert not np.array_equal(frames[-1].point_data["prediction_S"], frames[-1].point_data["target_S"])
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "report.md").exists()
 
@@ -133,8 +141,11 @@ def test_predict_a_new_design_as_the_same_run_with_results_is_predicted(tmp_path
                      "--vtu", str(tmp_path / "known")]) in (0, 1)
         known = read_frames("run_003.pvd", str(tmp_path / "known"), block="plate")
         new = read_frames("run_003.pvd", str(tmp_path / "new"), block="plate")
-        fields = ("prediction_displacement",)
-    assert len(new) == len(known) == (1 if task == "longtime" else 3)
+        fields = ("prediction_displacement", "prediction_S")
+        assert np.isnan(new[0].point_data["prediction_S"]).all()   # frame 0 is the start: a design's stress
+        assert not new[0].point_data["prediction_displacement"].any()   # there is unknown, its displacement 0
+        known, new = known[1:], new[1:]
+    assert len(new) == len(known) == (1 if task == "longtime" else 2)
     for a, b in zip(known, new):
         assert b.cells[0][0] == "hexahedron"
         np.testing.assert_allclose(b.points, a.points)                  # the file's own points, in mm

@@ -182,24 +182,34 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     return written
 
 
-def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], predicted, truth=None,
+def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], steps, quantities,
                    **cells) -> list[str]:
-    r"""One rollout as ``{name}.pvd`` over a ``.vtm`` per frame: ``frame(t)`` is the scene at
-    frame t (its tools), ``predicted`` / ``truth`` the positions of frames 1..T [T, N, 3]."""
-    from .datasets.scenes import Quantity
+    r"""One rollout as ``{name}.pvd`` over a ``.vtm`` per frame, on the frame-0 mesh:
+    ``frame(t)`` is the scene at frame t (its tools; its true positions and other
+    quantities there where it has targets), ``steps`` what
+    :func:`~torch_unisoma.training.rollout.rollout_steps` yields. Displacements are
+    written from frame 0; the other quantities as they are at each frame (at frame 0,
+    the start, the truth where there is one)."""
     from .io import export_scene, write_pvd
 
+    steps = list(steps)
     rest = frame(0)["deformable"].pos
-    predicted = torch.cat([rest[None], predicted.cpu()]) - rest          # [T + 1, N, 3] from frame 0
-    truth = torch.cat([rest[None], truth.cpu()]) - rest if truth is not None else None
+    width = steps[0][1].size(1)
     written, frames = [], []
-    for t in range(len(predicted)):
+    for t in range(len(steps) + 1):
         data = frame(t)
-        data["deformable"].pos = rest
+        store = data["deformable"]
+        truth = torch.cat([store.pos - rest, store.y[:, 3:]], dim=1) if "y" in store else None
+        if t:
+            positions, output, _ = steps[t - 1]
+            prediction = torch.cat([positions.cpu() - rest, output[:, 3:].cpu()], dim=1)
+        else:
+            start = truth[:, 3:] if truth is not None else torch.full((len(rest), width - 3), float("nan"))
+            prediction = torch.cat([torch.zeros_like(rest), start], dim=1)
+        store.pos = rest
         if truth is not None:
-            data["deformable"].y = truth[t]
-        paths = export_scene(data, schema, directory, predicted[t], (Quantity("displacement", (0, 1, 2)),),
-                             stem=f"{name}_frame{t:03d}", **cells)
+            store.y = truth
+        paths = export_scene(data, schema, directory, prediction, quantities, stem=f"{name}_frame{t:03d}", **cells)
         frames.append((t, os.path.basename(paths[-1])))
         written += paths
     return written + [write_pvd(os.path.join(directory, f"{name}.pvd"), frames)]
@@ -211,10 +221,11 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
     and writes it as a time series ParaView plays: ``{trajectory}.pvd`` over one
     ``.vtm`` per frame (0 to the last), with ``prediction_displacement`` and
     ``target_displacement`` from frame 0 and ``error_displacement`` (their difference's
-    norm) on the frame-0 mesh (*Warp By Vector* moves it), and the tools where they are
-    at that frame. A dataset of your own runs writes onto each solid's original mesh,
+    norm) on the frame-0 mesh (*Warp By Vector* moves it), every other quantity
+    (``prediction_stress``, ``target_stress``, ...) as it is at that frame, and the
+    tools where they are then. A dataset of your own runs writes onto each solid's original mesh,
     the simulated scenes onto their tetrahedra. Returns the paths written."""
-    from .training.rollout import rollout
+    from .training.rollout import rollout_steps
 
     device = config["train"]["device"]
     dataset = make_dataset(config, split, task="rollout", progress=False)
@@ -222,11 +233,11 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
     predictor.eval()
     written = []
     for i in range(dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)):
-        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
+        steps = rollout_steps(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
         sample = dataset.samples[i]
         cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
         written += _write_rollout(directory, sample.get("name", f"{split}{i:03d}"), dataset.schema,
-                                  lambda t: dataset.frame(i, t), predicted, truth, **cells)
+                                  lambda t: dataset.frame(i, t), steps, dataset.quantities, **cells)
     return written
 
 
@@ -246,7 +257,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     from .datasets.scenes import Quantity, scene_from_frames
     from .io import export_scene
     from .io.write import default_quantities
-    from .training.rollout import rollout
+    from .training.rollout import rollout_steps
     from .transforms import ObjectKNNGraph
 
     if config["data"]["source"] != "files":
@@ -297,8 +308,8 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
             continue
         steps = [scene(t, t + 1) for t in range(len(sample["deformable"][0]) - 1)]
         warn_if_far(steps)          # the tools' path; the solids' later positions are the model's own
-        predicted, _ = rollout(predictor, steps, knn, device)
-        written += _write_rollout(directory, name, schema, lambda t: scene(t, t), predicted, meshes=meshes)
+        written += _write_rollout(directory, name, schema, lambda t: scene(t, t),
+                                  rollout_steps(predictor, steps, knn, device), quantities, meshes=meshes)
     return written
 
 

@@ -4,7 +4,7 @@ from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
-from .rollout import rollout, rollout_rmse
+from .rollout import rollout, rollout_rmse, rollout_steps
 from .setup import build_predictor, predictor_for
 from .trainer import NonFiniteLossError, TrainConfig, Trainer, TrainingInterrupted
 
@@ -21,6 +21,7 @@ __all__ = [
     "evaluate_rollout",
     "rollout",
     "rollout_rmse",
+    "rollout_steps",
     "TrainConfig",
     "Trainer",
     "NonFiniteLossError",

@@ -3,7 +3,7 @@ predictions, rebuild the mesh edges from them at every step."""
 from __future__ import annotations
 
 import copy
-from typing import Optional, Sequence
+from typing import Iterator, Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -11,30 +11,43 @@ from torch_geometric.data import HeteroData
 
 from ..transforms.knn import ObjectKNNGraph
 
-__all__ = ["rollout", "rollout_rmse"]
+__all__ = ["rollout", "rollout_steps", "rollout_rmse"]
 
 
 @torch.no_grad()
-def rollout(predictor, trajectory: Sequence[HeteroData], knn: Optional[ObjectKNNGraph] = ObjectKNNGraph(3),
-            device: str = "cpu") -> tuple[Tensor, Optional[Tensor]]:
-    r"""Predicted and true deformable positions ``[T, N, 3]`` for frames 1..T of a
-    trajectory given as its transitions (frame t → t + 1, as
-    :meth:`SceneDataset.trajectory` returns them); the truth is ``None`` for
-    transitions without targets (a new design). The deformable input ``x``
-    holds the positions in its first three columns (the scene contract's default)."""
+def rollout_steps(predictor, trajectory: Sequence[HeteroData], knn: Optional[ObjectKNNGraph] = ObjectKNNGraph(3),
+                  device: str = "cpu") -> Iterator[tuple[Tensor, Tensor, Optional[Tensor]]]:
+    r"""The rollout one step at a time: for each transition t → t + 1 of a trajectory
+    (as :meth:`SceneDataset.trajectory` gives them), the predicted positions of frame
+    t + 1 ``[N, 3]``, the model's whole output for it ``[N, C]`` (its displacement and
+    the other quantities at t + 1, in physical units) and the true positions (``None``
+    for a transition without targets, a new design). Each step starts from the
+    previous step's prediction, with its mesh edges rebuilt. The deformable input
+    ``x`` holds the positions in its first three columns (the scene contract's default)."""
     current = trajectory[0]["deformable"].pos.to(device)
-    predicted, truth = [], []
     for step in trajectory:
         data = copy.copy(step).to(device)
         store = data["deformable"]
-        if "y" in store:
-            truth.append(store.pos + store.y[:, :3])
+        true_next = store.pos + store.y[:, :3] if "y" in store else None
         store.x = torch.cat([current, store.x[:, 3:]], dim=1)
         store.pos = current
         if knn is not None:
             data = knn(data)
-        current = current + predictor.predict(data)[:, :3]
+        output = predictor.predict(data)
+        current = current + output[:, :3]
+        yield current, output, true_next
+
+
+def rollout(predictor, trajectory: Sequence[HeteroData], knn: Optional[ObjectKNNGraph] = ObjectKNNGraph(3),
+            device: str = "cpu") -> tuple[Tensor, Optional[Tensor]]:
+    r"""Predicted and true deformable positions ``[T, N, 3]`` for frames 1..T of a
+    trajectory given as its transitions (see :func:`rollout_steps`); the truth is
+    ``None`` for transitions without targets (a new design)."""
+    predicted, truth = [], []
+    for current, _, true_next in rollout_steps(predictor, trajectory, knn, device):
         predicted.append(current)
+        if true_next is not None:
+            truth.append(true_next)
     return torch.stack(predicted), torch.stack(truth) if truth else None
 
 
