@@ -99,7 +99,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     import json
     import os
 
-    from .experiment import export_predictions, run_evaluation
+    from .experiment import run_evaluation
+    from .export import export_predictions
 
     config = _config(args)
     result = run_evaluation(config, args.checkpoint, split=args.split)
@@ -127,7 +128,7 @@ def _rollout(args: argparse.Namespace) -> int:
           + ("" if result["finite"] else "  (the rollout did not stay finite: it exploded)"))
     print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
     if args.vtu:
-        from .experiment import export_rollouts
+        from .export import export_rollouts
 
         limit = args.vtu_limit if args.vtu_limit is not None else args.trajectories
         written = export_rollouts(config, args.checkpoint, args.vtu, split=args.split, limit=limit)
@@ -137,12 +138,11 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _predict(args: argparse.Namespace) -> int:
-    from .experiment import predict_designs
+    from .export import predict_designs
 
     written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task)
-    series = [p for p in written if p.endswith(".pvd")] or [p for p in written if p.endswith(".vtm")]
-    print(f"{len(series)} design(s) predicted into {args.vtu} (open the "
-          f"{'.pvd' if series and series[0].endswith('.pvd') else '.vtm'} files in ParaView)")
+    kind = ".pvd" if any(p.endswith(".pvd") for p in written) else ".vtm"      # a rollout, or one frame
+    print(f"{len(args.runs)} design(s) predicted into {args.vtu} (open the {kind} files in ParaView)")
     return 0
 
 
@@ -235,8 +235,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--split", default="test", choices=["train", "eval", "test"])
     p.add_argument("--trajectories", type=int)
-    p.add_argument("--vtu", metavar="DIR", help="also write each rollout as a time series (.pvd) of predicted "
-                   "and true displacement, for ParaView (your own runs: on their original meshes)")
+    p.add_argument("--vtu", metavar="DIR", help="also write each rollout as a time series (.pvd) of the "
+                   "predicted and true fields, for ParaView (your own runs: on their original meshes)")
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int,
                    help="at most this many trajectories in --vtu (default: those rolled out)")
     p.set_defaults(run=_rollout)

@@ -9,7 +9,6 @@ import json
 import os
 import platform
 import time
-import warnings
 from typing import Callable, Optional, Sequence
 
 import torch
@@ -20,8 +19,7 @@ from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, eva
                        predictor_from_checkpoint)
 from .utils.lock import run_lock
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "export_predictions", "export_rollouts",
-           "predict_designs", "run_demo", "demo_overrides", "machine_info"]
+__all__ = ["make_dataset", "run_training", "run_evaluation", "run_demo", "demo_overrides", "machine_info"]
 
 
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
@@ -152,167 +150,6 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     return out
 
 
-def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
-    r"""One item's prediction as VTU: a dataset that knows its original meshes
-    (:class:`~torch_unisoma.datasets.FileRuns`) writes onto them; others write their
-    scene points, with the simulated scenes' tetrahedra where the sample has them."""
-    from .io import export_scene
-
-    if hasattr(dataset, "export"):
-        return dataset.export(data, prediction, directory)
-    sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
-    return export_scene(data, dataset.schema, directory, prediction, dataset.quantities, stem=stem,
-                        tets=sample.get("tets"))
-
-
-def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
-                       limit: Optional[int] = None) -> list[str]:
-    r"""Writes the checkpoint's predictions on ``split`` as VTU files ParaView opens
-    (see :func:`torch_unisoma.io.export_scene`): for a dataset of your own runs
-    onto each solid's original mesh, cells and numbering; otherwise onto the scene
-    points (and the simulated scenes' tetrahedra). Returns the paths written."""
-    device = config["train"]["device"]
-    dataset = make_dataset(config, split, progress=False)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
-    written = []
-    for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
-        data = dataset[i]
-        prediction = predictor.predict(data.to(device)).cpu()
-        written += export_item(dataset, data.cpu(), prediction, directory, f"{split}{i:03d}")
-    return written
-
-
-def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], steps, quantities,
-                   **cells) -> list[str]:
-    r"""One rollout as ``{name}.pvd`` over a ``.vtm`` per frame, on the frame-0 mesh:
-    ``frame(t)`` is the scene at frame t (its tools; its true positions and other
-    quantities there where it has targets), ``steps`` what
-    :func:`~torch_unisoma.training.rollout.rollout_steps` yields. Displacements are
-    written from frame 0; the other quantities as they are at each frame (at frame 0,
-    the start, the truth where there is one)."""
-    from .io import export_scene, write_pvd
-
-    steps = list(steps)
-    rest = frame(0)["deformable"].pos
-    width = steps[0][1].size(1)
-    written, frames = [], []
-    for t in range(len(steps) + 1):
-        data = frame(t)
-        store = data["deformable"]
-        truth = torch.cat([store.pos - rest, store.y[:, 3:]], dim=1) if "y" in store else None
-        if t:
-            positions, output, _ = steps[t - 1]
-            prediction = torch.cat([positions.cpu() - rest, output[:, 3:].cpu()], dim=1)
-        else:
-            start = truth[:, 3:] if truth is not None else torch.full((len(rest), width - 3), float("nan"))
-            prediction = torch.cat([torch.zeros_like(rest), start], dim=1)
-        store.pos = rest
-        if truth is not None:
-            store.y = truth
-        paths = export_scene(data, schema, directory, prediction, quantities, stem=f"{name}_frame{t:03d}", **cells)
-        frames.append((t, os.path.basename(paths[-1])))
-        written += paths
-    return written + [write_pvd(os.path.join(directory, f"{name}.pvd"), frames)]
-
-
-def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = "test",
-                    limit: Optional[int] = None) -> list[str]:
-    r"""Rolls the checkpoint out over each trajectory of ``split`` (the first ``limit``)
-    and writes it as a time series ParaView plays: ``{trajectory}.pvd`` over one
-    ``.vtm`` per frame (0 to the last), with ``prediction_displacement`` and
-    ``target_displacement`` from frame 0 and ``error_displacement`` (their difference's
-    norm) on the frame-0 mesh (*Warp By Vector* moves it), every other quantity
-    (``prediction_stress``, ``target_stress``, ...) as it is at that frame, and the
-    tools where they are then. A dataset of your own runs writes onto each solid's original mesh,
-    the simulated scenes onto their tetrahedra. Returns the paths written."""
-    from .training.rollout import rollout_steps
-
-    device = config["train"]["device"]
-    dataset = make_dataset(config, split, task="rollout", progress=False)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
-    predictor.eval()
-    written = []
-    for i in range(dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)):
-        steps = rollout_steps(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
-        sample = dataset.samples[i]
-        cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
-        written += _write_rollout(directory, sample.get("name", f"{split}{i:03d}"), dataset.schema,
-                                  lambda t: dataset.frame(i, t), steps, dataset.quantities, **cells)
-    return written
-
-
-def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], directory: str,
-                    task: Optional[str] = None) -> list[str]:
-    r"""Predicts new designs: run folders laid out as the manifest of ``config``
-    (``data.source = "files"``) says, without results. Each solid is read at its
-    input frame, the tools along their motion (:func:`~torch_unisoma.datasets.files.read_run`
-    with ``design=True``), and the predictions go onto each solid's original mesh,
-    numbering and units: ``{run}.vtm`` of the target frame for ``task='longtime'``,
-    ``{run}.pvd`` over every frame for ``'rollout'`` (default: the configuration's
-    task, else the manifest's first). A design whose inputs lie more than 6 standard
-    deviations of the training runs from their mean (a tool pressed far deeper, a
-    solid far larger) is warned about, naming the object and channel. Returns the
-    paths written."""
-    from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
-    from .datasets.scenes import Quantity, scene_from_frames
-    from .io import export_scene
-    from .io.write import default_quantities
-    from .training.rollout import rollout_steps
-    from .transforms import ObjectKNNGraph
-
-    if config["data"]["source"] != "files":
-        raise ValueError(f"predict: new designs are read by the manifest of data.source = \"files\", "
-                         f"but this configuration's data.source is {config['data']['source']!r}")
-    manifest = read_manifest(config["data"]["manifest"])
-    task = task or config["data"]["task"] or manifest["samples"]["task"][0]
-    if task not in manifest["samples"]["task"]:
-        raise ValueError(f"predict: task {task!r} is not one of the manifest's {list(manifest['samples']['task'])}")
-    schema = manifest["schema"]
-    device = config["train"]["device"]
-    predictor, payload = predictor_from_checkpoint(checkpoint, map_location=device, schema=schema)
-    predictor.eval()
-    saved = payload["progress"].get("quantities")
-    width = predictor.normalizer.out_channels
-    quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
-    knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
-    written = []
-    missing = [folder for folder in folders if not os.path.isdir(folder)]
-    if missing:
-        raise FileNotFoundError(f"predict: run folder(s) {missing} do not exist")
-    for folder in folders:
-        name = os.path.basename(os.path.normpath(folder))
-        item = read_run(manifest, name, folder, design=True)
-        sample = item["sample"]
-        given, taken = item["info"]["in_channels"]["deformable"], predictor.normalizer.in_channels["deformable"]
-        if given != taken:
-            raise ValueError(f"predict: run {name!r}: the checkpoint takes {taken} input channels per point, "
-                             f"the design gives {given} (its coordinates and the manifest's inputs)")
-        meshes = original_meshes(item["meshes"], sample, schema)
-
-        def scene(t: int, target: int):
-            data = with_file_frame(scene_from_frames(schema, sample, t, target, knn), sample, manifest)
-            del data["deformable"].y                      # a design has no results
-            return data
-
-        def warn_if_far(scenes) -> None:
-            far = sorted({where for data in scenes for where in predictor.normalizer.far_from_training(data)})
-            if far:
-                warnings.warn(f"predict: design {name!r} lies outside the training runs ({', '.join(far)} from "
-                              "their mean): the prediction extrapolates and may be far off", RuntimeWarning)
-
-        if task == "longtime":
-            data = scene(0, target_frame(manifest, sample))
-            warn_if_far([data])
-            prediction = predictor.predict(data.to(device)).cpu()
-            written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
-            continue
-        steps = [scene(t, t + 1) for t in range(len(sample["deformable"][0]) - 1)]
-        warn_if_far(steps)          # the tools' path; the solids' later positions are the model's own
-        written += _write_rollout(directory, name, schema, lambda t: scene(t, t),
-                                  rollout_steps(predictor, steps, knn, device), quantities, meshes=meshes)
-    return written
-
-
 DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage")
 DEMO_SEEDS = (0, 1, 2)
 
@@ -328,6 +165,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
     (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
     stopped (finished samples and runs are kept)."""
     from .config import load_config
+    from .export import export_item
     from .report import plot_error_maps, write_report
 
     base = copy.deepcopy(config) if config is not None else load_config(overrides=demo_overrides())
