@@ -57,6 +57,9 @@ def test_runs_on_different_data_are_refused_naming_the_key_and_the_runs(tmp_path
                                          r"in runs/unisoma_0_, 'grasp' in runs/unisoma_1_grasp\)"):
         write_report([press, grasp], str(tmp_path), "test data", {"platform": "test"})
     assert not (tmp_path / "report.md").exists()
+    # simulated scenes cached in another folder are the same scenes
+    best = rows(tmp_path, [result(seed=0), result(seed=1, data__root="elsewhere")])
+    assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [0, 1]), ("trivial", None)]
 
 
 def test_result_files_written_before_runs_kept_their_configuration_group_by_model(tmp_path):

@@ -92,7 +92,10 @@ def _flat(config: dict, prefix: str = "") -> dict:
 def _settings(result: dict) -> dict:
     r"""The settings that make a run the experiment it is (empty for result files written
     before runs recorded their configuration)."""
-    return {k: v for k, v in _flat(result.get("config") or {}).items() if k not in _NOT_THE_EXPERIMENT}
+    settings = {k: v for k, v in _flat(result.get("config") or {}).items() if k not in _NOT_THE_EXPERIMENT}
+    if settings.get("data.source") == "simulated":
+        settings.pop("data.root", None)        # only where the scenes are cached: the same scenes anywhere
+    return settings
 
 
 def _check_one_dataset(results: Sequence[dict]) -> None:
