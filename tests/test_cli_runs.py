@@ -94,6 +94,13 @@ def test_rollout_command_and_its_time_series_for_paraview(tmp_path, capsys):
     assert cavity[-1].point_data["prediction_displacement"].any()
     np.testing.assert_allclose(jaw[-1].points, sample["rigid"][0][-1].numpy(), atol=1e-6)  # the jaws move
     assert np.abs(jaw[-1].points - jaw[0].points).max() > 1e-4
+    # the Python API writes the same files
+    from torch_unisoma.config import load_config
+    from torch_unisoma.export import export_rollouts
+
+    written = export_rollouts(load_config(config, TINY[1::2]), str(tmp_path / "run" / "best.pt"), str(tmp_path / "api"),
+                              limit=1)
+    assert sorted(os.path.basename(p) for p in written) == sorted(p.name for p in vtu.iterdir())
 
 
 def test_sigterm_stops_train_with_one_line_and_resume_finishes_it(tmp_path, capsys, monkeypatch):

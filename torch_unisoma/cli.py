@@ -123,16 +123,18 @@ def _rollout(args: argparse.Namespace) -> int:
     dataset = make_dataset(config, args.split, task="rollout")
     device = config["train"]["device"]
     predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, schema=dataset.schema)
-    result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories, progress=True)
+    writer = None
+    if args.vtu:         # written as they are rolled out, not rolled out again
+        from .export import RolloutWriter
+
+        writer = RolloutWriter(dataset, args.vtu, args.split, args.vtu_limit)
+    result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories, progress=True,
+                              each=writer)
     print(f"RMSE-all {result['rmse_all']:.4g} over {args.trajectories or dataset.num_trajectories} trajectories"
           + ("" if result["finite"] else "  (the rollout did not stay finite: it exploded)"))
     print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
-    if args.vtu:
-        from .export import export_rollouts
-
-        limit = args.vtu_limit if args.vtu_limit is not None else args.trajectories
-        written = export_rollouts(config, args.checkpoint, args.vtu, split=args.split, limit=limit)
-        print(f"{sum(p.endswith('.pvd') for p in written)} rollouts written to {args.vtu} "
+    if writer is not None:
+        print(f"{sum(p.endswith('.pvd') for p in writer.written)} rollouts written to {args.vtu} "
               "(open the .pvd files in ParaView and play them)")
     return 0 if result["finite"] else 1
 

@@ -12,8 +12,9 @@ import torch
 
 from .experiment import make_dataset
 from .training import predictor_from_checkpoint
+from .transforms import ObjectKNNGraph
 
-__all__ = ["export_item", "export_predictions", "export_rollouts", "predict_designs"]
+__all__ = ["export_item", "export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
 
 
 def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
@@ -79,6 +80,25 @@ def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], obj
     return written + [write_pvd(os.path.join(directory, f"{name}.pvd"), frames)]
 
 
+class RolloutWriter:
+    r"""Writes rollouts of ``dataset`` as they are computed: hand it to
+    :func:`~torch_unisoma.training.evaluate_rollout` as ``each``, so that the
+    trajectories are rolled out once for their error and their files. The first
+    ``limit`` trajectories are written (all by default); :attr:`written` lists the paths."""
+
+    def __init__(self, dataset, directory: str, split: str = "test", limit: Optional[int] = None) -> None:
+        self.dataset, self.directory, self.split, self.limit = dataset, directory, split, limit
+        self.written: list[str] = []
+
+    def __call__(self, i: int, steps: list) -> None:
+        if self.limit is not None and i >= self.limit:
+            return
+        dataset, sample = self.dataset, self.dataset.samples[i]
+        cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
+        self.written += _write_rollout(self.directory, sample.get("name", f"{self.split}{i:03d}"), dataset.schema,
+                                       lambda t: dataset.frame(i, t), steps, dataset.quantities, **cells)
+
+
 def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = "test",
                     limit: Optional[int] = None) -> list[str]:
     r"""Rolls the checkpoint out over each trajectory of ``split`` (the first ``limit``)
@@ -89,20 +109,14 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
     (``prediction_stress``, ``target_stress``, ...) as it is at that frame, and the
     tools where they are then. A dataset of your own runs writes onto each solid's original mesh,
     the simulated scenes onto their tetrahedra. Returns the paths written."""
-    from .training.rollout import rollout_steps
+    from .training import evaluate_rollout
 
     device = config["train"]["device"]
     dataset = make_dataset(config, split, task="rollout", progress=False)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
-    predictor.eval()
-    written = []
-    for i in range(dataset.num_trajectories if limit is None else min(limit, dataset.num_trajectories)):
-        steps = rollout_steps(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
-        sample = dataset.samples[i]
-        cells = {"meshes": dataset.meshes(i)} if hasattr(dataset, "meshes") else {"tets": sample.get("tets")}
-        written += _write_rollout(directory, sample.get("name", f"{split}{i:03d}"), dataset.schema,
-                                  lambda t: dataset.frame(i, t), steps, dataset.quantities, **cells)
-    return written
+    writer = RolloutWriter(dataset, directory, split, limit)
+    evaluate_rollout(predictor, dataset, device, max_trajectories=limit, each=writer)
+    return writer.written
 
 
 def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], directory: str,
@@ -118,15 +132,17 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     solid far larger) is warned about, naming the object and channel. Returns the
     paths written."""
     from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
-    from .datasets.scenes import Quantity, scene_from_frames
+    from .datasets.scenes import Quantity, scene_from_frames, trajectory_length
     from .io import export_scene
     from .io.write import default_quantities
     from .training.rollout import rollout_steps
-    from .transforms import ObjectKNNGraph
 
     if config["data"]["source"] != "files":
         raise ValueError(f"predict: new designs are read by the manifest of data.source = \"files\", "
                          f"but this configuration's data.source is {config['data']['source']!r}")
+    missing = [folder for folder in folders if not os.path.isdir(folder)]
+    if missing:
+        raise FileNotFoundError(f"predict: run folder(s) {missing} do not exist")
     manifest = read_manifest(config["data"]["manifest"])
     task = task or config["data"]["task"] or manifest["samples"]["task"][0]
     if task not in manifest["samples"]["task"]:
@@ -140,9 +156,6 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
     knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
     written = []
-    missing = [folder for folder in folders if not os.path.isdir(folder)]
-    if missing:
-        raise FileNotFoundError(f"predict: run folder(s) {missing} do not exist")
     for folder in folders:
         name = os.path.basename(os.path.normpath(folder))
         item = read_run(manifest, name, folder, design=True)
@@ -153,8 +166,8 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
                              f"the design gives {given} (its coordinates and the manifest's inputs)")
         meshes = original_meshes(item["meshes"], sample, schema)
 
-        def scene(t: int, target: int):
-            data = with_file_frame(scene_from_frames(schema, sample, t, target, knn), sample, manifest)
+        def scene(t: int, target: int, edges: Optional[ObjectKNNGraph] = None):
+            data = with_file_frame(scene_from_frames(schema, sample, t, target, edges), sample, manifest)
             del data["deformable"].y                      # a design has no results
             return data
 
@@ -165,12 +178,13 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
                               "their mean): the prediction extrapolates and may be far off", RuntimeWarning)
 
         if task == "longtime":
-            data = scene(0, target_frame(manifest, sample))
+            data = scene(0, target_frame(manifest, sample), knn)
             warn_if_far([data])
             prediction = predictor.predict(data.to(device)).cpu()
             written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
             continue
-        steps = [scene(t, t + 1) for t in range(len(sample["deformable"][0]) - 1)]
+        # no edges here: the rollout builds them from its own positions at every step
+        steps = [scene(t, t + 1) for t in range(trajectory_length(sample) - 1)]
         warn_if_far(steps)          # the tools' path; the solids' later positions are the model's own
         written += _write_rollout(directory, name, schema, lambda t: scene(t, t),
                                   rollout_steps(predictor, steps, knn, device), quantities, meshes=meshes)

@@ -3,13 +3,13 @@ and RMSE along rollouts."""
 from __future__ import annotations
 
 import time
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 from torch_geometric.loader import DataLoader
 
 from .losses import scene_metrics
-from .rollout import rollout, rollout_rmse
+from .rollout import rollout_positions, rollout_rmse, rollout_steps
 
 __all__ = ["evaluate", "evaluate_rollout", "metric_name"]
 
@@ -77,17 +77,22 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
 
 @torch.no_grad()
 def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: Optional[int] = None,
-                     progress: bool = False) -> dict:
+                     progress: bool = False, each: Optional[Callable[[int, list], None]] = None) -> dict:
     r"""``{"rmse_all": mean over trajectories of the mean per-frame RMSE,
     "rmse_per_step": [T] averaged over trajectories, "finite": bool}``; a
     rollout that explodes is reported (``finite`` false, RMSE inf), not hidden.
-    ``progress`` shows a bar of trajectories (on a terminal)."""
+    ``progress`` shows a bar of trajectories (on a terminal); ``each(i, steps)`` is
+    handed every trajectory's steps (:func:`~torch_unisoma.training.rollout.rollout_steps`),
+    to write them out without rolling out again."""
     if hasattr(predictor, "eval"):
         predictor.eval()
     n = dataset.num_trajectories if max_trajectories is None else min(max_trajectories, dataset.num_trajectories)
     curves = []
     for i in _bar(range(n), progress, "rolling out", "trajectory"):
-        predicted, truth = rollout(predictor, dataset.trajectory(i), dataset.mesh_edges, device)
+        steps = list(rollout_steps(predictor, dataset.trajectory(i), dataset.mesh_edges, device))
+        if each is not None:
+            each(i, steps)
+        predicted, truth = rollout_positions(steps)
         curves.append(rollout_rmse(predicted, truth).cpu().double())
     length = min(len(c) for c in curves)
     stacked = torch.stack([c[:length] for c in curves])

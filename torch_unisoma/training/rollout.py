@@ -11,7 +11,7 @@ from torch_geometric.data import HeteroData
 
 from ..transforms.knn import ObjectKNNGraph
 
-__all__ = ["rollout", "rollout_steps", "rollout_rmse"]
+__all__ = ["rollout", "rollout_steps", "rollout_positions", "rollout_rmse"]
 
 
 @torch.no_grad()
@@ -43,12 +43,13 @@ def rollout(predictor, trajectory: Sequence[HeteroData], knn: Optional[ObjectKNN
     r"""Predicted and true deformable positions ``[T, N, 3]`` for frames 1..T of a
     trajectory given as its transitions (see :func:`rollout_steps`); the truth is
     ``None`` for transitions without targets (a new design)."""
-    predicted, truth = [], []
-    for current, _, true_next in rollout_steps(predictor, trajectory, knn, device):
-        predicted.append(current)
-        if true_next is not None:
-            truth.append(true_next)
-    return torch.stack(predicted), torch.stack(truth) if truth else None
+    return rollout_positions(list(rollout_steps(predictor, trajectory, knn, device)))
+
+
+def rollout_positions(steps: Sequence[tuple[Tensor, Tensor, Optional[Tensor]]]) -> tuple[Tensor, Optional[Tensor]]:
+    r"""The predicted and true positions ``[T, N, 3]`` of the steps :func:`rollout_steps` gave."""
+    truth = [true_next for _, _, true_next in steps if true_next is not None]
+    return torch.stack([current for current, _, _ in steps]), torch.stack(truth) if truth else None
 
 
 def rollout_rmse(predicted: Tensor, truth: Tensor) -> Tensor:
