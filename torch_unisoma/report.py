@@ -196,8 +196,7 @@ def _pm(value, std) -> str:
 
 
 def _label(r: dict) -> str:
-    name = r.get("label", r["model"])
-    return name if not r.get("checkpoint") else f"{name} ({r['checkpoint']})"
+    return r["label"] if not r.get("checkpoint") else f"{r['label']} ({r['checkpoint']})"
 
 
 def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str], error_map: bool) -> str:
@@ -292,7 +291,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
                 points = [(c[key], c["error"]) for c in curve if c.get(key) is not None]
                 if points:
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", alpha=0.8,
-                            label=r.get("label", r["model"]) if k == 0 else None)
+                            label=r["label"] if k == 0 else None)
         trivial = next((r for r in rows if r["model"] == "trivial"), None)
         if trivial is not None and trained:
             ax.axhline(_mean_error(trivial["metrics"]), color="grey", ls="--", label="trivial (test)")
@@ -328,7 +327,7 @@ def _plot_quantities(plt, rows: list[dict], path: str) -> None:
                     points = [(c["wall_seconds"], c["metrics"][solid][q]) for c in curve
                               if solid in (c.get("metrics") or {}) and q in c["metrics"][solid]]
                 if points:
-                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r.get("label", r["model"]) if k == 0 else None)
+                    ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r["label"] if k == 0 else None)
         ax.set_title(f"{solid} {q}", fontsize=9)
         ax.set_xlabel("wall-clock (s)")
         ax.set_yscale("log")

@@ -11,6 +11,7 @@ import json
 import os
 import os.path as osp
 import warnings
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from typing import Callable, Optional
 
@@ -32,8 +33,9 @@ _OOD_PARTS = {"train": (0.0, 0.7), "eval": (0.0, 0.7), "test": (0.7, 1.0)}
 def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, steps: int, frames: int,
                     ood: bool) -> dict:
     """Simulates sample ``index`` of ``split``; returns it as a dataset sample (tensors) plus its
-    materials and the kinds of warning MuJoCo gave (``solver_warnings``). Raises ``RuntimeError`` naming the sample if the simulation diverged (non-finite
-    positions, stress or plastic strain)."""
+    materials and the kinds of warning MuJoCo gave (``solver_warnings``). Raises
+    ``RuntimeError`` naming the sample if the simulation diverged (non-finite positions,
+    stress or plastic strain)."""
     family = FAMILIES[scene]
     rng = np.random.default_rng(np.random.SeedSequence([seed, _SPLIT_INDEX[split], index]))
     spec, materials = family.build(rng, cell, family.profile, steps, frames, _OOD_PARTS[split] if ood else None)
@@ -89,10 +91,7 @@ def _generate_one(args) -> dict[str, int]:
 def _warn_once(scene: str, split: str, samples: int, warned: list[dict[str, int]]) -> None:
     """One line for the MuJoCo warnings of a whole split, rather than a few per worker
     process that break the progress bar."""
-    counts: dict[str, int] = {}
-    for kinds in warned:
-        for kind in kinds:
-            counts[kind] = counts.get(kind, 0) + 1
+    counts = Counter(kind for kinds in warned for kind in kinds)       # samples per kind
     if not counts:
         return
     known = all("ill-conditioned" in kind or "singular" in kind for kind in counts)

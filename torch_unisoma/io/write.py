@@ -59,7 +59,7 @@ def write_pvd(path: str, frames: Sequence[tuple[float, str]]) -> str:
     files (``.vtu`` or ``.vtm``) given relative to the collection's folder. ParaView
     opens it as one dataset whose time slider steps through the files."""
     entries = "".join(f'<DataSet timestep="{time:g}" part="0" file={quoteattr(file)}/>\n' for time, file in frames)
-    with atomic_path(path, ) as tmp, open(tmp, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
                 f"{entries}</Collection>\n</VTKFile>\n")
     return path

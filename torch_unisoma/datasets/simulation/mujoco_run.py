@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -83,11 +84,7 @@ def scene_xml(spec: SceneSpec) -> str:
 def warning_kinds(messages: list[str]) -> dict[str, int]:
     """How often each kind of MuJoCo warning came: the kind is the message's first clause,
     without the step, DOF and residual that make every message different."""
-    kinds: dict[str, int] = {}
-    for message in messages:
-        kind = re.split(r"[:,]", message, maxsplit=1)[0].strip()
-        kinds[kind] = kinds.get(kind, 0) + 1
-    return kinds
+    return dict(Counter(re.split(r"[:,]", message, maxsplit=1)[0].strip() for message in messages))
 
 
 @contextlib.contextmanager
