@@ -44,3 +44,16 @@ def test_random_scenes_example_runs(tmp_path):
     done = subprocess.run([sys.executable, str(script), "--steps", "3"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "step   1" in done.stdout
+
+
+@pytest.mark.parametrize("command", ["evaluate", "rollout", "predict"])
+def test_commands_on_a_checkpoint_refuse_training_flags_they_would_ignore(command, capsys):
+    # the checkpoint rebuilds its own model: --epochs or --model there would silently do nothing
+    extra = ["RUN", "--vtu", "out"] if command == "predict" else []
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "--checkpoint", "best.pt", "--epochs", "3"] + extra)
+    assert exit_.value.code == 2 and "unrecognized arguments: --epochs" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    shown = capsys.readouterr().out
+    assert "--device" in shown and "--set" in shown and "--model" not in shown and "--lr" not in shown

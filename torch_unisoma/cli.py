@@ -196,47 +196,52 @@ def _check(args: argparse.Namespace) -> int:
     return 0 if all(r["outcome"] == "ok" for r in rows) else 1
 
 
-def _add_config_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="a TOML, YAML or JSON run configuration (see torch_unisoma.config); with "
-                   "--checkpoint, by default the run's config.json beside it")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. train.epochs=5")
-    p.add_argument("--model", help="unisoma, meshgraphnet or graphsage")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--budget", type=float, help="wall-clock seconds of the training loop")
-    p.add_argument("--batch-size", dest="batch_size", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--device")
-    p.add_argument("--out", help="run folder")
+def _add_config_flags(p: argparse.ArgumentParser, training: bool) -> None:
+    r"""``--config``, ``--set`` and ``--device`` for every command that runs on a
+    configuration, and the shortcuts to training keys for ``train`` only: a
+    checkpoint rebuilds its own model, so they would change nothing elsewhere."""
+    p.add_argument("--config", help="a TOML, YAML or JSON run configuration (see torch_unisoma.config)"
+                   + ("" if training else "; by default the run's config.json beside --checkpoint"))
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key, e.g. "
+                   + ("train.epochs=5" if training else "data.root='\"other/data\"'") + " (repeatable)")
+    p.add_argument("--device", help="cpu, cuda or cuda:N (train.device; default cpu)")
+    if training:
+        p.add_argument("--model", help="unisoma, meshgraphnet or graphsage (model.name)")
+        p.add_argument("--epochs", type=int, help="train.epochs")
+        p.add_argument("--budget", type=float, help="wall-clock seconds of the training loop (train.budget)")
+        p.add_argument("--batch-size", dest="batch_size", type=int, help="scenes per step (train.batch_size)")
+        p.add_argument("--lr", type=float, help="peak learning rate (train.lr)")
+        p.add_argument("--seed", type=int, help="train.seed")
+        p.add_argument("--out", help="run folder (out)")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="torch_unisoma", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("smoke", help="train Unisoma briefly on random scenes and print the loss falling")
-    p.add_argument("--steps", type=int, default=60)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=60, help="training steps (default 60)")
+    p.add_argument("--seed", type=int, default=0, help="default 0")
     p.set_defaults(run=_smoke)
     p = sub.add_parser("info", help="versions, and whether the compiled extensions are in use")
     p.set_defaults(run=_info)
     p = sub.add_parser("train", help="train a model; --resume continues an interrupted run")
-    _add_config_flags(p)
+    _add_config_flags(p, training=True)
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt when it exists")
     p.set_defaults(run=_train)
     p = sub.add_parser("evaluate", help="test metrics of a checkpoint")
-    _add_config_flags(p)
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--split", default="test", choices=["train", "eval", "test"])
+    _add_config_flags(p, training=False)
+    p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
+    p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--json", help="also write the metrics here")
     p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
                    "(your own runs: on their original meshes)")
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int, help="at most this many scenes in --vtu")
     p.set_defaults(run=_evaluate)
     p = sub.add_parser("rollout", help="autoregressive rollout of a checkpoint from frame 0")
-    _add_config_flags(p)
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--split", default="test", choices=["train", "eval", "test"])
-    p.add_argument("--trajectories", type=int)
+    _add_config_flags(p, training=False)
+    p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
+    p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
+    p.add_argument("--trajectories", type=int, help="roll out only the first this many (default: all)")
     p.add_argument("--vtu", metavar="DIR", help="also write each rollout as a time series (.pvd) of the "
                    "predicted and true fields, for ParaView (your own runs: on their original meshes)")
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int,
@@ -244,18 +249,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.set_defaults(run=_rollout)
     p = sub.add_parser("predict", help="predict new designs (run folders without results) of your own runs' "
                        "manifest onto their meshes")
-    _add_config_flags(p)
+    _add_config_flags(p, training=False)
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders laid out as the manifest says; each "
                    "solid's input frame and each tool's motion are read, no results needed")
-    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
     p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
     p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
     p.set_defaults(run=_predict)
     p = sub.add_parser("report", help="a report (md, json, plots) from trained run folders")
     p.add_argument("runs", nargs="+", help="run folders holding result.json")
-    p.add_argument("--out", default="report")
-    p.add_argument("--dataset")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default="report", help="folder for report.md, report.json and the plots "
+                   "(default: report)")
+    p.add_argument("--dataset", help="what the runs were trained on, for the report's title (default: the "
+                   "run folders)")
+    p.add_argument("--device", default="cpu", help="the device the runs trained on, for the machine line "
+                   "(default: cpu)")
     p.set_defaults(run=_report)
     p = sub.add_parser("demo", help="the main job: simulate scenes, train the three models, write the report")
     p.add_argument("--budget", type=float, default=50.0,
@@ -263,10 +271,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--scene", default="stamp", choices=["stamp", "press"],
                    help="stamp: 2 deformable solids, 2 dies, 5 contacts (default); press: one plate, one indenter")
     p.add_argument("--seeds", type=int, default=3, help="training seeds per model (default 3)")
-    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--out", default="runs/demo", help="default: runs/demo")
     p.add_argument("--config", help="a configuration to start from (the demo's data settings still apply)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE")
-    p.add_argument("--device")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key (repeatable)")
+    p.add_argument("--device", help="cpu, cuda or cuda:N (default cpu)")
     p.set_defaults(run=_demo)
     p = sub.add_parser("check", help="the numerical-stability suite: stiff and extreme cases, as a table")
     p.add_argument("--paper", action="store_true", help="each model at its paper size (slower)")
