@@ -29,6 +29,8 @@ def test_toml_and_yaml_give_the_same_config_and_flags_override(tmp_path):
     ("[model]\nname = 'unisoma'\nhidden_channel = 8\n", r"'model.hidden_channel' is not a setting of unisoma"),
     ("[model]\nname = 'transformer'\n", r"'model.name' must be one of"),
     ("[train]\nbatch_size = 0\n", r"'train.batch_size' must be a positive integer"),
+    ("[data]\nk = -1\n", r"'data.k' \(kNN mesh edges per point\) must be a positive integer, or false"),
+    ("[data]\nk = '3'\n", r"'data.k' .* got '3'"),
     ("train = 3\n", r"'train' must be a section"),
     ("[train\n", r"not valid TOML"),
 ])

@@ -204,3 +204,11 @@ def test_a_checkpoint_brings_its_run_configuration_when_none_is_given(tmp_path, 
     assert main(["evaluate", "--checkpoint", best, "--config", config(tmp_path, manifest), "--set",
                  "data.task='rollout'", "--json", str(tmp_path / "r.json")]) == 0
     assert "rollout" in json.loads((tmp_path / "r.json").read_text())
+    # other mesh edges than those it was trained on: refused in one line, predict too
+    capsys.readouterr()
+    for command in (["evaluate", "--checkpoint", best], ["predict", "--checkpoint", best, str(design), "--vtu",
+                                                          str(tmp_path / "other")]):
+        assert main(command + ["--set", "data.k=5"]) == 2
+        assert "trained on kNN mesh edges with k=3, but the data here has kNN mesh edges with k=5: set data.k = 3" \
+            in capsys.readouterr().err
+    assert not (tmp_path / "other").exists()

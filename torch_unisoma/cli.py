@@ -122,7 +122,7 @@ def _rollout(args: argparse.Namespace) -> int:
     config["data"]["task"] = "rollout"
     dataset = make_dataset(config, args.split, task="rollout")
     device = config["train"]["device"]
-    predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, schema=dataset.schema)
+    predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, dataset=dataset)
     writer = None
     if args.vtu:         # written as they are rolled out, not rolled out again
         from .export import RolloutWriter

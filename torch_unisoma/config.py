@@ -13,7 +13,7 @@ Sections and keys (unknown keys are errors that name the key)::
     num_eval = 32
     num_test = 32
     seed = 0
-    k = 3
+    k = 3                        # kNN mesh edges per point; false for none
     frames = 11                  # simulated: recorded frames; paper rollouts: frames per trajectory
     ood = false                  # simulated: split by material range
     [model]
@@ -148,6 +148,9 @@ def validate_config(config: dict) -> dict:
     for key in ("num_train", "num_eval", "num_test"):
         if not is_positive_int(data[key]):
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")
+    if not (is_positive_int(data["k"]) or data["k"] in (None, False, 0)):
+        raise ConfigError(f"config: 'data.k' (kNN mesh edges per point) must be a positive integer, or false "
+                          f"for no mesh edges, got {data['k']!r}")
     return config
 
 

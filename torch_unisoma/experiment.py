@@ -129,7 +129,7 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     "infer_ms", "error", "trivial": {...}}`` plus ``"rollout"`` for rollout runs."""
     device = config["train"]["device"]
     test_set = make_dataset(config, split)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=test_set.schema)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=test_set)
     if test_set.task == "rollout":
         # one-step metrics on the transitions, and the autoregressive rollout
         result = evaluate(predictor, test_set, device, progress=True)

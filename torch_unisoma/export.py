@@ -12,6 +12,7 @@ import torch
 
 from .experiment import make_dataset
 from .training import predictor_from_checkpoint
+from .training.checkpoint import check_mesh_edges
 from .transforms import ObjectKNNGraph
 
 __all__ = ["export_item", "export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
@@ -38,7 +39,7 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     points (and the simulated scenes' tetrahedra). Returns the paths written."""
     device = config["train"]["device"]
     dataset = make_dataset(config, split, progress=False)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
     written = []
     for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
         data = dataset[i]
@@ -113,7 +114,7 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
 
     device = config["train"]["device"]
     dataset = make_dataset(config, split, task="rollout", progress=False)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, schema=dataset.schema)
+    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
     writer = RolloutWriter(dataset, directory, split, limit)
     evaluate_rollout(predictor, dataset, device, max_trajectories=limit, each=writer)
     return writer.written
@@ -150,6 +151,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     schema = manifest["schema"]
     device = config["train"]["device"]
     predictor, payload = predictor_from_checkpoint(checkpoint, map_location=device, schema=schema)
+    check_mesh_edges(payload, config["data"]["k"] or None, checkpoint)
     predictor.eval()
     saved = payload["progress"].get("quantities")
     width = predictor.normalizer.out_channels

@@ -57,6 +57,22 @@ def test_checkpoint_rebuilds_itself_and_refuses_another_schema(press, tmp_path):
         predictor_from_checkpoint(str(tmp_path / "best.pt"), schema=STAMP)
 
 
+def test_a_checkpoint_refuses_data_with_other_mesh_edges_than_it_was_trained_on(press, tmp_path):
+    from types import SimpleNamespace
+
+    from torch_unisoma.transforms import ObjectKNNGraph
+
+    train, evaluation = press
+    Trainer(small(train), train, evaluation, TrainConfig(epochs=1, **CONFIG), out_dir=str(tmp_path)).train()
+    path = str(tmp_path / "last.pt")
+    assert predictor_from_checkpoint(path, dataset=evaluation)[1]["progress"]["k"] == train.mesh_edges.k == 3
+    for edges, said in ((ObjectKNNGraph(5), "kNN mesh edges with k=5"), (None, "no mesh edges")):
+        other = SimpleNamespace(schema=evaluation.schema, mesh_edges=edges)
+        with pytest.raises(ValueError, match=f"trained on kNN mesh edges with k=3, but the data here has {said}: "
+                                             "set data.k = 3"):
+            predictor_from_checkpoint(path, dataset=other)
+
+
 def test_a_nan_loss_stops_the_run_naming_epoch_batch_and_scene_and_keeps_the_last_checkpoint(press, tmp_path):
     train, evaluation = press
     predictor = small(train)

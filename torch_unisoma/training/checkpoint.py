@@ -14,7 +14,7 @@ from .predictor import Predictor
 from ..utils.atomic import atomic_path
 
 __all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "check_same_model",
-           "CHECKPOINT_FORMAT"]
+           "check_mesh_edges", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -75,13 +75,35 @@ def load_checkpoint(path: str, map_location: str = "cpu") -> dict:
     return payload
 
 
-def predictor_from_checkpoint(path: str, map_location: str = "cpu",
-                              schema: Optional[SceneSchema] = None) -> tuple[Predictor, dict]:
+def _edges(k: Optional[int]) -> str:
+    return f"kNN mesh edges with k={k}" if k else "no mesh edges"
+
+
+def check_mesh_edges(payload: dict, k: Optional[int], path: str) -> None:
+    r"""Raises a ``ValueError`` when the data builds other mesh edges (``k`` of
+    :class:`~torch_unisoma.transforms.ObjectKNNGraph`, ``None`` for none) than the
+    checkpoint in ``path`` was trained on: the model would run, on a graph it never
+    saw, and predict something else without a word. Checkpoints that do not record
+    their ``k`` (written before it was kept) pass."""
+    progress = payload.get("progress") or {}
+    if "k" in progress and progress["k"] != k:
+        raise ValueError(f"checkpoint {path!r} was trained on {_edges(progress['k'])}, but the data here has "
+                         f"{_edges(k)}: set data.k = {progress['k'] or 'false'} (ObjectKNNGraph(k={progress['k']}))")
+
+
+def predictor_from_checkpoint(path: str, map_location: str = "cpu", schema: Optional[SceneSchema] = None,
+                              dataset: Optional[Any] = None) -> tuple[Predictor, dict]:
     r"""Rebuilds the predictor saved in ``path``. With ``schema``, a checkpoint of
-    another schema raises a ``ValueError`` naming both."""
+    another schema raises a ``ValueError`` naming both; ``dataset`` (one of
+    :mod:`torch_unisoma.datasets`) checks its schema and that it builds the mesh
+    edges the checkpoint was trained on (:func:`check_mesh_edges`)."""
     payload = load_checkpoint(path, map_location)
     config = dict(payload["config"])
     saved = SceneSchema.from_dict(config.pop("schema"))
+    if dataset is not None:
+        schema = dataset.schema
+        edges = getattr(dataset, "mesh_edges", None)
+        check_mesh_edges(payload, edges.k if edges is not None else None, path)
     if schema is not None and saved != schema:
         raise ValueError(f"checkpoint {path!r} is for {saved!r}, but the data has {schema!r}")
     model = MODELS[payload["model"]](saved, **config)

@@ -199,6 +199,11 @@ class TrainState:
     history: list = field(default_factory=list)     # per epoch: mean train loss
 
 
+def _seconds(value: float) -> str:
+    """Whole seconds, with a decimal under 10 s (a small run's epoch would read "0 s")."""
+    return f"{value:.1f} s" if value < 10 else f"{value:.0f} s"
+
+
 class Trainer:
     r"""Trains ``predictor`` (a model and its fitted normaliser) on ``train_set``.
 
@@ -408,7 +413,7 @@ class Trainer:
                 s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
                                 "error": error, "smoothed": s.smoothed, "metrics": metrics})
                 self.log(f"epoch {s.epoch}: train loss {s.history[-1]:.4g}, eval error {error:.4g} "
-                         f"(smoothed {s.smoothed:.4g}), {s.wall_seconds:.0f} s wall, {s.seconds:.0f} s in steps")
+                         f"(smoothed {s.smoothed:.4g}), {_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
                 if s.smoothed < s.best:
                     s.best, s.best_epoch = s.smoothed, s.epoch
                     self.clock.update()
@@ -467,8 +472,11 @@ class Trainer:
             return
         # the output columns' names, so that a prediction without a dataset can be written out
         quantities = [(q.name, list(q.columns)) for q in getattr(self.train_set, "quantities", ())]
+        # and the mesh edges it was trained on, which evaluation and prediction must build alike
+        edges = {"k": self.train_set.mesh_edges.k if self.train_set.mesh_edges is not None else None} \
+            if hasattr(self.train_set, "mesh_edges") else {}
         save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
-                        config=asdict(self.config), task=self.task, quantities=quantities)
+                        config=asdict(self.config), task=self.task, quantities=quantities, **edges)
 
     def resume(self, path: Optional[str] = None) -> "Trainer":
         """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
