@@ -71,6 +71,9 @@ def test_a_checkpoint_refuses_data_with_other_mesh_edges_than_it_was_trained_on(
         with pytest.raises(ValueError, match=f"trained on kNN mesh edges with k=3, but the data here has {said}: "
                                              "set data.k = 3"):
             predictor_from_checkpoint(path, dataset=other)
+    with pytest.warns(RuntimeWarning, match="trained for task 'longtime', and the data here is 'rollout' items"):
+        predictor_from_checkpoint(path, dataset=SimpleNamespace(schema=evaluation.schema, task="rollout",
+                                                                mesh_edges=train.mesh_edges))
 
 
 def test_a_nan_loss_stops_the_run_naming_epoch_batch_and_scene_and_keeps_the_last_checkpoint(press, tmp_path):

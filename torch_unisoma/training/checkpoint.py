@@ -3,6 +3,7 @@ schema), normaliser, optimizer and progress in one file, written atomically."""
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any, Optional
 
 import torch
@@ -96,7 +97,8 @@ def predictor_from_checkpoint(path: str, map_location: str = "cpu", schema: Opti
     r"""Rebuilds the predictor saved in ``path``. With ``schema``, a checkpoint of
     another schema raises a ``ValueError`` naming both; ``dataset`` (one of
     :mod:`torch_unisoma.datasets`) checks its schema and that it builds the mesh
-    edges the checkpoint was trained on (:func:`check_mesh_edges`)."""
+    edges the checkpoint was trained on (:func:`check_mesh_edges`), and warns when
+    its items are of another task than the one the checkpoint learnt."""
     payload = load_checkpoint(path, map_location)
     config = dict(payload["config"])
     saved = SceneSchema.from_dict(config.pop("schema"))
@@ -104,6 +106,11 @@ def predictor_from_checkpoint(path: str, map_location: str = "cpu", schema: Opti
         schema = dataset.schema
         edges = getattr(dataset, "mesh_edges", None)
         check_mesh_edges(payload, edges.k if edges is not None else None, path)
+        trained = (payload.get("progress") or {}).get("task")
+        task = getattr(dataset, "task", None)
+        if trained and task and trained != task:   # it runs (same widths), but answers another question
+            warnings.warn(f"checkpoint {path!r} was trained for task {trained!r}, and the data here is {task!r} "
+                          f"items: its predictions answer the task it learnt", RuntimeWarning, stacklevel=2)
     if schema is not None and saved != schema:
         raise ValueError(f"checkpoint {path!r} is for {saved!r}, but the data has {schema!r}")
     model = MODELS[payload["model"]](saved, **config)
