@@ -56,7 +56,9 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     for plot in ("error_vs_time.png", "error_vs_steps.png", "validation_curves.png"):
         assert os.path.getsize(tmp_path / "report" / plot) > 1000
     text = (tmp_path / "report" / "report.md").read_text()
-    assert "unisoma (best)" in text and "unisoma (last)" in text and "Checkpoints: best.pt" in text
+    both = ("| unisoma (best = last) |",) if result["best_epoch"] == 2 else (
+        f"| unisoma (best, epoch {result['best_epoch']} of 2) |", "| unisoma (last) |")
+    assert all(label in text for label in both) and "Checkpoints: best.pt" in text
     for row in report["models"]:
         assert set(row["median_metrics"]["plate"]) == set(row["metrics"]["plate"]) == {"geometry", "stress"}
     assert "The typical scene: the median over test scenes" in text

@@ -9,7 +9,7 @@ from torch_unisoma.config import DEFAULTS
 from torch_unisoma.report import write_report
 
 
-def result(model="unisoma", seed=0, geometry=0.02, **changes):
+def result(model="unisoma", seed=0, geometry=0.02, last=0.025, best_epoch=3, epochs=4, **changes):
     config = copy.deepcopy(DEFAULTS)
     config["model"]["name"] = model
     config["train"]["seed"] = seed
@@ -20,7 +20,9 @@ def result(model="unisoma", seed=0, geometry=0.02, **changes):
     metrics = {"plate": {"geometry": geometry, "stress": 0.5}}
     return {"model": model, "seed": seed, "config": config, "params": 1000, "train_seconds": 1.0,
             "wall_seconds": 1.5, "step_ms": 10.0, "infer_ms": 1.0, "metrics": metrics,
-            "median_metrics": metrics, "last": {"metrics": metrics, "median_metrics": metrics},
+            "median_metrics": metrics, "best_epoch": best_epoch, "epochs": epochs,
+            "last": {"metrics": {"plate": {"geometry": last, "stress": 0.5}},
+                     "median_metrics": {"plate": {"geometry": last, "stress": 0.5}}},
             "trivial": {"metrics": {"plate": {"geometry": 0.04, "stress": 0.7}}},
             "curve": [{"step": 10, "seconds": 1.0, "wall_seconds": 1.5, "error": 0.3, "metrics": {}}]}
 
@@ -36,7 +38,7 @@ def test_seeds_of_one_setting_are_one_row_with_their_spread(tmp_path):
     assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [0, 1]), ("graphsage", None), ("trivial", None)]
     assert best[0]["metrics"]["plate"]["geometry"] == pytest.approx(0.02)
     assert best[0]["metrics_std"]["plate"]["geometry"] == pytest.approx(0.0141, rel=1e-2)
-    assert "| unisoma (best) |" in (tmp_path / "report.md").read_text()
+    assert "| unisoma (best, epochs 3/4, 3/4) |" in (tmp_path / "report.md").read_text()
 
 
 def test_runs_of_one_model_with_other_settings_are_rows_of_their_own(tmp_path):
@@ -45,7 +47,7 @@ def test_runs_of_one_model_with_other_settings_are_rows_of_their_own(tmp_path):
     assert [(r["label"], r["seeds"]) for r in best[:2]] == [
         ("unisoma (hidden_channels=64, lr=0.0003)", [0, 1]), ("unisoma (hidden_channels=128, lr=0.001)", None)]
     text = (tmp_path / "report.md").read_text()
-    assert "| unisoma (hidden_channels=64, lr=0.0003) (best) |" in text
+    assert "| unisoma (hidden_channels=64, lr=0.0003) (best, epochs 3/4, 3/4) |" in text
     # how a run shows its progress does not make it another experiment
     best = rows(tmp_path, [result(seed=0), result(seed=1, train__progress=False)])
     assert [(r["label"], r["seeds"]) for r in best[:1]] == [("unisoma", [0, 1])]
@@ -71,3 +73,11 @@ def test_result_files_written_before_runs_kept_their_configuration_group_by_mode
                                                         ("trivial", None)]
     best = rows(tmp_path, old[:1] + [result(seed=2)])                   # a demo resumed across the upgrade
     assert [(r["label"], r["seeds"]) for r in best] == [("unisoma", [None, 2]), ("trivial", None)]
+
+
+def test_a_best_checkpoint_that_is_the_last_is_one_row(tmp_path):
+    rows(tmp_path, [result(geometry=0.02, last=0.02, best_epoch=4), result("graphsage", best_epoch=2, epochs=5)])
+    lines = [line.split(" | ")[0] for line in (tmp_path / "report.md").read_text().splitlines()
+             if line.startswith("| ") and not line.startswith("| model")]
+    table = ["| unisoma (best = last)", "| graphsage (best, epoch 2 of 5)", "| graphsage (last)"]
+    assert lines == table + ["| trivial"] + table    # the mean table, then the median one (no trivial median)

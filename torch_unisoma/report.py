@@ -4,7 +4,7 @@ r"""Reports a person can look at: ``report.md``, ``report.json``,
 (rollout runs) and ``error_map.png``.
 
 ``report.json`` has the shape ``{"models": [{"model", "checkpoint" ('best' or
-'last'), "params", "wall_seconds", "train_seconds", "step_ms", "infer_ms",
+'last'), "best_epoch", "epochs", "params", "wall_seconds", "train_seconds", "step_ms", "infer_ms",
 "metrics": {solid: {quantity: value}}, "clocks": {...}, "curve": [{step,
 seconds, wall_seconds, error, smoothed, metrics}, ...]}], "selection",
 "comparable", "dataset", "machine"}``; a row ``"model": "trivial"`` (no motion,
@@ -140,6 +140,7 @@ def _rows(results: Sequence[dict]) -> list[dict]:
             values = [r.get(key) for r in runs]
             base[key] = None if any(v is None for v in values) else _mean_std(values)[0]
         base["best_epoch"] = [r.get("best_epoch") for r in runs] if len(runs) > 1 else first.get("best_epoch")
+        base["epochs"] = [r.get("epochs") for r in runs] if len(runs) > 1 else first.get("epochs")
         metrics, std = _merge_metrics([r["metrics"] for r in runs])
         row = dict(base, checkpoint="best", metrics=metrics, metrics_std=std, median_metrics=_medians(runs),
                    curve=_curve(first), curves=[_curve(r) for r in runs])
@@ -196,7 +197,33 @@ def _pm(value, std) -> str:
 
 
 def _label(r: dict) -> str:
-    return r["label"] if not r.get("checkpoint") else f"{r['label']} ({r['checkpoint']})"
+    r"""``unisoma (best, epoch 7 of 12)``, with every seed's ``best/epochs`` when there are
+    several; ``unisoma (last)``; the trivial row as it is."""
+    if r.get("checkpoint") != "best" or r.get("best_epoch") is None or r.get("epochs") is None:
+        return r["label"] if not r.get("checkpoint") else f"{r['label']} ({r['checkpoint']})"
+    if isinstance(r["best_epoch"], list):
+        if None in r["best_epoch"] or None in r["epochs"]:
+            return f"{r['label']} (best)"
+        return f"{r['label']} (best, epochs " + ", ".join(f"{b}/{n}" for b, n in zip(r["best_epoch"], r["epochs"])) + ")"
+    return f"{r['label']} (best, epoch {r['best_epoch']} of {r['epochs']})"
+
+
+def _same_result(a: dict, b: dict) -> bool:
+    return all(a.get(key) == b.get(key) for key in ("metrics", "metrics_std", "median_metrics", "rollout"))
+
+
+def _shown(rows: list[dict]) -> list[tuple[str, dict]]:
+    r"""The rows of the tables, labelled: a ``last`` row that scores exactly what the
+    ``best`` row above it scores (best.pt was the final weights, in every seed) joins it as
+    ``(best = last)`` rather than repeat it."""
+    shown = []
+    for r in rows:
+        if r.get("checkpoint") == "last" and shown and shown[-1][1].get("checkpoint") == "best" \
+                and shown[-1][1]["label"] == r["label"] and _same_result(shown[-1][1], r):
+            shown[-1] = (f"{r['label']} (best = last)", shown[-1][1])
+            continue
+        shown.append((_label(r), r))
+    return shown
 
 
 def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str], error_map: bool) -> str:
@@ -230,13 +257,13 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
         lines += ["**Timings are not comparable across models:** " + "; ".join(starved) +
                   ". Rerun on a quiet machine before reading the ranking.", ""]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
+    for label, r in _shown(rows):
         clocks = r.get("clocks") or {}
         share = _fmt(clocks.get("cpu_share"), 2) + (" ⚠ starved" if clocks.get("starved") else "")
         if clocks.get("gpu_utilisation") is not None:
             share += f" (GPU {clocks['gpu_utilisation']:.0f} %)"
         std = r.get("metrics_std") or {}
-        cells = [_label(r), _fmt(r["params"]), _fmt(r.get("wall_seconds"), 3), _fmt(r["train_seconds"], 3),
+        cells = [label, _fmt(r["params"]), _fmt(r.get("wall_seconds"), 3), _fmt(r["train_seconds"], 3),
                  _fmt(r["step_ms"], 3), share if clocks else "–", _fmt(r["infer_ms"], 3)] + [
             _pm(r["metrics"].get(s, {}).get(q), std.get(s, {}).get(q)) for s, q in columns]
         if has_rollout:
@@ -250,9 +277,9 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
                   "dominate).", "",
                   "| " + " | ".join(["model"] + [f"{s} {q}" for s, q in columns]) + " |",
                   "|" + "---|" * (1 + len(columns))]
-        for r in medians:
+        for label, r in _shown(medians):
             cells = [_fmt(r["median_metrics"].get(s, {}).get(q)) for s, q in columns]
-            lines.append("| " + " | ".join([_label(r)] + cells) + " |")
+            lines.append("| " + " | ".join([label] + cells) + " |")
     lines += ["", "![validation error against wall-clock](error_vs_time.png)",
               "![validation error against steps](error_vs_steps.png)",
               "![validation error per solid and quantity](validation_curves.png)", ""]
@@ -299,10 +326,10 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     _plot_quantities(plt, trained, os.path.join(out_dir, "validation_curves.png"))
     if any("rollout" in r for r in rows):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for r in rows:
+        for label, r in _shown(rows):
             if "rollout" in r:
                 ax.plot(range(1, len(r["rollout"]["rmse_per_step"]) + 1), r["rollout"]["rmse_per_step"],
-                        label=_label(r), ls="--" if r["model"] == "trivial" else "-")
+                        label=label, ls="--" if r["model"] == "trivial" else "-")
         _finish(plt, fig, ax, "rollout step", "RMSE of positions", os.path.join(out_dir, "rollout_error.png"))
     return report
 
