@@ -75,9 +75,12 @@ def test_rollout_command_and_its_time_series_for_paraview(tmp_path, capsys):
     assert main(["train", "--config", config] + TINY) == 0
     vtu = tmp_path / "vtu"
     assert main(["rollout", "--config", config, "--checkpoint", str(tmp_path / "run" / "best.pt"),
-                 "--vtu", str(vtu), "--vtu-limit", "1"] + TINY) == 0
+                 "--vtu", str(vtu), "--vtu-limit", "1", "--json", str(tmp_path / "rollout.json")] + TINY) == 0
     printed = capsys.readouterr().out
-    assert "RMSE-all" in printed and f"1 rollouts written to {vtu}" in printed
+    saved = json.loads((tmp_path / "rollout.json").read_text())
+    assert f"RMSE-all {saved['rmse_all']:.4g} over 2 trajectories of the test split (trivial, no motion: " \
+           f"{saved['trivial']['rmse_all']:.4g})" in printed and f"1 rollouts written to {vtu}" in printed
+    assert len(saved["rmse_per_step"]) == len(saved["trivial"]["rmse_per_step"]) == 4 and saved["trajectories"] == 2
     assert sorted(p.name for p in vtu.glob("*.pvd")) == ["test000.pvd"]
     cavity = read_frames("test000.pvd", str(vtu), block="cavity")       # every frame, 0 to the last
     jaw = read_frames("test000.pvd", str(vtu), block="jaw1")

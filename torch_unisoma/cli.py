@@ -114,9 +114,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _per_step(values: list, most: int = 12) -> str:
+    r"""The RMSE along the rollout, every step when there are few, else ``most`` of them
+    evenly spaced (a long rollout's hundreds of numbers are noise on a terminal)."""
+    if len(values) <= most:
+        return "RMSE per step: " + " ".join(f"{v:.3g}" for v in values)
+    picked = sorted({round(i * (len(values) - 1) / (most - 1)) for i in range(most)})
+    return "RMSE at step " + ", ".join(f"{i + 1}: {values[i]:.3g}" for i in picked)
+
+
 def _rollout(args: argparse.Namespace) -> int:
+    import json
+
     from .experiment import make_dataset
-    from .training import evaluate_rollout, predictor_from_checkpoint
+    from .training import TrivialPredictor, evaluate_rollout, predictor_from_checkpoint
 
     config = _config(args)
     config["data"]["task"] = "rollout"
@@ -130,9 +141,17 @@ def _rollout(args: argparse.Namespace) -> int:
         writer = RolloutWriter(dataset, args.vtu, args.split, args.vtu_limit)
     result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories, progress=True,
                               each=writer)
-    print(f"RMSE-all {result['rmse_all']:.4g} over {args.trajectories or dataset.num_trajectories} trajectories"
+    trivial = evaluate_rollout(TrivialPredictor(predictor.normalizer), dataset, device,
+                               max_trajectories=args.trajectories)
+    count = min(args.trajectories or dataset.num_trajectories, dataset.num_trajectories)
+    print(f"RMSE-all {result['rmse_all']:.4g} over {count} trajectories of the {args.split} split "
+          f"(trivial, no motion: {trivial['rmse_all']:.4g})"
           + ("" if result["finite"] else "  (the rollout did not stay finite: it exploded)"))
-    print("RMSE per step: " + " ".join(f"{v:.3g}" for v in result["rmse_per_step"]))
+    print(_per_step(result["rmse_per_step"]))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(dict(result, trivial=trivial, split=args.split, trajectories=count,
+                           checkpoint=args.checkpoint), f, indent=2)
     if writer is not None:
         print(f"{sum(p.endswith('.pvd') for p in writer.written)} rollouts written to {args.vtu} "
               "(open the .pvd files in ParaView and play them)")
@@ -242,6 +261,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
     p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--trajectories", type=int, help="roll out only the first this many (default: all)")
+    p.add_argument("--json", help="also write the RMSE-all and the RMSE per step (and the trivial predictor's) here")
     p.add_argument("--vtu", metavar="DIR", help="also write each rollout as a time series (.pvd) of the "
                    "predicted and true fields, for ParaView (your own runs: on their original meshes)")
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int,
