@@ -173,3 +173,27 @@ def test_xdmf_and_exodus_read_with_the_io_extra(tmp_path, extension, module):
     points, fields = read_solid(path, ["T"])
     np.testing.assert_allclose(points, base.points)
     np.testing.assert_allclose(fields["T"].ravel(), base.points[:, 0])
+
+
+def test_export_takes_the_original_mesh_as_read_as_a_path_or_as_a_meshio_mesh(tmp_path):
+    # a shell part (quads in 3-D, as sheet-metal models are meshed) exported onto its own cells
+    n = 6
+    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    points = np.stack([xs.ravel(), ys.ravel(), 0.1 * xs.ravel() ** 2], axis=1)
+    quads = np.array([[i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j]
+                      for i in range(n - 1) for j in range(n - 1)])
+    path = str(tmp_path / "sheet.vtu")
+    meshio.write(path, meshio.Mesh(points, [("quad", quads)], cell_data={"S": [np.arange(len(quads), dtype=float)]}))
+    data = scene_from_files(SCHEMA, {"part/1": path}, {"punch": mesh("trimesh", "unit_cube.STL")},
+                            motions={"punch": [0, 0, -1.0]}, targets=["S"])
+    prediction = torch.rand(data["deformable"].num_nodes, 1)
+    written = []
+    for i, original in enumerate((read_mesh(path), path, meshio.read(path))):
+        paths = export_scene(data, SCHEMA, str(tmp_path / str(i)), prediction, meshes={"part/1": original})
+        back = meshio.read(paths[0])
+        assert [c.type for c in back.cells] == ["quad"] and np.array_equal(back.cells[0].data, quads)
+        written.append(back.point_data["prediction_output"])
+    np.testing.assert_array_equal(written[0], written[1])
+    np.testing.assert_array_equal(written[0], written[2])
+    with pytest.raises(TypeError, match=r"meshes\['part/1'\] must be a SolidMesh .* got int"):
+        export_scene(data, SCHEMA, str(tmp_path / "x"), prediction, meshes={"part/1": 3})

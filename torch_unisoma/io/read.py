@@ -137,6 +137,12 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
         if instance is not None:
             raise ValueError(f"{what}: {path!r}: instance={instance!r} applies only to Abaqus decks with an assembly")
         mesh = _meshio_read(path, what)
+    return solid_mesh(mesh, path, what)
+
+
+def solid_mesh(mesh, path: str = "<meshio.Mesh>", what: str = "read_solid") -> SolidMesh:
+    r"""A ``meshio.Mesh`` already in memory as a :class:`SolidMesh` (``path`` names it
+    in errors), checked as :func:`read_mesh` checks a file."""
     points = np.asarray(mesh.points, dtype=np.float64)
     if points.ndim != 2 or len(points) == 0:
         raise ValueError(f"{what}: {path!r} has no points")

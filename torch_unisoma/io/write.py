@@ -86,6 +86,21 @@ def _scene_frame(data: HeteroData) -> tuple[np.ndarray, float]:
     return origin, scale
 
 
+def _original_mesh(name: str, mesh) -> "SolidMesh":
+    r"""What ``meshes`` may hold for a solid: a :class:`~torch_unisoma.io.read.SolidMesh`,
+    the path of its file, or a ``meshio.Mesh``."""
+    from .read import SolidMesh, read_mesh, solid_mesh
+
+    if isinstance(mesh, SolidMesh):
+        return mesh
+    if isinstance(mesh, (str, os.PathLike)):
+        return read_mesh(os.fspath(mesh), "export_scene")
+    if hasattr(mesh, "points") and hasattr(mesh, "cells"):
+        return solid_mesh(mesh, f"<meshio.Mesh of {name!r}>", "export_scene")
+    raise TypeError(f"export_scene: meshes[{name!r}] must be a SolidMesh (torch_unisoma.io.read_mesh), a mesh "
+                    f"file's path or a meshio.Mesh, got {type(mesh).__name__}")
+
+
 def export_scene(data: HeteroData, schema: SceneSchema, directory: str, prediction: Optional[Tensor] = None,
                  quantities: Optional[Sequence[Quantity]] = None, stem: str = "scene",
                  tets: Optional[Sequence[Tensor]] = None, multiblock: bool = True,
@@ -103,10 +118,10 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
             default :func:`default_quantities` of the output width.
         tets (list[Tensor], optional): per deformable, tetrahedra indexing its
             points in their order within the object.
-        meshes (dict, optional): deformable name → its original
-            :class:`~torch_unisoma.io.read.SolidMesh`; the solid is then written on
-            the original points and cells, matched through
-            ``data['deformable'].node_id``.
+        meshes (dict, optional): deformable name → its original mesh: a
+            :class:`~torch_unisoma.io.read.SolidMesh` (:func:`~torch_unisoma.io.read_mesh`),
+            the file's path, or a ``meshio.Mesh``; the solid is then written on the
+            original points and cells, matched through ``data['deformable'].node_id``.
         length_quantities (list[str], optional): quantities that are lengths,
             divided by the scene's length scale to go back to file units.
     """
@@ -142,7 +157,7 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                 if y is not None:
                     error = (p[:, cols].double() - y[:, cols].double()).norm(dim=1, keepdim=True)
                     fields[f"error_{q.name}"] = (error * unit[q.name]).float()
-        mesh = meshes.get(name) if meshes else None
+        mesh = _original_mesh(name, meshes[name]) if meshes and meshes.get(name) is not None else None
         path = os.path.join(directory, f"{safe_name(stem)}_{safe_name(name)}.vtu")
         if mesh is not None:
             node_id = store.node_id[mask].numpy() if "node_id" in store else np.arange(count)
