@@ -109,7 +109,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
     if args.vtu:
-        written = export_predictions(config, args.checkpoint, args.vtu, split=args.split, limit=args.vtu_limit)
+        written = export_predictions(config, args.checkpoint, args.vtu, split=args.split, limit=args.vtu_limit,
+                                     progress=True)
         print(f"{sum(p.endswith('.vtm') for p in written)} scenes written to {args.vtu} (open the .vtm files in ParaView)")
     return 0
 
@@ -161,7 +162,7 @@ def _rollout(args: argparse.Namespace) -> int:
 def _predict(args: argparse.Namespace) -> int:
     from .export import predict_designs
 
-    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task)
+    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task, progress=True)
     kind = ".pvd" if any(p.endswith(".pvd") for p in written) else ".vtm"      # a rollout, or one frame
     print(f"{len(args.runs)} design(s) predicted into {args.vtu} (open the {kind} files in ParaView)")
     return 0

@@ -14,6 +14,7 @@ from .experiment import make_dataset
 from .training import predictor_from_checkpoint
 from .training.checkpoint import check_mesh_edges
 from .transforms import ObjectKNNGraph
+from .utils.progress import progress_bar
 
 __all__ = ["export_item", "export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
 
@@ -32,16 +33,19 @@ def export_item(dataset, data, prediction, directory: str, stem: str) -> list[st
 
 
 def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
-                       limit: Optional[int] = None) -> list[str]:
+                       limit: Optional[int] = None, progress: bool = False) -> list[str]:
     r"""Writes the checkpoint's predictions on ``split`` as VTU files ParaView opens
     (see :func:`torch_unisoma.io.export_scene`): for a dataset of your own runs
     onto each solid's original mesh, cells and numbering; otherwise onto the scene
-    points (and the simulated scenes' tetrahedra). Returns the paths written."""
+    points (and the simulated scenes' tetrahedra). ``progress`` shows a bar of scenes
+    (on a terminal). Returns the paths written."""
+
     device = config["train"]["device"]
     dataset = make_dataset(config, split, progress=False)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
     written = []
-    for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
+    count = len(dataset) if limit is None else min(limit, len(dataset))
+    for i in progress_bar(range(count), progress, "writing", "scene"):
         data = dataset[i]
         prediction = predictor.predict(data.to(device)).cpu()
         written += export_item(dataset, data.cpu(), prediction, directory, f"{split}{i:03d}")
@@ -121,7 +125,7 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
 
 
 def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], directory: str,
-                    task: Optional[str] = None) -> list[str]:
+                    task: Optional[str] = None, progress: bool = False) -> list[str]:
     r"""Predicts new designs: run folders laid out as the manifest of ``config``
     (``data.source = "files"``) says, without results. Each solid is read at its
     input frame, the tools along their motion (:func:`~torch_unisoma.datasets.files.read_run`
@@ -130,8 +134,8 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     ``{run}.pvd`` over every frame for ``'rollout'`` (default: the configuration's
     task, else the manifest's first). A design whose inputs lie more than 6 standard
     deviations of the training runs from their mean (a tool pressed far deeper, a
-    solid far larger) is warned about, naming the object and channel. Returns the
-    paths written."""
+    solid far larger) is warned about, naming the object and channel. ``progress``
+    shows a bar of designs (on a terminal). Returns the paths written."""
     from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
     from .datasets.scenes import Quantity, scene_from_frames, trajectory_length
     from .io import export_scene
@@ -158,7 +162,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
     knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
     written = []
-    for folder in folders:
+    for folder in progress_bar(folders, progress, "predicting", "design"):
         name = os.path.basename(os.path.normpath(folder))
         item = read_run(manifest, name, folder, design=True)
         sample = item["sample"]

@@ -86,7 +86,7 @@ def _scene_frame(data: HeteroData) -> tuple[np.ndarray, float]:
     return origin, scale
 
 
-def _original_mesh(name: str, mesh) -> "SolidMesh":
+def _original_mesh(name: str, mesh):
     r"""What ``meshes`` may hold for a solid: a :class:`~torch_unisoma.io.read.SolidMesh`,
     the path of its file, or a ``meshio.Mesh``."""
     from .read import SolidMesh, read_mesh, solid_mesh

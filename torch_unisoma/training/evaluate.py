@@ -9,6 +9,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from .losses import scene_metrics
+from ..utils.progress import progress_bar
 from .rollout import rollout_positions, rollout_rmse, rollout_steps
 
 __all__ = ["evaluate", "evaluate_rollout", "metric_name"]
@@ -17,13 +18,6 @@ __all__ = ["evaluate", "evaluate_rollout", "metric_name"]
 def metric_name(quantity: str) -> str:
     """Displacement is reported as geometry: relative L2 of absolute positions."""
     return "geometry" if quantity == "displacement" else quantity
-
-
-def _bar(items, progress: bool, desc: str, unit: str):
-    from tqdm.auto import tqdm
-
-    # disable=None: only on a terminal, so that logs and captured output stay clean
-    return tqdm(items, desc=desc, unit=unit, leave=False, disable=None if progress else True)
 
 
 @torch.no_grad()
@@ -47,7 +41,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     rows, seconds, count = [], 0.0, 0
     num_q = len(dataset.quantities)
     present = torch.zeros(dataset.schema.num_deformable, num_q, dtype=torch.bool)
-    for data in _bar(loader, progress, "evaluating", "batch"):
+    for data in progress_bar(loader, progress, "evaluating", "batch"):
         data = data.to(device)
         start = time.perf_counter()
         pred = predictor.predict(data)
@@ -88,7 +82,7 @@ def evaluate_rollout(predictor, dataset, device: str = "cpu", max_trajectories: 
         predictor.eval()
     n = dataset.num_trajectories if max_trajectories is None else min(max_trajectories, dataset.num_trajectories)
     curves = []
-    for i in _bar(range(n), progress, "rolling out", "trajectory"):
+    for i in progress_bar(range(n), progress, "rolling out", "trajectory"):
         steps = list(rollout_steps(predictor, dataset.trajectory(i), dataset.mesh_edges, device))
         if each is not None:
             each(i, steps)
