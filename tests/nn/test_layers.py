@@ -107,6 +107,39 @@ def test_slice_names_a_bad_input(bad, match):
         EdgeAugmentedSlice(8, 4, use_edges=True)(**inputs)
 
 
+@pytest.mark.parametrize("bad, match", [
+    (dict(index=torch.zeros(5)), r"integer instance ids \(torch.long\), got torch.float32"),
+    (dict(index=torch.full((5,), -1)), "non-negative instance ids, got -1"),
+])
+def test_slice_names_a_bad_index(bad, match):
+    inputs = dict(x=torch.randn(5, 8), index=torch.zeros(5, dtype=torch.long))
+    inputs.update(bad)
+    with pytest.raises(ValueError, match=match):
+        EdgeAugmentedSlice(8, 4)(**inputs)
+
+
+@pytest.mark.parametrize("x, match", [
+    (torch.randn(5, 3), r"expected x of shape \[N, 6\], got \[5, 3\]"),
+    (torch.randn(5), r"expected x of shape \[N, 6\], got \[5\]"),
+    (torch.randn(5, 6, dtype=torch.float64), r"x is torch.float64, the layer's weights are torch.float32"),
+])
+def test_slice_attention_names_a_bad_x_before_any_matmul(x, match):
+    with pytest.raises(ValueError, match=match):
+        SliceAttention(6, 5, hidden_channels=C, num_slices=M, heads=2)(x, torch.zeros(5, dtype=torch.long))
+
+
+@pytest.mark.parametrize("use_edges", [False, True], ids=["points", "edges"])
+def test_an_empty_batch_gives_an_empty_output_and_gradient(use_edges):
+    layer = SliceAttention(6, 5, hidden_channels=C, num_slices=M, heads=2, use_edges=use_edges)
+    x = torch.randn(0, 6, requires_grad=True)
+    edges = (torch.zeros(2, 0, dtype=torch.long), torch.zeros(0, 1)) if use_edges else ()
+    for index in (torch.zeros(0, dtype=torch.long), None):
+        out = layer(x, index, *edges)
+        assert out.shape == (0, 5)
+        out.sum().backward()
+        assert x.grad.shape == (0, 6)
+
+
 def test_slice_without_edge_branch_refuses_edges():
     with pytest.raises(ValueError, match="use_edges=False"):
         EdgeAugmentedSlice(8, 4)(torch.randn(3, 8), None, torch.tensor([[0], [1]]), torch.rand(1, 1))

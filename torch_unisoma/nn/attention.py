@@ -53,8 +53,8 @@ class TokenAttention(nn.Module):
             reset_linear(lin)
 
     def _heads(self, t: Tensor) -> Tensor:
-        b, m, _ = t.shape
-        return t.view(b, m, self.heads, -1).transpose(1, 2)                       # [B, H, M, C/H]
+        b, m, c = t.shape
+        return t.view(b, m, self.heads, c // self.heads).transpose(1, 2)          # [B, H, M, C/H]
 
     def forward(self, z: Tensor) -> Tensor:
         q = self._heads(self.lin_q(self.norm_q(z)))                                   # [B, H, M, C/H]

@@ -56,10 +56,12 @@ class Segments:
             return cls([0] * (dim_size or 0))
         if dim_size is None:
             dim_size = int(index.max()) + 1
+        if index.dtype.is_floating_point or index.dtype.is_complex or index.dtype == torch.bool:
+            raise ValueError(f"{name} must hold integer instance ids (torch.long), got {index.dtype}")
         try:
             counts = torch.bincount(index, minlength=dim_size)
-        except RuntimeError as error:       # negative or non-integer ids
-            raise ValueError(f"{name} must hold instance ids in [0, {dim_size}) as integers: {error}") from None
+        except RuntimeError:                # a negative id
+            raise ValueError(f"{name} must hold non-negative instance ids, got {int(index.min())}") from None
         unsorted = (index[1:] < index[:-1]).any().view(1).long()
         stats = torch.cat([counts, unsorted]).tolist()                       # one host read
         if len(stats) - 1 > dim_size:
@@ -109,6 +111,8 @@ class Segments:
     def sum(self, x: Tensor) -> Tensor:
         r"""Per segment :math:`\sum_{i \in s} \mathbf{x}_i`: [N, F] -> [S, F]."""
         x, sizes = self.sort(x), self.sizes
+        if not sizes:                        # no points at all (an empty batch)
+            return x.new_zeros(0, x.size(1))
         if len(sizes) == 1:
             return x.sum(0, keepdim=True)
         if min(sizes) == max(sizes):
@@ -119,6 +123,8 @@ class Segments:
         r"""Per segment :math:`\mathbf{W}_s^\top \mathbf{X}_s = \sum_{i \in s} \mathbf{w}_i \mathbf{x}_i^\top`:
         ``w`` [N, M], ``x`` [N, C] -> [S, M, C]."""
         w, x, sizes = self.sort(w), self.sort(x), self.sizes
+        if not sizes:
+            return w.new_zeros(0, w.size(1), x.size(1))
         if len(sizes) == 1:
             return (w.transpose(0, 1) @ x).unsqueeze(0)
         if min(sizes) == max(sizes):
@@ -130,6 +136,8 @@ class Segments:
         r"""Per row :math:`\sum_m w_{im}\,\mathbf{z}_{s(i), m}` (tokens back to points):
         ``w`` [N, M], ``tokens`` [S, M, C] -> [N, C]."""
         w, sizes = self.sort(w), self.sizes
+        if not sizes:
+            return w.new_zeros(0, tokens.size(2))
         if len(sizes) == 1:
             out = w @ tokens[0]
         elif min(sizes) == max(sizes):

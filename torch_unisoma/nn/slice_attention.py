@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from typing import Optional
 
+import torch
 from torch import Tensor, nn
 
 from ..utils.checks import check_positive_ints
@@ -76,10 +77,21 @@ class SliceAttention(nn.Module):
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
                 edge_attr: Optional[Tensor] = None, ptr: Optional[Tensor] = None,
                 dim_size: Optional[int] = None) -> Tensor:
+        self._check(x)
         h = self.lin_in(x)                                                              # [N, C]
         tokens, weights = self.slice(h, index, edge_index, edge_attr, ptr=ptr, dim_size=dim_size)  # [S, M, C], [N, M]
         tokens = self.attn(tokens)                                                      # [S, M, C]
         return self.decoder(tokens, weights, h, index, ptr=ptr)                         # [N, out_channels]
+
+    def _check(self, x: Tensor) -> None:
+        if x.dim() != 2 or x.size(1) != self.in_channels:
+            raise ValueError(f"{self.__class__.__name__}: expected x of shape [N, {self.in_channels}], "
+                             f"got {list(x.shape)}")
+        weight = self.lin_in.weight
+        # float64 features from numpy meet float32 weights: say so rather than fail inside a matmul
+        if x.dtype != weight.dtype and not torch.is_autocast_enabled(x.device.type):
+            raise ValueError(f"{self.__class__.__name__}: x is {x.dtype}, the layer's weights are {weight.dtype}: "
+                             f"convert one of them (x.to({weight.dtype}) or layer.to({x.dtype}))")
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, "
