@@ -195,6 +195,17 @@ def test_missing_width_and_wrong_width_are_named():
     data["rigid"].x = data["rigid"].x[:, :2]
     with pytest.raises(ValueError, match=r"data\['rigid'\].x must have shape \[N, 3\]"):
         model(data)
+    data = scene(STAMP)
+    data["deformable"].x = data["deformable"].x.double()
+    with pytest.raises(ValueError, match=r"GraphSAGE.forward: data\['deformable'\].x is torch.float64, the model's "
+                                         r"weights are torch.float32"):
+        model_for("graphsage", STAMP)(data)
+    # an id past its own type's objects would one-hot as another type's object
+    data = scene(STAMP)
+    data["deformable"].object_id = data["deformable"].object_id + 1
+    with pytest.raises(ValueError, match=r"MeshGraphNet.forward: data\['deformable'\].object_id holds object ids "
+                                         r"outside \[0, 2\) .*: 2"):
+        model_for("meshgraphnet", STAMP)(data)
 
 
 def test_baselines_agree_on_extension_and_fallback_paths():

@@ -125,6 +125,11 @@ def test_loads_change_the_output():
         (lambda d: d["rigid"].__setattr__("x", d["rigid"].x[:, :2]), r"data\['rigid'\].x must have shape \[N, 3\]"),
         (lambda d: d["load"].__delattr__("x"), r"data\['load'\].x is missing"),
         (lambda d: d["deformable"].__delattr__("object_id"), r"object_id is missing"),
+        (lambda d: d["rigid"].__setattr__("x", d["rigid"].x.double()),
+         r"data\['rigid'\].x is torch.float64, the model's weights are torch.float32"),
+        (lambda d: d["deformable"].__setattr__("object_id", d["deformable"].object_id + 1),
+         r"data\['deformable'\].object_id holds object ids outside \[0, 1\)"),
+        (lambda d: d["rigid"].__setattr__("object_id", d["rigid"].object_id - 1), r"negative object id"),
     ],
 )
 def test_forward_names_a_bad_input(mutate, message):

@@ -120,7 +120,7 @@ def _world_edges(pos: Tensor, solid: Tensor, scene: Tensor, num_deformable_nodes
 
 def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dict[str, int], k: int = 3,
                          world_radius: Optional[float] = None, world_radius_factor: float = 2.0,
-                         max_world_neighbors: int = 64) -> ImplicitGraph:
+                         max_world_neighbors: int = 64, name: str = "build_implicit_graph") -> ImplicitGraph:
     r"""Merges a scene (or batch) of ``schema`` into one graph.
 
     Node features are each node type's ``x`` zero-padded to one width, then a
@@ -148,6 +148,12 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
         scene = batch if batch is not None else torch.zeros(n, dtype=torch.long, device=device)
         # a load without pos: its first three features are its points (unnormalised scenes only)
         pos = store.pos if "pos" in store else x[:, :3]
+        if n:   # an id past its type's objects would one-hot as another type's object, silently
+            low, high = torch.stack([object_id.min(), object_id.max()]).tolist()    # the graph syncs anyway
+            if low < 0 or high >= schema.num_objects(node_type):
+                raise ValueError(f"{name}: data[{node_type!r}].object_id holds object ids outside "
+                                 f"[0, {schema.num_objects(node_type)}) (the schema's objects of this node type): "
+                                 f"{low if low < 0 else high}")
         one_hot = torch.nn.functional.one_hot(object_id + first_object, num_objects).to(x.dtype)
         xs.append(torch.cat([torch.nn.functional.pad(x, (0, width - x.size(1))), one_hot], dim=1))
         poss.append(pos)
@@ -201,7 +207,7 @@ class ImplicitGraphModel(SchemaModel):
         return implicit_node_channels(self.schema, self.in_channels)
 
     def graph(self, data: HeteroData, world_edges: bool = True) -> ImplicitGraph:
-        check_node_inputs(data, self.in_channels, type(self).__name__)
+        check_node_inputs(data, self.in_channels, type(self).__name__, dtype=next(self.parameters()).dtype)
         return build_implicit_graph(data, self.schema, self.in_channels, self.k,
                                     self.world_radius if world_edges else 0.0, self.world_radius_factor,
-                                    self.max_world_neighbors)
+                                    self.max_world_neighbors, name=f"{type(self).__name__}.forward")

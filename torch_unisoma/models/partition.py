@@ -22,17 +22,25 @@ class ObjectPartition:
         batch (Tensor, optional): [N] scene index of every point (``None``: one scene).
         num_objects (int): number of objects of this node type.
         num_scenes (int): number of scenes in the batch.
+        name (str, optional): how errors name ``object_id``. (default: ``'object_id'``)
     """
 
-    def __init__(self, object_id: Tensor, batch: Optional[Tensor], num_objects: int, num_scenes: int) -> None:
+    def __init__(self, object_id: Tensor, batch: Optional[Tensor], num_objects: int, num_scenes: int,
+                 name: str = "object_id") -> None:
         self.num_objects = num_objects
         self.num_scenes = num_scenes
         self.object_id = object_id
         self.batch = batch
         key = object_id * num_scenes + batch if batch is not None else object_id
-        counts = torch.bincount(key, minlength=num_objects * num_scenes)
+        try:
+            counts = torch.bincount(key, minlength=num_objects * num_scenes)
+        except RuntimeError:                 # a negative id
+            raise ValueError(f"{name} holds a negative object id") from None
         unsorted = (key[1:] < key[:-1]).any().view(1).long()
         stats = torch.cat([counts, unsorted]).tolist()                       # one host read
+        if len(stats) - 1 > num_objects * num_scenes:     # read anyway: the check costs no extra sync
+            raise ValueError(f"{name} holds object ids outside [0, {num_objects}) (the schema's objects of "
+                             f"this node type)")
         self.sizes: list[list[int]] = [stats[o * num_scenes:(o + 1) * num_scenes] for o in range(num_objects)]
         self.object_sizes = [sum(s) for s in self.sizes]
         # points already grouped (one object of one scene, or data stored in that order)

@@ -175,7 +175,7 @@ class Unisoma(SchemaModel):
 
     def _check_input(self, data: HeteroData) -> None:
         """Checks that cost nothing (no device synchronisation)."""
-        check_node_inputs(data, self.in_channels, "Unisoma", need_pos=False)
+        check_node_inputs(data, self.in_channels, "Unisoma", need_pos=False, dtype=next(self.parameters()).dtype)
         if self.use_edges and (MESH_EDGE not in data.edge_types or "edge_attr" not in data[MESH_EDGE]):
             raise ValueError(
                 f"Unisoma.forward: built with use_edges=True but data[{MESH_EDGE!r}] has no edge_index/edge_attr; "
@@ -185,7 +185,8 @@ class Unisoma(SchemaModel):
     def _partition(self, data: HeteroData, node_type: str, num_scenes: int) -> ObjectPartition:
         store = data[node_type]
         return ObjectPartition(store.object_id, getattr(store, "batch", None),
-                               self.schema.num_objects(node_type), num_scenes)
+                               self.schema.num_objects(node_type), num_scenes,
+                               name=f"Unisoma.forward: data[{node_type!r}].object_id")
 
     # -- the three stages ---------------------------------------------------------
     def encode_deformable(self, data: HeteroData, part: ObjectPartition, streamed: Sequence[bool]):
