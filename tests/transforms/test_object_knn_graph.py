@@ -66,6 +66,24 @@ def test_missing_pos_is_named():
         ObjectKNNGraph()(data)
 
 
+def test_non_finite_positions_are_refused_with_their_count():
+    data = raw()
+    data["deformable"].pos[[3, 7], 1] = float("nan")
+    data["deformable"].pos[9, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"data\['deformable'\].pos has 3 point\(s\) with NaN or Inf"):
+        ObjectKNNGraph()(data)
+
+
+def test_what_is_not_a_scene_and_a_k_that_is_not_a_count_are_named():
+    from torch_geometric.data import Data
+
+    with pytest.raises(ValueError, match=r"expects a scene \(HeteroData\) with data\['deformable'\] .* got Data"):
+        ObjectKNNGraph()(Data(pos=torch.rand(5, 3)))
+    for k in (0, 1.5, True):
+        with pytest.raises(ValueError, match=f"k must be a positive integer, got {k!r}"):
+            ObjectKNNGraph(k)
+
+
 def test_repr():
     assert repr(ObjectKNNGraph(5)) == "ObjectKNNGraph(k=5)"
 

@@ -11,6 +11,7 @@ from torch_geometric.transforms import BaseTransform
 from ..data.validate import MESH_EDGE
 from ..ops import knn_graph
 from ..utils import release_freed_memory
+from ..utils.checks import is_positive_int
 
 __all__ = ["ObjectKNNGraph", "object_knn_graph"]
 
@@ -89,16 +90,24 @@ class ObjectKNNGraph(BaseTransform):
     node_type = MESH_EDGE[0]
 
     def __init__(self, k: int = 3) -> None:
-        if k < 1:
-            raise ValueError(f"ObjectKNNGraph: k must be >= 1, got {k}")
+        if not is_positive_int(k):
+            raise ValueError(f"ObjectKNNGraph: k must be a positive integer, got {k!r}")
         self.k = k
 
     def forward(self, data: HeteroData) -> HeteroData:
+        if not isinstance(data, HeteroData) or self.node_type not in data.node_types:
+            raise ValueError(f"ObjectKNNGraph: expects a scene (HeteroData) with data[{self.node_type!r}] "
+                             f"(torch_unisoma.make_scene builds one), got {type(data).__name__}"
+                             + (f" with node types {data.node_types}" if isinstance(data, HeteroData) else ""))
         store = data[self.node_type]
         for field in ("pos", "object_id"):
             if field not in store:
                 raise ValueError(f"ObjectKNNGraph: data[{self.node_type!r}].{field} is missing")
         pos, object_id = store.pos, store.object_id
+        bad = int((~torch.isfinite(pos)).any(dim=-1).sum()) if pos.numel() else 0   # kNN reads pos anyway
+        if bad:     # a NaN point would get no neighbours, and the scene's other edges look fine
+            raise ValueError(f"ObjectKNNGraph: data[{self.node_type!r}].pos has {bad} point(s) with NaN or Inf "
+                             "coordinates")
         edge_index = object_knn_graph(pos, object_id, getattr(store, "batch", None), self.k, self.node_type)
         data[MESH_EDGE].edge_index = edge_index
         data[MESH_EDGE].edge_attr = edge_lengths(pos, edge_index)
