@@ -130,6 +130,9 @@ def test_sigterm_stops_train_with_one_line_and_resume_finishes_it(tmp_path, caps
     monkeypatch.setattr(Trainer, "step", real_step)
     assert main(["train", "--config", config, "--resume"] + TINY) == 0
     assert json.loads((tmp_path / "run" / "result.json").read_text())["steps"] == 4
+    # --resume where nothing was saved says so, and trains from the start
+    assert main(["train", "--config", config, "--resume", "--set", f"out={str(tmp_path / 'new')!r}"] + TINY) == 0
+    assert f"nothing to resume in {tmp_path / 'new'} (no last.pt): training from the start" in capsys.readouterr().out
 
 
 def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
@@ -140,6 +143,13 @@ def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
         assert main(["train", "--config", config_file(tmp_path)] + TINY) == 2
     assert "run is in use: process" in capsys.readouterr().err
     assert not (tmp_path / "run" / "last.pt").exists() and not (tmp_path / "run" / "config.json").exists()
+
+
+def test_an_out_that_is_a_file_is_refused_before_any_data_is_made(tmp_path, capsys):
+    (tmp_path / "run").write_text("notes")
+    assert main(["train", "--config", config_file(tmp_path)] + TINY) == 2
+    assert f"error: out {str(tmp_path / 'run')!r} is a file, not a run folder" in capsys.readouterr().err
+    assert not (tmp_path / "data").exists() and (tmp_path / "run").read_text() == "notes"
 
 
 def test_a_config_error_is_reported_with_its_key(tmp_path, capsys):

@@ -60,6 +60,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     from .training import distributed
 
     out = config["out"]
+    if os.path.exists(out) and not os.path.isdir(out):      # before any data is generated or read
+        raise ValueError(f"out {out!r} is a file, not a run folder: give the run another out")
     rank, world_size, device = distributed.setup(config["train"]["device"])
     config = copy.deepcopy(config)
     config["train"]["device"] = device
@@ -84,6 +86,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         trainer.resume()
     elif main and earlier:
         log(f"{out} holds an earlier run: training again from the start over it (--resume continues it instead)")
+    elif main and resume:
+        log(f"nothing to resume in {out} (no last.pt): training from the start")
     state = trainer.train()
     if not main:
         return {"rank": rank}
