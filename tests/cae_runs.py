@@ -64,10 +64,57 @@ def fields(points: np.ndarray, hexes: np.ndarray, depth: float):
     return u, s
 
 
+def write_exodus(path: str, points: np.ndarray, blocks: list[tuple[str, np.ndarray]], times: list[float],
+                 nodal: dict, elemental: dict) -> None:
+    r"""An Exodus II file as Exodus-based FE codes write it (netCDF4, the standard layout,
+    not meshio's one-step writer): ``blocks`` of (``elem_type``, 0-based connectivity),
+    ``nodal`` {name: [T, P]} scalar variables, ``elemental`` {name: [T, C]} over the
+    blocks' cells in order."""
+    import netCDF4
+
+    def names(nc, key, dim, values):
+        var = nc.createVariable(key, "S1", (dim, "len_name"))
+        for k, name in enumerate(values):
+            var[k, :len(name)] = np.array(list(name), dtype="S1")
+
+    with netCDF4.Dataset(path, "w") as nc:
+        nc.createDimension("len_name", 33)
+        nc.createDimension("num_dim", 3)
+        nc.createDimension("num_nodes", len(points))
+        nc.createDimension("num_elem", sum(len(c) for _, c in blocks))
+        nc.createDimension("num_el_blk", len(blocks))
+        nc.createDimension("time_step", None)
+        nc.createVariable("time_whole", "f8", ("time_step",))[:] = np.asarray(times)
+        for axis, column in zip("xyz", points.T):
+            nc.createVariable(f"coord{axis}", "f8", ("num_nodes",))[:] = column
+        for b, (kind, cells) in enumerate(blocks, start=1):
+            nc.createDimension(f"num_el_in_blk{b}", len(cells))
+            nc.createDimension(f"num_nod_per_el{b}", cells.shape[1])
+            var = nc.createVariable(f"connect{b}", "i4", (f"num_el_in_blk{b}", f"num_nod_per_el{b}"))
+            var.elem_type = kind
+            var[:] = cells + 1
+        nc.createDimension("num_nod_var", len(nodal))
+        names(nc, "name_nod_var", "num_nod_var", list(nodal))
+        for k, values in enumerate(nodal.values(), start=1):
+            nc.createVariable(f"vals_nod_var{k}", "f8", ("time_step", "num_nodes"))[:] = values
+        if not elemental:
+            return
+        nc.createDimension("num_elem_var", len(elemental))
+        names(nc, "name_elem_var", "num_elem_var", list(elemental))
+        for k, values in enumerate(elemental.values(), start=1):
+            start = 0
+            for b, (_, cells) in enumerate(blocks, start=1):
+                var = nc.createVariable(f"vals_elem_var{k}eb{b}", "f8", ("time_step", f"num_el_in_blk{b}"))
+                var[:] = np.asarray(values)[:, start:start + len(cells)]
+                start += len(cells)
+
+
 def write_run(folder: str, i: int, frames: int = 4, form: str = "pattern") -> dict:
     r"""One run folder; ``form`` is how the plate's frames are stored: ``'pattern'``
     (plate_000.vtu ...), ``'pvd'``, ``'vtm'`` (a multiblock whose blocks are
-    frames) or ``'xdmf'`` (a TimeSeries). Returns what was written, for checks."""
+    frames), ``'xdmf'`` (a TimeSeries) or ``'exodus'`` (one ``.e`` with every time
+    step, ``U`` as ``U_x, U_y, U_z``, the hexahedra in two element blocks). Returns
+    what was written, for checks."""
     os.makedirs(folder, exist_ok=True)
     points, hexes = plate_mesh()
     depths = [0.0] + [0.4 * t * (1 + 0.2 * i) for t in range(1, frames)]
@@ -77,7 +124,7 @@ def write_run(folder: str, i: int, frames: int = 4, form: str = "pattern") -> di
         u, s = fields(points, hexes, depth)
         us.append(u)
         ss.append(s)
-        if form != "xdmf":
+        if form not in ("xdmf", "exodus"):
             name = f"plate_{t:03d}.vtu"
             meshio.write(os.path.join(folder, name), meshio.Mesh(points, [("hexahedron", hexes)],
                                                                   point_data={"U": u}, cell_data={"S": [s]}))
@@ -101,6 +148,12 @@ def write_run(folder: str, i: int, frames: int = 4, form: str = "pattern") -> di
                     writer.write_data(0.1 * t, point_data={"U": u}, cell_data={"S": [s]})
         finally:
             os.chdir(here)
+    elif form == "exodus":
+        half = len(hexes) // 2
+        u = np.stack(us)
+        write_exodus(os.path.join(folder, "plate.e"), points, [("HEX8", hexes[:half]), ("HEX8", hexes[half:])],
+                     [0.1 * t for t in range(frames)], {f"U_{a}": u[:, :, k] for k, a in enumerate("xyz")},
+                     {"S": np.stack(ss)})
     box = trimesh.creation.box(extents=(3.0, 3.0, 1.0))
     box.apply_translation(points.mean(0) + np.array([0.0, 0.0, 2.0]))
     box.export(os.path.join(folder, "punch.stl"))
@@ -111,7 +164,8 @@ def write_run(folder: str, i: int, frames: int = 4, form: str = "pattern") -> di
 
 def write_runs(root: str, count: int = 4, frames: int = 4, form: str = "pattern") -> str:
     r"""``count`` runs under ``root`` and their manifest; returns the manifest's path."""
-    plate = {"pattern": "plate_{frame:03d}.vtu", "pvd": "plate.pvd", "vtm": "plate.vtm", "xdmf": "plate.xdmf"}[form]
+    plate = {"pattern": "plate_{frame:03d}.vtu", "pvd": "plate.pvd", "vtm": "plate.vtm", "xdmf": "plate.xdmf",
+             "exodus": "plate.e"}[form]
     for i in range(count):
         write_run(os.path.join(root, f"run_{i:03d}"), i, frames, form)
     path = os.path.join(root, "runs.toml")

@@ -54,10 +54,9 @@ def test_export_goes_back_onto_the_original_cells_numbering_and_site(tmp_path):
     assert paths[-1].endswith(".vtm") and "run_003" in os.path.basename(paths[-1])
 
 
-@pytest.mark.parametrize("form", ["pvd", "vtm", "xdmf"])
+@pytest.mark.parametrize("form", ["pvd", "vtm", "xdmf", "exodus"])
 def test_time_series_forms_give_the_same_scenes(tmp_path, form):
-    if form == "xdmf":
-        pytest.importorskip("h5py")
+    pytest.importorskip({"xdmf": "h5py", "exodus": "netCDF4"}.get(form, "meshio"))
     reference = FileRuns(write_runs(str(tmp_path / "pattern"), 4, 3), "train", progress=False)
     other = FileRuns(write_runs(str(tmp_path / form), 4, 3, form=form), "train", progress=False)
     for a, b in zip(reference, other):

@@ -197,3 +197,38 @@ def test_export_takes_the_original_mesh_as_read_as_a_path_or_as_a_meshio_mesh(tm
     np.testing.assert_array_equal(written[0], written[2])
     with pytest.raises(TypeError, match=r"meshes\['part/1'\] must be a SolidMesh .* got int"):
         export_scene(data, SCHEMA, str(tmp_path / "x"), prediction, meshes={"part/1": 3})
+
+
+def test_an_exodus_file_gives_every_time_step_and_joins_vector_components(tmp_path):
+    pytest.importorskip("netCDF4")
+    import warnings
+
+    from cae_runs import write_exodus
+    from torch_unisoma.io import read_frames
+
+    base = read_mesh(mesh("sfepy", "beam_h5t12.mesh"))            # hexahedra and tetrahedra: two blocks
+    (hex_kind, hexes), (tet_kind, tets) = [(t, c) for t, c in base.cells]
+    steps, n = 5, len(base.points)
+    disp = np.random.default_rng(0).normal(size=(steps, n, 2))
+    stress = np.arange(steps * len(hexes), dtype=float).reshape(steps, len(hexes))
+    path = str(tmp_path / "beam.e")
+    # a 2-D displacement (no disp_z), and an element variable only the hexahedra define
+    write_exodus(path, base.points, [("HEX8", hexes), ("TETRA4", tets)], [0.0, 0.5, 1.0, 1.5, 2.0],
+                 {"disp_x": disp[..., 0], "disp_y": disp[..., 1]}, {})
+    import netCDF4
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.createDimension("num_elem_var", 1)
+        nc.createVariable("name_elem_var", "S1", ("num_elem_var", "len_name"))[0, :1] = np.array(["s"], dtype="S1")
+        nc.createVariable("vals_elem_var1eb1", "f8", ("time_step", "num_el_in_blk1"))[:] = stress
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                   # meshio's "Skipping some time data" is not raised
+        frames = read_frames("beam.e", str(tmp_path))
+        first = read_mesh(path)
+    assert len(frames) == steps and [t for t, _ in first.cells] == [hex_kind, tet_kind]
+    for t, frame in enumerate(frames):
+        np.testing.assert_array_equal(frame.points, base.points)
+        vector = frame.field("disp")                     # disp_x, disp_y joined; z is zero
+        np.testing.assert_array_equal(vector[:, :2], disp[t][frame.used])
+        assert not vector[:, 2].any()
+        assert set(frame.cell_data) == {"s"} and np.isnan(frame.cell_data["s"][1]).all()
+    np.testing.assert_array_equal(first.field("DISP"), frames[0].field("disp"))   # step 0, any case

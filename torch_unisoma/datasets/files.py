@@ -1,7 +1,7 @@
 r"""A dataset of your own FE runs: a folder of runs described by one TOML manifest.
 
 Each run is a folder holding, for every solid, its frames (one file per frame,
-a ``.pvd``, an XDMF time series or a ``.vtm``; see
+a ``.pvd``, an XDMF time series, an Exodus file with every step or a ``.vtm``; see
 :mod:`torch_unisoma.io.series`) and, for every tool, its surface and motion.
 The manifest says once how to read them all::
 
@@ -65,6 +65,7 @@ from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..data.validate import validate_scene
+from ..io.exodus import is_exodus
 from ..io.read import SolidMesh, read_tool
 from ..io.series import read_frames
 from .base import TASKS, SceneDataset, load_processed
@@ -424,7 +425,8 @@ def _design_frames(tools: dict) -> int:
 
 
 def _tool_per_frame(spec: dict) -> bool:
-    return "{frame" in spec["file"] or spec["file"].lower().endswith((".pvd", ".xdmf", ".xmf"))
+    return "{frame" in spec["file"] or spec["file"].lower().endswith((".pvd", ".xdmf", ".xmf")) \
+        or is_exodus(spec["file"])
 
 
 def _read_tool(manifest: dict, tool: str, folder: str, first: int) -> np.ndarray:
@@ -445,7 +447,7 @@ def _read_tool(manifest: dict, tool: str, folder: str, first: int) -> np.ndarray
         return np.einsum("tij,nj->tni", matrices[:, :, :3], surface) + matrices[:, None, :, 3]
     if spec["displacement"]:
         raise ValueError(f"{what}: 'displacement' needs the tool's frames as files (a {{frame}} pattern, "
-                         ".pvd or XDMF)")
+                         ".pvd, XDMF or Exodus)")
     return surface
 
 

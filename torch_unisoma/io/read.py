@@ -30,6 +30,7 @@ from torch_geometric.data import HeteroData
 
 from ..data.scene import make_scene
 from ..data.schema import SceneSchema
+from .exodus import is_exodus, read_exodus
 
 __all__ = ["SolidMesh", "read_mesh", "read_solid", "read_tool", "scene_from_files", "check_motion",
            "TOOL_SURFACE_FORMATS"]
@@ -48,6 +49,25 @@ def _exists(path: str, what: str) -> None:
 def _field_key(name: str) -> str:
     # legacy VTK writes spaces in array names as %20 ("Nodal Stress" -> "Nodal%20Stress")
     return urllib.parse.unquote(name).strip()
+
+
+def _components(store: Mapping, name: str) -> Optional[list[Optional[str]]]:
+    r"""The keys of a vector written as one scalar per component (Exodus's ``disp_x``,
+    ``disp_y``, ``disp_z``; ``dispX`` ...), matched without case; a missing ``z`` is
+    ``None`` (a 2-D model)."""
+    keys = {_field_key(key).lower(): key for key in store}
+    for separator in ("_", ""):
+        parts = [keys.get(f"{_field_key(name).lower()}{separator}{axis}") for axis in "xyz"]
+        if parts[0] is not None and parts[1] is not None:
+            return parts
+    return None
+
+
+def _stack(columns: list) -> np.ndarray:
+    r"""Components [N] each (``None``: zero) as one [N, 3] field."""
+    given = [np.asarray(c, dtype=np.float64).reshape(-1) for c in columns if c is not None]
+    return np.stack([np.asarray(c, dtype=np.float64).reshape(-1) if c is not None else np.zeros_like(given[0])
+                     for c in columns], axis=1)
 
 
 @dataclass
@@ -73,13 +93,18 @@ class SolidMesh:
     def field_names(self) -> list[str]:
         return sorted(set(map(_field_key, self.point_data)) | set(map(_field_key, self.cell_data)))
 
-    def _lookup(self, store: Mapping, name: str):
+    def _lookup(self, store: Mapping, name: str, cells: bool = False):
         if name in store:
             return store[name]
         for key, value in store.items():
             if _field_key(key) == _field_key(name):
                 return value
-        return None
+        parts = _components(store, name)
+        if parts is None:
+            return None
+        if not cells:
+            return _stack([store[k] if k else None for k in parts])
+        return [_stack([store[k][b] if k else None for k in parts]) for b in range(len(store[parts[0]]))]
 
     def field(self, name: str, what: str = "read_solid") -> np.ndarray:
         r"""Field ``name`` on the solid's points, ``[N, C]`` float64: point data as
@@ -87,7 +112,7 @@ class SolidMesh:
         value = self._lookup(self.point_data, name)
         if value is not None:
             return np.asarray(value, dtype=np.float64).reshape(len(self.points), -1)[self.used]
-        blocks = self._lookup(self.cell_data, name)
+        blocks = self._lookup(self.cell_data, name, cells=True)
         if blocks is None:
             raise ValueError(f"{what}: {self.path!r} has no point or cell field {name!r} "
                              f"(fields: {self.field_names()})")
@@ -127,6 +152,8 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
     from .abaqus import has_assembly, read_assembly
 
     _exists(path, what)
+    if is_exodus(path):       # meshio would read its first time step only, with a warning
+        return exodus_frames(path, what, steps=slice(0, 1))[0]
     mesh = None
     if path.lower().endswith(".inp"):
         with open(path, errors="replace") as f:
@@ -138,6 +165,17 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
             raise ValueError(f"{what}: {path!r}: instance={instance!r} applies only to Abaqus decks with an assembly")
         mesh = _meshio_read(path, what)
     return solid_mesh(mesh, path, what)
+
+
+def exodus_frames(path: str, what: str = "read_frames", steps: Optional[slice] = None) -> list[SolidMesh]:
+    r"""One :class:`SolidMesh` per time step of an Exodus II file (see
+    :mod:`torch_unisoma.io.exodus`), all on the file's one mesh."""
+    import meshio
+
+    points, cells, frames = read_exodus(path, what, steps)
+    first = solid_mesh(meshio.Mesh(points, cells), path, what)
+    return [SolidMesh(path, first.points, first.cells, point_data, cell_data, first.used)
+            for _, point_data, cell_data in frames]
 
 
 def solid_mesh(mesh, path: str = "<meshio.Mesh>", what: str = "read_solid") -> SolidMesh:

@@ -9,6 +9,8 @@ per frame, in time order, from any of:
   ``timestep`` (with ``block``, the entries whose ``part`` or ``name`` is it);
 - an XDMF ``TimeSeries`` (``.xdmf`` / ``.xmf``, through meshio; HDF5 data needs
   the ``io`` extra's h5py);
+- an Exodus II file (``.e``, ``.exo``, ``.ex2``; :mod:`torch_unisoma.io.exodus`, the
+  ``io`` extra's netCDF4): every time step;
 - a multiblock ``.vtm``: with ``block``, the block of that name (one frame);
   without, its blocks in order are the frames;
 - any other single mesh file: one frame.
@@ -28,7 +30,8 @@ from typing import Optional
 
 import numpy as np
 
-from .read import SolidMesh, read_mesh
+from .exodus import is_exodus
+from .read import SolidMesh, exodus_frames, read_mesh
 
 __all__ = ["read_frames", "frame_pattern_files"]
 
@@ -169,6 +172,8 @@ def read_frames(spec: str, folder: str, what: str = "read_frames", block: Option
         return _pvd(path, block, what, instance)
     if lower.endswith((".xdmf", ".xmf")):
         return _xdmf(path, what)
+    if is_exodus(path):
+        return exodus_frames(path, what)
     if lower.endswith(".vtm"):
         if block is not None:
             return [read_mesh(_pick_block(path, block, what), what, instance)]
