@@ -1,5 +1,6 @@
 r"""FileRuns: a folder of FE runs, described by a manifest, as a dataset."""
 import os
+import shutil
 
 import meshio
 import numpy as np
@@ -166,3 +167,54 @@ def test_a_design_is_read_at_its_input_frame_with_the_tools_motion(tmp_path):
     with pytest.raises(ValueError, match=r"run 'new': solid 'plate': .* gives 1 frame\(s\); a sample needs frames 0 "
                                          r"and later \(a new design without results is predicted by `predict`\)"):
         files.read_run(read_manifest(manifest), "new", str(design))
+
+
+CRUSH = """\
+[schema]
+deformable = ["block"]
+rigid = ["crusher"]
+loads = ["crusher"]
+contacts = [["block", "crusher"]]
+
+[runs]
+folders = "run_*"
+eval = ["run_1"]
+test = ["run_2"]
+
+[samples]
+task = "longtime"
+target_frame = "max_load"
+
+[solids.block]
+file = "crush.ex2"
+block = "block_2"
+displacement = "displ"
+targets = ["vonmises"]
+
+[tools.crusher]
+file = "crush.ex2"
+block = "block_1"
+displacement = "displ"
+"""
+
+
+def test_a_real_exodus_analysis_is_a_run_its_parts_a_solid_and_a_tool(tmp_path):
+    # SEACAS's crush test: one Exodus file holds the crushed block and the rigid crusher
+    pytest.importorskip("netCDF4")
+    from torch_unisoma.io import read_frames
+
+    source = os.path.join(os.path.dirname(__file__), "..", "data", "meshes", "seacas", "block_crush_1.ex2")
+    for i in range(3):
+        os.makedirs(tmp_path / f"run_{i}")
+        shutil.copy(source, tmp_path / f"run_{i}" / "crush.ex2")
+    (tmp_path / "runs.toml").write_text(CRUSH)
+    dataset = FileRuns(str(tmp_path / "runs.toml"), "train", progress=False)
+    data = dataset[0]
+    validate_scene(data, dataset.schema, require_edges=True)
+    block = read_frames("crush.ex2", str(tmp_path / "run_0"), block="block_2")
+    crusher = read_frames("crush.ex2", str(tmp_path / "run_0"), block="block_1")
+    assert data["deformable"].num_nodes == 225 and data["rigid"].num_nodes == 16
+    # the target is the last frame (the crusher's largest travel): von Mises averaged onto the points
+    np.testing.assert_allclose(data["deformable"].y[:, -1].numpy(), block[-1].field("vonmises")[:, 0], rtol=1e-6)
+    moved = crusher[-1].field("displ") - crusher[0].field("displ")
+    np.testing.assert_allclose(data["load"].x[:, 3:].numpy(), moved, atol=1e-6)      # the load: its travel

@@ -232,3 +232,36 @@ def test_an_exodus_file_gives_every_time_step_and_joins_vector_components(tmp_pa
         assert not vector[:, 2].any()
         assert set(frame.cell_data) == {"s"} and np.isnan(frame.cell_data["s"][1]).all()
     np.testing.assert_array_equal(first.field("DISP"), frames[0].field("disp"))   # step 0, any case
+
+
+def test_a_real_exodus_analysis_every_step_and_its_parts_as_blocks():
+    # SEACAS's crush test: a hexahedral block (block_2) pressed by a rigid one (block_1)
+    pytest.importorskip("netCDF4")
+    import netCDF4
+
+    from torch_unisoma.io import read_frames
+
+    folder = os.path.dirname(mesh("seacas", "block_crush_1.ex2"))
+    with netCDF4.Dataset(mesh("seacas", "block_crush_1.ex2")) as nc:
+        names = ["".join(c.decode() for c in row if c) for row in nc.variables["name_nod_var"][:].data]
+        raw = np.stack([nc.variables[f"vals_nod_var{names.index(f'displ_{a}') + 1}"][:] for a in "xyz"], axis=-1)
+        times = nc.variables["time_whole"][:]
+    whole = read_frames("block_crush_1.ex2", folder)
+    assert len(whole) == len(raw) == 11 and [t for t, _ in whole[0].cells] == ["hexahedron", "hexahedron", "vertex"]
+    for frame, displ in zip(whole, raw):
+        np.testing.assert_array_equal(frame.field("displ"), displ[frame.used])   # displ_x/y/z as one vector
+    assert np.abs(raw[-1]).max() > 0.1 and np.all(np.diff(times) > 0)
+    # the sphere block defines none of the stresses: NaN there, not a zero that looks like data
+    assert np.isnan(whole[-1].field("vonmises")).sum() == 1
+    block = read_frames("block_crush_1.ex2", folder, block="block_2")
+    assert [(t, len(c)) for t, c in block[0].cells] == [("hexahedron", 128)]
+    assert len(block[0].used) == 225 and block[0].num_orphans == 0 and block[0].excluded == 17
+    stress = block[-1].field("vonmises")
+    assert np.isfinite(stress).all() and stress.max() > 1e6
+    stresses = {f"stress_{c}" for c in ("xx", "yy", "zz", "xy", "yz", "zx")}
+    assert set(block[0].cell_data) == stresses | {"vonmises", "processor_id"}
+    tool = read_frames("block_crush_1.ex2", folder, block=1)                # by id
+    np.testing.assert_allclose(tool[-1].field("displ")[:, 0], 0.1, rtol=1e-6)   # the rigid block moves 0.1 in x
+    with pytest.raises(ValueError, match=r"no element block 'lid' \(blocks: block_1 \(id 1\), block_2 \(id 2\), "
+                                         r"RigidBodyOutputPart \(id 3\)\)"):
+        read_frames("block_crush_1.ex2", folder, block="lid")

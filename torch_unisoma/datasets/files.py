@@ -28,7 +28,8 @@ The manifest says once how to read them all::
     displacement = "U"           # point positions of frame t = mesh points + U(t)
     targets = ["S"]              # further targets (point data, or cell data averaged onto points)
     inputs = []                  # further input fields, read at the input frame
-    # block = "plate"            # the block of a .vtm; instance = "PLATE-1" for an Abaqus assembly
+    # block = "plate"            # the block of a .vtm, or an Exodus file's element block(s) by
+    #                            # name or id; instance = "PLATE-1" for an Abaqus assembly
 
     [tools.punch]
     file = "punch.stl"           # a surface (trimesh) or mesh (meshio), or a {frame} pattern

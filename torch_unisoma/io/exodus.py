@@ -69,10 +69,30 @@ def _nodal(nc, index: int, step: int) -> Optional[np.ndarray]:
     return None
 
 
-def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = None):
-    r"""``(points [P, 3], cells [(type, [C, k])], frames)`` of an Exodus II file, where
-    ``frames`` holds ``(time, point_data, cell_data)`` per time step in ``steps`` (default
-    all; a file without steps gives one frame at time 0 without data)."""
+def _selected(nc, blocks: list[tuple[int, str]], block, where: str) -> list[int]:
+    r"""Indices into ``blocks`` of the element blocks ``block`` names: a block's name
+    (``eb_names``) or id (``eb_prop1``), or a list of them; ``None``: all."""
+    if block is None:
+        return list(range(len(blocks)))
+    wanted = [block] if isinstance(block, (str, int)) else list(block)
+    names = _names(nc, "eb_names")
+    ids = [int(v) for v in nc.variables["eb_prop1"][:]] if "eb_prop1" in nc.variables else []
+    labels = [(names[k] if k < len(names) else "", str(ids[k]) if k < len(ids) else str(number))
+              for k, (number, _) in enumerate(blocks)]
+    chosen = [k for k, (name, ident) in enumerate(labels) if name in map(str, wanted) or ident in map(str, wanted)]
+    if not chosen:
+        raise ValueError(f"{where} has no element block {block!r} (blocks: "
+                         + ", ".join(f"{name or '?'} (id {ident})" for name, ident in labels) + ")")
+    return chosen
+
+
+def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = None, block=None):
+    r"""``(points [P, 3], cells [(type, [C, k])], frames, excluded)`` of an Exodus II file:
+    ``frames`` holds ``(time, point_data, cell_data)`` per time step in ``steps``
+    (default all; a file without steps gives one frame at time 0 without data);
+    ``block`` (a name, an id, or a list of them) keeps those element blocks only, and
+    ``excluded`` counts the points only the other blocks use (points keep the file's
+    numbering either way)."""
     try:
         import netCDF4
     except ImportError as error:
@@ -95,11 +115,17 @@ def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = N
             points = np.concatenate([points, np.zeros((count, 1))], axis=1)
         blocks = sorted((int(m.group(1)), key) for key in nc.variables
                         if (m := re.fullmatch(r"connect(\d+)", key)))
-        cells = []
-        for _, key in blocks:
+        keep = _selected(nc, blocks, block, f"{what}: {path!r}")
+        cells, others = [], []
+        for k, (_, key) in enumerate(blocks):
             connectivity = np.asarray(nc.variables[key][:], dtype=np.int64) - 1
+            if k not in keep:
+                others.append(connectivity.reshape(-1))
+                continue
             cells.append((_cell_type(getattr(nc.variables[key], "elem_type", ""), connectivity.shape[1],
                                      f"{what}: {path!r}: element block {key}"), connectivity))
+        mine = np.unique(np.concatenate([c.reshape(-1) for _, c in cells])) if cells else np.zeros(0, np.int64)
+        excluded = len(np.setdiff1d(np.concatenate(others), mine)) if others else 0
         nodal, elemental = _names(nc, "name_nod_var"), _names(nc, "name_elem_var")
         total = _steps(nc)
         times = (np.asarray(nc.variables["time_whole"][:], dtype=np.float64) if "time_whole" in nc.variables
@@ -113,14 +139,14 @@ def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = N
                     point_data[name] = value
             cell_data = {}
             for i, name in enumerate(elemental):
-                per_block = []
-                for number, _ in blocks:
-                    key = f"vals_elem_var{i + 1}eb{number}"
-                    length = len(cells[len(per_block)][1])
-                    per_block.append(np.asarray(nc.variables[key][step], dtype=np.float64) if key in nc.variables
-                                     else np.full(length, np.nan))
-                cell_data[name] = per_block
+                stored = [nc.variables.get(f"vals_elem_var{i + 1}eb{blocks[k][0]}") for k in keep]
+                if all(v is None for v in stored):         # defined on other blocks only
+                    continue
+                # a block the truth table leaves out of this variable: NaN, not zero
+                cell_data[name] = [np.asarray(v[step], dtype=np.float64) if v is not None
+                                   else np.full(len(nc.variables[blocks[k][1]]), np.nan)
+                                   for k, v in zip(keep, stored)]
             frames.append((float(times[step]), point_data, cell_data))
         if not frames:
             frames = [(0.0, {}, {})]
-    return points, cells, frames
+    return points, cells, frames, excluded

@@ -85,10 +85,11 @@ class SolidMesh:
     point_data: dict[str, np.ndarray] = field(default_factory=dict)
     cell_data: dict[str, list[np.ndarray]] = field(default_factory=dict)
     used: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    excluded: int = 0          # points only cells of unselected blocks use (an Exodus block= choice)
 
     @property
     def num_orphans(self) -> int:
-        return len(self.points) - len(self.used)
+        return len(self.points) - len(self.used) - self.excluded
 
     def field_names(self) -> list[str]:
         return sorted(set(map(_field_key, self.point_data)) | set(map(_field_key, self.cell_data)))
@@ -167,14 +168,16 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
     return solid_mesh(mesh, path, what)
 
 
-def exodus_frames(path: str, what: str = "read_frames", steps: Optional[slice] = None) -> list[SolidMesh]:
+def exodus_frames(path: str, what: str = "read_frames", steps: Optional[slice] = None,
+                  block=None) -> list[SolidMesh]:
     r"""One :class:`SolidMesh` per time step of an Exodus II file (see
-    :mod:`torch_unisoma.io.exodus`), all on the file's one mesh."""
+    :mod:`torch_unisoma.io.exodus`), all on the file's one mesh; ``block`` (a name or id,
+    or a list) keeps those element blocks, a part of a multi-part file."""
     import meshio
 
-    points, cells, frames = read_exodus(path, what, steps)
+    points, cells, frames, excluded = read_exodus(path, what, steps, block)
     first = solid_mesh(meshio.Mesh(points, cells), path, what)
-    return [SolidMesh(path, first.points, first.cells, point_data, cell_data, first.used)
+    return [SolidMesh(path, first.points, first.cells, point_data, cell_data, first.used, excluded)
             for _, point_data, cell_data in frames]
 
 

@@ -10,7 +10,8 @@ per frame, in time order, from any of:
 - an XDMF ``TimeSeries`` (``.xdmf`` / ``.xmf``, through meshio; HDF5 data needs
   the ``io`` extra's h5py);
 - an Exodus II file (``.e``, ``.exo``, ``.ex2``; :mod:`torch_unisoma.io.exodus`, the
-  ``io`` extra's netCDF4): every time step;
+  ``io`` extra's netCDF4): every time step; with ``block``, the element blocks of that
+  name or id (a list for several);
 - a multiblock ``.vtm``: with ``block``, the block of that name (one frame);
   without, its blocks in order are the frames;
 - any other single mesh file: one frame.
@@ -173,7 +174,7 @@ def read_frames(spec: str, folder: str, what: str = "read_frames", block: Option
     if lower.endswith((".xdmf", ".xmf")):
         return _xdmf(path, what)
     if is_exodus(path):
-        return exodus_frames(path, what)
+        return exodus_frames(path, what, block=block)
     if lower.endswith(".vtm"):
         if block is not None:
             return [read_mesh(_pick_block(path, block, what), what, instance)]
