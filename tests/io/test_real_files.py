@@ -265,3 +265,16 @@ def test_a_real_exodus_analysis_every_step_and_its_parts_as_blocks():
     with pytest.raises(ValueError, match=r"no element block 'lid' \(blocks: block_1 \(id 1\), block_2 \(id 2\), "
                                          r"RigidBodyOutputPart \(id 3\)\)"):
         read_frames("block_crush_1.ex2", folder, block="lid")
+
+
+def test_an_exodus_read_for_some_fields_reads_only_those_and_still_names_the_rest():
+    pytest.importorskip("netCDF4")
+    from torch_unisoma.io import read_frames
+
+    folder = os.path.dirname(mesh("seacas", "block_crush_1.ex2"))
+    frames = read_frames("block_crush_1.ex2", folder, block="block_2", fields=["displ", "vonmises"])
+    assert set(frames[0].point_data) == {"displ_x", "displ_y", "displ_z"} and set(frames[0].cell_data) == {"vonmises"}
+    every = read_frames("block_crush_1.ex2", folder, block="block_2")
+    np.testing.assert_array_equal(frames[-1].field("vonmises"), every[-1].field("vonmises"))
+    with pytest.raises(ValueError, match=r"no point or cell field 'peeq' \(fields: \[.*'carea'.*'stress_xx'"):
+        frames[0].field("peeq")

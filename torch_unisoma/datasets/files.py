@@ -320,7 +320,8 @@ def read_run(manifest: dict, name: str, folder: str, design: bool = False) -> di
 
 
 def _read_solid_frames(spec: dict, folder: str, what: str, first: int, design: bool) -> list[SolidMesh]:
-    frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"])
+    fields = [f for f in [spec["displacement"], *spec["targets"], *spec["inputs"]] if f]
+    frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"], fields=fields)
     needed = first + 1 if design else first + 2
     if len(frames) < needed:
         raise ValueError(f"{what}: {spec['file']!r} gives {len(frames)} frame(s); "
@@ -348,7 +349,7 @@ def _read_run_unchecked(manifest: dict, name: str, folder: str, design: bool) ->
         base = frames[0]
         if base.num_orphans:
             warnings.warn(f"run {name!r}: {base.path}: {base.num_orphans} point(s) used by no cell dropped")
-        given = spec["displacement"] if not design or spec["displacement"] in base.field_names() else None
+        given = spec["displacement"] if not design or base.has_field(spec["displacement"] or "") else None
         positions = _frame_positions(frames, given, what)
         targets = [] if design else spec["targets"]
         extra = [np.stack([_finite_field(f, key, what) for f in frames]) for key in targets]
@@ -437,7 +438,8 @@ def _read_tool(manifest: dict, tool: str, folder: str, first: int) -> np.ndarray
     if _tool_per_frame(spec):
         if spec["points"] is not None:
             raise ValueError(f"{what}: 'points' samples a single surface; frames from files give their own points")
-        frames = read_frames(spec["file"], folder, what, spec["block"])[first:]
+        frames = read_frames(spec["file"], folder, what, spec["block"],
+                             fields=[spec["displacement"]] if spec["displacement"] else [])[first:]
         return _frame_positions(frames, spec["displacement"], what)
     surface = read_tool(osp.join(folder, spec["file"]), spec["points"], seed=spec["seed"])
     if spec["translation"] is not None:

@@ -16,7 +16,7 @@ extra):
 from __future__ import annotations
 
 import re
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -86,13 +86,22 @@ def _selected(nc, blocks: list[tuple[int, str]], block, where: str) -> list[int]
     return chosen
 
 
-def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = None, block=None):
-    r"""``(points [P, 3], cells [(type, [C, k])], frames, excluded)`` of an Exodus II file:
+def _wanted(name: str, fields: Optional[Sequence[str]]) -> bool:
+    if fields is None:
+        return True
+    key = name.strip().lower()
+    return any(key == f.lower() or re.fullmatch(re.escape(f.lower()) + r"_?[xyz]", key) for f in fields)
+
+
+def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = None, block=None,
+                fields: Optional[Sequence[str]] = None):
+    r"""``(points [P, 3], cells [(type, [C, k])], frames, excluded, unread)`` of an Exodus II file:
     ``frames`` holds ``(time, point_data, cell_data)`` per time step in ``steps``
     (default all; a file without steps gives one frame at time 0 without data);
     ``block`` (a name, an id, or a list of them) keeps those element blocks only, and
     ``excluded`` counts the points only the other blocks use (points keep the file's
-    numbering either way)."""
+    numbering either way); ``fields`` reads only the variables of those names or their
+    ``_x/_y/_z`` components (default all), and ``unread`` names the others."""
     try:
         import netCDF4
     except ImportError as error:
@@ -134,11 +143,15 @@ def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = N
         for step in range(total)[steps or slice(None)]:
             point_data = {}
             for i, name in enumerate(nodal):
+                if not _wanted(name, fields):
+                    continue
                 value = _nodal(nc, i, step)
                 if value is not None:
                     point_data[name] = value
             cell_data = {}
             for i, name in enumerate(elemental):
+                if not _wanted(name, fields):
+                    continue
                 stored = [nc.variables.get(f"vals_elem_var{i + 1}eb{blocks[k][0]}") for k in keep]
                 if all(v is None for v in stored):         # defined on other blocks only
                     continue
@@ -149,4 +162,5 @@ def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = N
             frames.append((float(times[step]), point_data, cell_data))
         if not frames:
             frames = [(0.0, {}, {})]
-    return points, cells, frames, excluded
+    unread = [name for name in nodal + elemental if not _wanted(name, fields)]
+    return points, cells, frames, excluded, unread

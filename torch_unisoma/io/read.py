@@ -86,13 +86,20 @@ class SolidMesh:
     cell_data: dict[str, list[np.ndarray]] = field(default_factory=dict)
     used: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     excluded: int = 0          # points only cells of unselected blocks use (an Exodus block= choice)
+    unread: tuple = ()         # names of fields the file has but were not read (Exodus fields=)
 
     @property
     def num_orphans(self) -> int:
         return len(self.points) - len(self.used) - self.excluded
 
     def field_names(self) -> list[str]:
-        return sorted(set(map(_field_key, self.point_data)) | set(map(_field_key, self.cell_data)))
+        return sorted(set(map(_field_key, self.point_data)) | set(map(_field_key, self.cell_data))
+                      | set(self.unread))
+
+    def has_field(self, name: str) -> bool:
+        r"""Whether :meth:`field` finds ``name`` (as stored, or joined from components)."""
+        return self._lookup(self.point_data, name) is not None or \
+            self._lookup(self.cell_data, name, cells=True) is not None
 
     def _lookup(self, store: Mapping, name: str, cells: bool = False):
         if name in store:
@@ -169,15 +176,17 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
 
 
 def exodus_frames(path: str, what: str = "read_frames", steps: Optional[slice] = None,
-                  block=None) -> list[SolidMesh]:
+                  block=None, fields: Optional[Sequence[str]] = None) -> list[SolidMesh]:
     r"""One :class:`SolidMesh` per time step of an Exodus II file (see
     :mod:`torch_unisoma.io.exodus`), all on the file's one mesh; ``block`` (a name or id,
-    or a list) keeps those element blocks, a part of a multi-part file."""
+    or a list) keeps those element blocks, a part of a multi-part file; ``fields`` reads
+    only the variables of those names (or their ``_x/_y/_z`` components): an analysis
+    file holds dozens of variables at every step, and a model needs a few."""
     import meshio
 
-    points, cells, frames, excluded = read_exodus(path, what, steps, block)
+    points, cells, frames, excluded, unread = read_exodus(path, what, steps, block, fields)
     first = solid_mesh(meshio.Mesh(points, cells), path, what)
-    return [SolidMesh(path, first.points, first.cells, point_data, cell_data, first.used, excluded)
+    return [SolidMesh(path, first.points, first.cells, point_data, cell_data, first.used, excluded, tuple(unread))
             for _, point_data, cell_data in frames]
 
 

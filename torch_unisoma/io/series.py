@@ -27,7 +27,7 @@ import os
 import re
 import warnings
 import xml.etree.ElementTree as ET
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -153,8 +153,10 @@ def _xdmf(path: str, what: str) -> list[SolidMesh]:
 
 
 def read_frames(spec: str, folder: str, what: str = "read_frames", block: Optional[str] = None,
-                instance: Optional[str] = None) -> list[SolidMesh]:
-    r"""Every frame of ``spec`` (relative to ``folder``), in time order; see the module docstring."""
+                instance: Optional[str] = None, fields: Optional[Sequence[str]] = None) -> list[SolidMesh]:
+    r"""Every frame of ``spec`` (relative to ``folder``), in time order; see the module
+    docstring. ``fields``, where the format lets a reader skip the rest (Exodus), are
+    the only fields read."""
     if _FIELD.search(spec):
         numbered = _numbered_files(spec, folder)
         if not numbered:
@@ -174,7 +176,7 @@ def read_frames(spec: str, folder: str, what: str = "read_frames", block: Option
     if lower.endswith((".xdmf", ".xmf")):
         return _xdmf(path, what)
     if is_exodus(path):
-        return exodus_frames(path, what, block=block)
+        return exodus_frames(path, what, block=block, fields=fields)
     if lower.endswith(".vtm"):
         if block is not None:
             return [read_mesh(_pick_block(path, block, what), what, instance)]
