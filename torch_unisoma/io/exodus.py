@@ -1,8 +1,8 @@
 r"""Exodus II files (``.e``, ``.exo``, ``.ex2``) with every time step.
 
-FE codes built on Exodus (MOOSE, Sierra, Cubit and Abaqus or LS-DYNA converters) write a
-whole analysis into one file: the mesh once, and each nodal and element variable at every
-time step. meshio reads only the first step (with a warning), which would make a
+FE codes built on Exodus (MOOSE, Sierra, SEACAS tools, and converters from other codes)
+write a whole analysis into one file: the mesh once, and each nodal and element variable
+at every time step. meshio reads only the first step (with a warning), which would make a
 displacement series all zeros. This reader keeps them all, through netCDF4 (the ``io``
 extra):
 
@@ -11,7 +11,9 @@ extra):
 - per time step, every nodal variable ``vals_nod_var{i}`` under its own name
   (``disp_x``, ``disp_y``, ...; :meth:`~torch_unisoma.io.read.SolidMesh.field` joins
   ``_x/_y/_z`` components into one vector) and every element variable
-  ``vals_elem_var{i}eb{b}`` as cell data, NaN in a block that does not define it.
+  ``vals_elem_var{i}eb{b}`` as cell data, NaN in a block that does not define it;
+- ``block`` keeps some element blocks (a part of a multi-part file) by name or id, and
+  ``fields`` reads only the variables named (an analysis holds dozens at every step).
 """
 from __future__ import annotations
 
