@@ -393,7 +393,7 @@ class Trainer:
                 losses.append(loss)
                 bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
                 speed = self.state.step / max(self.state.seconds, 1e-9)
-                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:.4g}, lr {self.lr():.2e}, "
+                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:#.4g}, lr {self.lr():.2e}, "
                                     f"{speed:.1f} steps/s", refresh=False)
                 if c.checkpoint_every and self.clock.wall() - saved_at >= c.checkpoint_every:
                     self.clock.update()
@@ -412,8 +412,8 @@ class Trainer:
                 s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
                 s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
                                 "error": error, "smoothed": s.smoothed, "metrics": metrics})
-                self.log(f"epoch {s.epoch}: train loss {s.history[-1]:.4g}, eval error {error:.4g} "
-                         f"(smoothed {s.smoothed:.4g}), {_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
+                self.log(f"epoch {s.epoch}: train loss {s.history[-1]:#.4g}, eval error {error:#.4g} "
+                         f"(smoothed {s.smoothed:#.4g}), {_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
                 if s.smoothed < s.best:
                     s.best, s.best_epoch = s.smoothed, s.epoch
                     self.clock.update()
