@@ -17,8 +17,11 @@ parser.add_argument("--out", default="runs/rice_grip", help="checkpoints (best.p
 parser.add_argument("--smoke", action="store_true", help="one epoch on a few items with a tiny model")
 args = parser.parse_args()
 
-# the data (mesh edges: kNN with k=3 within each deformable solid)
-splits = {split: RiceGrip(args.root, split=split, task="rollout") for split in ("train", "eval", "test")}
+# the data (mesh edges: kNN with k=3 within each deformable solid); a smoke run reads
+# only the first 6 frames of each trajectory
+frames = 6 if args.smoke else None
+splits = {split: RiceGrip(args.root, split=split, task="rollout", frames=frames)
+          for split in ("train", "eval", "test")}
 if args.smoke:
     splits = {split: dataset[:3] for split, dataset in splits.items()}
 

@@ -40,12 +40,22 @@ def tiny_dataset(tmp_path) -> str:
     return root
 
 
-def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
-    root = tiny_dataset(tmp_path)
-    launch(root, str(tmp_path), 2, 2)
+@pytest.fixture(scope="module")
+def two_ranks(tmp_path_factory):
+    r"""The tiny dataset and one uninterrupted 2-rank run on it (``rank{0,1}_of2.pt`` in
+    its folder), shared by the tests that compare other runs with it: each torchrun
+    launch costs two interpreters and a process group."""
+    folder = tmp_path_factory.mktemp("two_ranks")
+    root = tiny_dataset(folder)
+    launch(root, str(folder), 2, 2)
+    return root, folder
+
+
+def test_two_ranks_match_each_other_and_the_single_process_run(two_ranks, tmp_path):
+    root, straight = two_ranks
     launch(root, str(tmp_path), 1, 4)                     # the same global batch in one process
-    r0 = torch.load(tmp_path / "rank0_of2.pt")
-    r1 = torch.load(tmp_path / "rank1_of2.pt")
+    r0 = torch.load(straight / "rank0_of2.pt")
+    r1 = torch.load(straight / "rank1_of2.pt")
     single = torch.load(tmp_path / "rank0_of1.pt")
     for key in single:
         assert torch.equal(r0[key], r1[key]), key
@@ -56,9 +66,8 @@ def test_two_ranks_match_each_other_and_the_single_process_run(tmp_path):
     torch.testing.assert_close(r0["normalizer.target_std"], single["normalizer.target_std"], rtol=1e-6, atol=0)
 
 
-def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step_and_resume_finishes_alike(tmp_path):
-    root = tiny_dataset(tmp_path)
-    launch(root, str(tmp_path), 2, 2)                                  # uninterrupted: 2 epochs of 2 steps
+def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step_and_resume_finishes_alike(two_ranks, tmp_path):
+    root, uninterrupted = two_ranks                                    # 2 epochs of 2 steps
     launch(root, str(tmp_path), 2, 2, env={"STOP_RANK": "1", "STOP_STEP": "3"})
     for rank in (0, 1):                                                # rank 0 stopped too, at the same step
         said = (tmp_path / f"stopped_rank{rank}.txt").read_text()
@@ -66,23 +75,22 @@ def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step_and_resume_finis
     state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)["progress"]["state"]
     assert (state["epoch"], state["batch"], state["step"]) == (1, 1, 3)
     launch(root, str(tmp_path), 2, 2, env={"RESUME": "1"})
-    straight = torch.load(tmp_path / "rank0_of2.pt")
+    straight = torch.load(uninterrupted / "rank0_of2.pt")
     for rank in (0, 1):
         resumed = torch.load(tmp_path / f"rank{rank}_of2_resumed.pt")
         for key in straight:
             torch.testing.assert_close(resumed[key], straight[key], rtol=0, atol=0, msg=key)
 
 
-def test_the_low_memory_form_trains_the_same_under_ddp(tmp_path):
+def test_the_low_memory_form_trains_the_same_under_ddp(two_ranks, tmp_path):
     # blocks of 64 points: every scene is split across blocks; the recomputed
-    # backward passes hand DDP the same gradients as the default form
-    root = tiny_dataset(tmp_path)
-    low = '{"memory": "low", "block_points": 64}'
-    launch(root, str(tmp_path), 2, 2, "-1", low)
-    launch(root, str(tmp_path), 2, 2, "-1", '{"memory": "default"}')
+    # backward passes hand DDP the same gradients as the default form (which
+    # memory="auto", the shared run's, is at this size)
+    root, straight = two_ranks
+    launch(root, str(tmp_path), 2, 2, "-1", '{"memory": "low", "block_points": 64}')
     r0 = torch.load(tmp_path / "rank0_of2_memory-low_block_points-64.pt")
     r1 = torch.load(tmp_path / "rank1_of2_memory-low_block_points-64.pt")
-    default = torch.load(tmp_path / "rank0_of2_memory-default.pt")
+    default = torch.load(straight / "rank0_of2.pt")
     for key in default:
         assert torch.equal(r0[key], r1[key]), key
         torch.testing.assert_close(r0[key], default[key], atol=1e-5, rtol=1e-4, msg=key)
