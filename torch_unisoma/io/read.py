@@ -63,11 +63,22 @@ def _components(store: Mapping, name: str) -> Optional[list[Optional[str]]]:
     return None
 
 
+def _find(store: Mapping, name: str):
+    r"""The key of field ``name`` in ``store`` (exact, or as legacy VTK spells it), or
+    its component keys (:func:`_components`), or ``None``."""
+    if name in store:
+        return name
+    for key in store:
+        if _field_key(key) == _field_key(name):
+            return key
+    return _components(store, name)
+
+
 def _stack(columns: list) -> np.ndarray:
     r"""Components [N] each (``None``: zero) as one [N, 3] field."""
-    given = [np.asarray(c, dtype=np.float64).reshape(-1) for c in columns if c is not None]
-    return np.stack([np.asarray(c, dtype=np.float64).reshape(-1) if c is not None else np.zeros_like(given[0])
-                     for c in columns], axis=1)
+    arrays = [None if c is None else np.asarray(c, dtype=np.float64).reshape(-1) for c in columns]
+    zero = np.zeros_like(next(a for a in arrays if a is not None))
+    return np.stack([zero if a is None else a for a in arrays], axis=1)
 
 
 @dataclass
@@ -98,21 +109,15 @@ class SolidMesh:
 
     def has_field(self, name: str) -> bool:
         r"""Whether :meth:`field` finds ``name`` (as stored, or joined from components)."""
-        return self._lookup(self.point_data, name) is not None or \
-            self._lookup(self.cell_data, name, cells=True) is not None
+        return _find(self.point_data, name) is not None or _find(self.cell_data, name) is not None
 
     def _lookup(self, store: Mapping, name: str, cells: bool = False):
-        if name in store:
-            return store[name]
-        for key, value in store.items():
-            if _field_key(key) == _field_key(name):
-                return value
-        parts = _components(store, name)
-        if parts is None:
-            return None
+        found = _find(store, name)
+        if found is None or isinstance(found, str):
+            return None if found is None else store[found]
         if not cells:
-            return _stack([store[k] if k else None for k in parts])
-        return [_stack([store[k][b] if k else None for k in parts]) for b in range(len(store[parts[0]]))]
+            return _stack([store[k] if k else None for k in found])
+        return [_stack([store[k][b] if k else None for k in found]) for b in range(len(store[found[0]]))]
 
     def field(self, name: str, what: str = "read_solid") -> np.ndarray:
         r"""Field ``name`` on the solid's points, ``[N, C]`` float64: point data as

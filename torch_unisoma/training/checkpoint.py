@@ -15,7 +15,7 @@ from .predictor import Predictor
 from ..utils.atomic import atomic_path
 
 __all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "check_same_model",
-           "check_mesh_edges", "CHECKPOINT_FORMAT"]
+           "check_mesh_edges", "mesh_edges_k", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -76,6 +76,13 @@ def load_checkpoint(path: str, map_location: str = "cpu") -> dict:
     return payload
 
 
+def mesh_edges_k(dataset) -> Optional[int]:
+    r"""The ``k`` of a dataset's :class:`~torch_unisoma.transforms.ObjectKNNGraph` mesh
+    edges (``dataset.mesh_edges``), ``None`` where it builds none."""
+    edges = getattr(dataset, "mesh_edges", None)
+    return edges.k if edges is not None else None
+
+
 def _edges(k: Optional[int]) -> str:
     return f"kNN mesh edges with k={k}" if k else "no mesh edges"
 
@@ -104,8 +111,7 @@ def predictor_from_checkpoint(path: str, map_location: str = "cpu", schema: Opti
     saved = SceneSchema.from_dict(config.pop("schema"))
     if dataset is not None:
         schema = dataset.schema
-        edges = getattr(dataset, "mesh_edges", None)
-        check_mesh_edges(payload, edges.k if edges is not None else None, path)
+        check_mesh_edges(payload, mesh_edges_k(dataset), path)
         trained = (payload.get("progress") or {}).get("task")
         task = getattr(dataset, "task", None)
         if trained and task and trained != task:   # it runs (same widths), but answers another question

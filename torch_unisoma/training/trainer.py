@@ -18,7 +18,7 @@ from torch_geometric.loader import DataLoader
 
 from . import distributed
 from ..utils.checks import is_positive_int
-from .checkpoint import check_same_model, load_checkpoint, save_checkpoint
+from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
 from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
@@ -473,8 +473,7 @@ class Trainer:
         # the output columns' names, so that a prediction without a dataset can be written out
         quantities = [(q.name, list(q.columns)) for q in getattr(self.train_set, "quantities", ())]
         # and the mesh edges it was trained on, which evaluation and prediction must build alike
-        edges = {"k": self.train_set.mesh_edges.k if self.train_set.mesh_edges is not None else None} \
-            if hasattr(self.train_set, "mesh_edges") else {}
+        edges = {"k": mesh_edges_k(self.train_set)} if hasattr(self.train_set, "mesh_edges") else {}
         save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
                         config=asdict(self.config), task=self.task, quantities=quantities, **edges)
 
