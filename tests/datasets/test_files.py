@@ -41,6 +41,7 @@ def test_export_goes_back_onto_the_original_cells_numbering_and_site(tmp_path):
     test = FileRuns(manifest, "test", progress=False)
     data = test[0]
     prediction = data["deformable"].y + 1e-4
+    prediction[:, 3] += 1000.0                     # S is of order 1e5 here
     paths = test.export(data, prediction, str(tmp_path / "vtu"))
     plate = meshio.read(paths[0])
     original = meshio.read(str(tmp_path / "run_003" / "plate_000.vtu"))
@@ -53,6 +54,17 @@ def test_export_goes_back_onto_the_original_cells_numbering_and_site(tmp_path):
     np.testing.assert_allclose(plate.point_data["error_displacement"], np.sqrt(3) * 0.1, rtol=1e-4)
     assert {"prediction_S", "target_S", "error_S"} <= set(plate.point_data)
     assert paths[-1].endswith(".vtm") and "run_003" in os.path.basename(paths[-1])
+    # S is cell data in the files: it goes back onto the hexahedra too, each the mean of its nodes
+    hexes = original.cells[0].data
+    assert set(plate.cell_data) == {"prediction_S", "target_S", "error_S"}
+    for kind in ("prediction", "target"):
+        np.testing.assert_allclose(plate.cell_data[f"{kind}_S"][0].ravel(),
+                                   plate.point_data[f"{kind}_S"][hexes].mean(axis=1).ravel(), rtol=1e-6)
+    np.testing.assert_allclose(plate.point_data["error_S"], 1000.0, rtol=1e-3)
+    np.testing.assert_allclose(plate.cell_data["error_S"][0], 1000.0, rtol=1e-3)
+    # a cell's target is close to the file's own value (the nodal average smooths it)
+    file_s = target.cell_data["S"][0].ravel()
+    assert np.abs(plate.cell_data["target_S"][0].ravel() - file_s).max() < 0.5 * np.abs(file_s).max()
 
 
 @pytest.mark.parametrize("form", ["pvd", "vtm", "xdmf", "exodus"])

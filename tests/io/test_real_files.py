@@ -199,6 +199,32 @@ def test_export_takes_the_original_mesh_as_read_as_a_path_or_as_a_meshio_mesh(tm
         export_scene(data, SCHEMA, str(tmp_path / "x"), prediction, meshes={"part/1": 3})
 
 
+def test_a_field_the_file_stores_on_cells_goes_back_onto_the_cells(tmp_path):
+    # a 2 x 1 strip of quads with S on its cells, as shell and solid element output is stored
+    points = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], dtype=float)
+    quads = np.array([[0, 1, 4, 3], [1, 2, 5, 4]])
+    on_cells, on_points = str(tmp_path / "cells.vtu"), str(tmp_path / "points.vtu")
+    meshio.write(on_cells, meshio.Mesh(points, [("quad", quads)], cell_data={"S": [np.array([1.0, 3.0])]}))
+    meshio.write(on_points, meshio.Mesh(points, [("quad", quads)], point_data={"S": np.arange(6.0)}))
+    data = scene_from_files(SCHEMA, {"part/1": on_cells}, {"punch": mesh("trimesh", "unit_cube.STL")},
+                            motions={"punch": [0, 0, -1.0]}, targets=["S"], length_scale=1.0)
+    prediction = torch.arange(6, dtype=torch.float32)[:, None]
+    stress = [Quantity("S", (0,))]
+    back = meshio.read(export_scene(data, SCHEMA, str(tmp_path / "a"), prediction, stress,
+                                    meshes={"part/1": on_cells})[0])
+    # each cell the mean of its nodes: (0 + 1 + 4 + 3) / 4 and (1 + 2 + 5 + 4) / 4
+    np.testing.assert_allclose(back.cell_data["prediction_S"][0].ravel(), [2.0, 3.0])
+    # the targets were averaged onto the points (node 1: (1 + 3) / 2) and back onto the cells
+    np.testing.assert_allclose(back.point_data["target_S"].ravel(), [1, 2, 3, 1, 2, 3])
+    np.testing.assert_allclose(back.cell_data["target_S"][0].ravel(), [1.5, 2.5])
+    np.testing.assert_allclose(back.cell_data["error_S"][0].ravel(), [0.5, 0.5])
+    assert "prediction_S" in back.point_data
+    # a point field stays on the points only
+    back = meshio.read(export_scene(data, SCHEMA, str(tmp_path / "b"), prediction, stress,
+                                    meshes={"part/1": on_points})[0])
+    assert "prediction_S" in back.point_data and not back.cell_data
+
+
 def test_an_exodus_file_gives_every_time_step_and_joins_vector_components(tmp_path):
     pytest.importorskip("netCDF4")
     import warnings

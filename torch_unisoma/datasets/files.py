@@ -47,7 +47,8 @@ Coordinates are read in float64, and each run's origin (the centre of its
 first solid's bounding box at the input frame) is subtracted before the
 float32 scene is built; :meth:`FileRuns.export` writes predictions back onto
 each solid's original mesh, cells and numbering, in file units and
-coordinates.
+coordinates: as point data, and a target that the files store on cells also
+as cell data (each cell the mean of its nodes).
 """
 from __future__ import annotations
 
@@ -298,7 +299,8 @@ def original_meshes(meshes: dict, sample: dict, schema: SceneSchema) -> dict[str
     for solid, m in meshes.items():
         cells = [(kind, index.numpy()) for kind, index in m["cells"]]
         used = sample["node_id"][schema.deformable.index(solid)].numpy()
-        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used)
+        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used,
+                               cell_fields=tuple(m.get("cell_fields", ())))
     return out
 
 
@@ -408,7 +410,8 @@ def _read_run_unchecked(manifest: dict, name: str, folder: str, design: bool) ->
     for solid in schema.deformable:
         base = solids[solid][3]
         meshes[solid] = {"path": base.path, "points": torch.from_numpy(base.points),
-                         "cells": [(kind, torch.from_numpy(index)) for kind, index in base.cells]}
+                         "cells": [(kind, torch.from_numpy(index)) for kind, index in base.cells],
+                         "cell_fields": [key for key in m["solids"][solid]["targets"] if base.stored_on_cells(key)]}
     info = {"quantities": quantities, "in_channels": {"deformable": in_width, "rigid": 3, "load": 6}}
     item = {"sample": sample, "meshes": meshes, "info": info}
     _check(manifest, item, design)

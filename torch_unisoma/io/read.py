@@ -12,7 +12,8 @@ What the readers promise, whatever the file:
   warning that gives their count;
 - a requested field stored as cell data is averaged onto the points: each node
   takes the plain mean of the values of the cells that contain it (every
-  incident cell weighs the same, whatever its size);
+  incident cell weighs the same, whatever its size); export writes such a
+  field back onto the cells as well (:func:`~torch_unisoma.io.export_scene`);
 - coordinates stay float64; scenes subtract a per-scene origin before they
   become float32, and keep it (``data.origin``) so that export puts it back.
 """
@@ -98,6 +99,7 @@ class SolidMesh:
     used: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     excluded: int = 0          # points only cells of unselected blocks use (an Exodus block= choice)
     unread: tuple = ()         # names of fields the file has but were not read (Exodus fields=)
+    cell_fields: tuple = ()    # fields the file stores on cells, where cell_data was not kept (a run's export)
 
     @property
     def num_orphans(self) -> int:
@@ -110,6 +112,13 @@ class SolidMesh:
     def has_field(self, name: str) -> bool:
         r"""Whether :meth:`field` finds ``name`` (as stored, or joined from components)."""
         return _find(self.point_data, name) is not None or _find(self.cell_data, name) is not None
+
+    def stored_on_cells(self, name: str) -> bool:
+        r"""Whether field ``name`` is cell data in the file (and no point field of that
+        name exists): :meth:`field` averages it onto points, and export writes it back
+        onto the cells too."""
+        return name in self.cell_fields or (_find(self.point_data, name) is None
+                                            and _find(self.cell_data, name) is not None)
 
     def _lookup(self, store: Mapping, name: str, cells: bool = False):
         found = _find(store, name)

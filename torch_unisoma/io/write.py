@@ -3,7 +3,8 @@ r"""Scenes with predictions, targets and per-point error to VTU files ParaView o
 With the solids' original meshes (:class:`~torch_unisoma.io.read.SolidMesh`),
 the fields go onto every original point and cell (hexahedra, wedges, quadratic
 and mixed cells alike) in the file's own numbering and coordinates; points the
-scene left out (orphans) get NaN. Without them, each solid is written as its
+scene left out (orphans) get NaN, and a field the file stores on cells is
+written on the cells as well. Without them, each solid is written as its
 scene points (vertex cells, or the tetrahedra given). Either way, the scene's
 origin and length scale (``data.origin``, ``data.length_scale``) are put back.
 """
@@ -32,9 +33,11 @@ def safe_name(name: str) -> str:
 
 
 def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray],
-              tets: Optional[np.ndarray] = None, cells: Optional[Sequence[tuple[str, np.ndarray]]] = None) -> str:
+              tets: Optional[np.ndarray] = None, cells: Optional[Sequence[tuple[str, np.ndarray]]] = None,
+              cell_data: Optional[Mapping[str, Sequence[np.ndarray]]] = None) -> str:
     r"""One VTU, written through a temporary file: ``cells`` (meshio blocks), or
-    tetrahedra ``tets``, or else one vertex cell per point."""
+    tetrahedra ``tets``, or else one vertex cell per point; ``cell_data`` holds one
+    array per cell block for each field."""
     import meshio
 
     points = np.asarray(points, dtype=np.float64)
@@ -50,7 +53,8 @@ def write_vtu(path: str, points: np.ndarray, point_data: Mapping[str, np.ndarray
     data = {k: v if np.issubdtype(v.dtype, np.floating) else v.astype(np.float64)
             for k, v in ((k, np.asarray(v)) for k, v in point_data.items())}
     with atomic_path(path, suffix=".vtu") as tmp:
-        meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data), file_format="vtu")
+        meshio.write(tmp, meshio.Mesh(points, list(cells), point_data=data, cell_data=dict(cell_data or {})),
+                     file_format="vtu")
     return path
 
 
@@ -78,6 +82,22 @@ def _check_quantities(quantities: Sequence[Quantity], width: int) -> None:
         if not q.columns or max(q.columns) >= width or min(q.columns) < 0:
             raise ValueError(f"export_scene: quantity {q.name!r} needs columns {list(q.columns)}, "
                              f"but the prediction/targets have {width}")
+
+
+def _on_cells(cells: Sequence[tuple[str, np.ndarray]], fields: Mapping[str, np.ndarray],
+              quantities: Sequence[str]) -> dict[str, list[np.ndarray]]:
+    r"""Cell copies of the quantities' fields: each cell takes the mean of its nodes'
+    values (prediction and target), and ``error_*`` is the norm of their difference."""
+    out: dict[str, list[np.ndarray]] = {}
+    for name in quantities:
+        for kind in ("prediction", "target"):
+            if f"{kind}_{name}" in fields:
+                values = fields[f"{kind}_{name}"]
+                out[f"{kind}_{name}"] = [values[index.reshape(len(index), -1)].mean(axis=1) for _, index in cells]
+        if f"prediction_{name}" in out and f"target_{name}" in out:
+            out[f"error_{name}"] = [np.linalg.norm(p - t, axis=1, keepdims=True)
+                                    for p, t in zip(out[f"prediction_{name}"], out[f"target_{name}"])]
+    return out
 
 
 def _scene_frame(data: HeteroData) -> tuple[np.ndarray, float]:
@@ -122,6 +142,10 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
             :class:`~torch_unisoma.io.read.SolidMesh` (:func:`~torch_unisoma.io.read_mesh`),
             the file's path, or a ``meshio.Mesh``; the solid is then written on the
             original points and cells, matched through ``data['deformable'].node_id``.
+            A quantity that the file stores as cell data (its targets were averaged
+            onto the points) is written on the cells too, under the same names: each
+            cell the mean of its nodes' prediction and target, ``error_*`` the norm of
+            their difference.
         length_quantities (list[str], optional): quantities that are lengths,
             divided by the scene's length scale to go back to file units.
     """
@@ -170,7 +194,9 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                 out = np.full((total, value.size(1)), np.nan, dtype=np.float32)
                 out[node_id] = value.numpy()
                 full[key] = out
-            written.append(write_vtu(path, mesh.points, full, cells=mesh.cells))
+            on_cells = [q.name for q in quantities if mesh.stored_on_cells(q.name)]
+            written.append(write_vtu(path, mesh.points, full, cells=mesh.cells,
+                                     cell_data=_on_cells(mesh.cells, full, on_cells) if mesh.cells else None))
         else:
             cells = None
             if tets is not None:
