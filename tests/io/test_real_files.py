@@ -304,3 +304,22 @@ def test_an_exodus_read_for_some_fields_reads_only_those_and_still_names_the_res
     np.testing.assert_array_equal(frames[-1].field("vonmises"), every[-1].field("vonmises"))
     with pytest.raises(ValueError, match=r"no point or cell field 'peeq' \(fields: \[.*'carea'.*'stress_xx'"):
         frames[0].field("peeq")
+
+
+def test_a_single_scene_reads_an_exodus_file_at_the_step_asked_for(tmp_path):
+    pytest.importorskip("netCDF4")
+    from torch_unisoma.io import read_frames
+
+    path = mesh("seacas", "block_crush_1.ex2")
+    every = read_frames(os.path.basename(path), os.path.dirname(path))
+    tools = {"punch": mesh("trimesh", "unit_cube.STL")}
+    last = scene_from_files(SCHEMA, {"part/1": path}, tools, {"punch": [0, 0, -1.0]}, targets=["displ"], step=-1)
+    np.testing.assert_allclose(last["deformable"].y.numpy(), every[-1].field("displ"), rtol=1e-6, atol=1e-7)
+    third = scene_from_files(SCHEMA, {"part/1": path}, tools, {"punch": [0, 0, -1.0]}, targets=["displ"], step=3)
+    np.testing.assert_allclose(third["deformable"].y.numpy(), every[3].field("displ"), rtol=1e-6, atol=1e-7)
+    assert not torch.equal(last["deformable"].y, third["deformable"].y)
+    torch.testing.assert_close(last["deformable"].pos, third["deformable"].pos)     # the mesh's points either way
+    with pytest.raises(ValueError, match=rf"block_crush_1.ex2' has {len(every)} time step\(s\) \(0..{len(every) - 1}\)"):
+        scene_from_files(SCHEMA, {"part/1": path}, tools, {"punch": [0, 0, -1.0]}, targets=["displ"], step=99)
+    with pytest.raises(ValueError, match=r"step=2 applies to Exodus files"):
+        scene_from_files(SCHEMA, {"part/1": mesh("vtk", "uGridEx.vtk")}, tools, {"punch": [0, 0, -1.0]}, step=2)

@@ -162,6 +162,9 @@ def read_exodus(path: str, what: str = "read_exodus", steps: Optional[slice] = N
                                    else np.full(len(nc.variables[blocks[k][1]]), np.nan)
                                    for k, v in zip(keep, stored)]
             frames.append((float(times[step]), point_data, cell_data))
+        if not frames and total and steps is not None:
+            raise ValueError(f"{what}: {path!r} has {total} time step(s) (0..{total - 1}); "
+                             f"steps {steps.start}..{steps.stop} select none")
         if not frames:
             frames = [(0.0, {}, {})]
     unread = [name for name in nodal + elemental if not _wanted(name, fields)]

@@ -168,14 +168,18 @@ def _meshio_read(path: str, what: str):
         raise ValueError(f"{what}: meshio cannot read {path!r}: {error}") from None
 
 
-def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = None) -> SolidMesh:
+def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = None, step: int = 0) -> SolidMesh:
     r"""The whole mesh of ``path`` (see :class:`SolidMesh`). ``instance`` picks one
-    ``*Instance`` of an Abaqus deck with an assembly (default: all of them)."""
+    ``*Instance`` of an Abaqus deck with an assembly (default: all of them); ``step``
+    the time step of an Exodus file whose fields are read (``-1``: the last)."""
     from .abaqus import has_assembly, read_assembly
 
     _exists(path, what)
     if is_exodus(path):       # meshio would read its first time step only, with a warning
-        return exodus_frames(path, what, steps=slice(0, 1))[0]
+        return exodus_frames(path, what, steps=slice(step, step + 1 if step != -1 else None))[0]
+    if step != 0:
+        raise ValueError(f"{what}: {path!r}: step={step} applies to Exodus files, which hold every time step; "
+                         "a series of other files is read frame by frame (torch_unisoma.io.read_frames)")
     mesh = None
     if path.lower().endswith(".inp"):
         with open(path, errors="replace") as f:
@@ -318,7 +322,7 @@ def scene_from_files(schema: SceneSchema, solids: Mapping[str, str], tools: Mapp
                      motions: Mapping[str, Sequence[float]] = {}, features: Sequence[str] = (),
                      targets: Sequence[str] = (), tool_points: Optional[int] = None,
                      origin: Optional[Sequence[float]] = None, length_scale: float = 1.0,
-                     length_targets: Sequence[str] = ()) -> HeteroData:
+                     length_targets: Sequence[str] = (), step: int = 0) -> HeteroData:
     r"""One scene of ``schema`` from files.
 
     Coordinates are read in float64; the scene's positions are ``(points -
@@ -343,12 +347,15 @@ def scene_from_files(schema: SceneSchema, solids: Mapping[str, str], tools: Mapp
             (default: ``1.0``)
         length_targets (list[str], optional): the targets that are lengths
             (a displacement field), scaled with the coordinates. (default: ``()``)
+        step (int, optional): the time step of the solids' Exodus files at which
+            ``features`` and ``targets`` are read (``-1``: the last; the points are
+            the mesh's either way). (default: ``0``)
     """
     for kind, names, given in (("deformable", schema.deformable, solids), ("rigid", schema.rigid, tools)):
         missing = [n for n in names if n not in given]
         if missing:
             raise ValueError(f"scene_from_files: no file for {kind} solid(s) {missing}")
-    meshes = {name: read_mesh(solids[name], "scene_from_files") for name in schema.deformable}
+    meshes = {name: read_mesh(solids[name], "scene_from_files", step=step) for name in schema.deformable}
     for mesh in meshes.values():
         _warn_orphans(mesh)
     first = meshes[schema.deformable[0]]
