@@ -145,6 +145,13 @@ def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
     assert not (tmp_path / "run" / "last.pt").exists() and not (tmp_path / "run" / "config.json").exists()
 
 
+def test_a_selection_on_a_quantity_the_data_lacks_is_refused_before_a_run_folder_is_made(tmp_path, capsys):
+    assert main(["train", "--config", config_file(tmp_path), "--set", 'train.select_on=["peeq"]'] + TINY) == 2
+    assert "select_on names ['peeq'], but the evaluation's quantities are ['geometry', 'stress']" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_an_out_that_is_a_file_is_refused_before_any_data_is_made(tmp_path, capsys):
     (tmp_path / "run").write_text("notes")
     assert main(["train", "--config", config_file(tmp_path)] + TINY) == 2

@@ -75,12 +75,12 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         eval_set = make_dataset(config, "eval", progress=False)
     settings = train_config(config)
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
-    if main:  # only once data and model are known to be good, so that a bad input leaves no run folder behind
+    trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
+    if main:  # only once data, model and settings are known to be good, so that a bad input leaves no run folder
         os.makedirs(out, exist_ok=True)
         hold.enter_context(run_lock(out))
         with open(os.path.join(out, "config.json"), "w") as f:
             f.write(dumps(config))
-    trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
     earlier = os.path.exists(os.path.join(out, "last.pt"))
     if resume and earlier:
         trainer.resume()
@@ -92,7 +92,7 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     if not main:
         return {"rank": rank}
     from .training.clock import starvation
-    from .training.trainer import SELECTION_RULE
+    from .training.trainer import selection_rule
 
     clocks = {"wall_seconds": state.wall_seconds, "train_seconds": state.seconds, "cpu_seconds": state.cpu_seconds,
               "others_seconds": state.others_seconds, "threads": state.threads, "cpus": state.cpus,
@@ -110,7 +110,7 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         "epochs": state.epoch,
         "step_ms": 1e3 * state.seconds / max(state.step, 1),
         "clocks": clocks,
-        "selection": SELECTION_RULE,
+        "selection": selection_rule(trainer.config.select_on),
         "best_epoch": state.best_epoch,
         "curve": state.curve,
         "world_size": world_size,

@@ -169,6 +169,26 @@ def test_best_is_chosen_on_the_smoothed_validation_curve(press, monkeypatch):
     assert state.best == min(smoothed)
 
 
+def test_best_can_be_chosen_on_the_quantities_named(press, grasp_rollout):
+    train, evaluation = press
+    predictor = small(train)
+    result = evaluate(predictor, evaluation)
+    metrics = result["metrics"]["plate"]
+    assert set(metrics) == {"geometry", "stress"} and metrics["geometry"] != metrics["stress"]
+    for select_on, expected in ((None, result["error"]), (["geometry"], metrics["geometry"]),
+                                (["stress"], metrics["stress"]), (["geometry", "stress"], result["error"])):
+        trainer = Trainer(predictor, train, evaluation, TrainConfig(epochs=1, select_on=select_on, **CONFIG))
+        assert trainer.evaluate_error()[0] == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(ValueError, match=r"select_on names \['peeq'\], but the evaluation's quantities are "
+                                         r"\['geometry', 'stress'\]"):
+        Trainer(predictor, train, evaluation, TrainConfig(select_on=["geometry", "peeq"], **CONFIG))
+    with pytest.raises(ValueError, match="select_on must be a list of quantity names"):
+        TrainConfig(select_on="geometry")
+    rollout_train, rollout_eval = grasp_rollout
+    with pytest.raises(ValueError, match="applies to long-time runs; a rollout's best.pt is chosen on its RMSE"):
+        Trainer(small(rollout_train), rollout_train, rollout_eval, TrainConfig(select_on=["geometry"], **CONFIG))
+
+
 def test_a_run_starved_by_other_work_is_said_to_be():
     from torch_unisoma.training.clock import machine_busy_seconds, starvation
 

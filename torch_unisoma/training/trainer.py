@@ -11,7 +11,7 @@ import signal
 import threading
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import torch
 from torch_geometric.loader import DataLoader
@@ -20,7 +20,7 @@ from . import distributed
 from ..utils.checks import is_positive_int
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
-from .evaluate import evaluate, evaluate_rollout
+from .evaluate import evaluate, evaluate_rollout, metric_name
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
 
@@ -89,6 +89,12 @@ class TrainConfig:
         progress (bool): show a progress bar (rank 0 only). (default: ``True``)
         balance_points (bool): under ``torchrun``, split each global batch across
             ranks by points instead of by count. (default: ``False``)
+        select_on (list[str], optional): the quantities ``best.pt`` is chosen on, as
+            the evaluation names them (``'geometry'``, a target field such as
+            ``'stress'``): the validation error is then the mean over solids of
+            these quantities' errors. ``None``: every quantity (the evaluation's
+            error). Long-time runs only; a rollout is chosen on its RMSE.
+            (default: ``None``)
     """
 
     epochs: int = 100
@@ -109,6 +115,7 @@ class TrainConfig:
     device: str = "cpu"
     progress: bool = True
     balance_points: bool = False
+    select_on: Optional[list] = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -151,6 +158,9 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be true or false, got {value!r}"
     if name == "device":
         return _device_problem(value)
+    if name == "select_on" and value is not None and not (
+            isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value)):
+        return f"must be a list of quantity names (e.g. [\"geometry\"]) or None (unset), got {value!r}"
     return None
 
 
@@ -173,8 +183,16 @@ def _device_problem(value) -> Optional[str]:
 # best.pt is chosen on the validation error smoothed by an exponential moving average
 # over evaluations, which a few lucky scenes of a small validation split cannot move much.
 SMOOTHING = 0.3
-SELECTION_RULE = (f"best.pt: the lowest validation error smoothed by an exponential moving average over "
-                  f"evaluations (weight {SMOOTHING} on the newest); last.pt: the final weights")
+
+
+def selection_rule(select_on: Optional[Sequence[str]] = None) -> str:
+    r"""How ``best.pt`` is chosen, in words (the report prints it)."""
+    error = f"validation error of {' and '.join(select_on)} (mean over the solids)" if select_on else "validation error"
+    return (f"best.pt: the lowest {error} smoothed by an exponential moving average over evaluations "
+            f"(weight {SMOOTHING} on the newest); last.pt: the final weights")
+
+
+SELECTION_RULE = selection_rule()
 
 
 @dataclass
@@ -249,6 +267,8 @@ class Trainer:
         self.optimizer = OPTIMIZERS[config.optimizer](params, lr=config.lr, weight_decay=config.weight_decay,
                                                       fused=fused)
         self.steps_per_epoch = len(self.sampler)
+        if config.select_on:
+            self._check_select_on(config.select_on)
 
     # -- schedule -------------------------------------------------------------------
     def progress(self) -> float:
@@ -453,14 +473,28 @@ class Trainer:
     def _out_of_budget(self) -> bool:
         return bool(self.config.budget) and self.state.wall_seconds >= self.config.budget
 
+    def _check_select_on(self, names: Sequence[str]) -> None:
+        if self.task == "rollout":
+            raise ValueError(f"Trainer: select_on = {list(names)} applies to long-time runs; a rollout's "
+                             "best.pt is chosen on its RMSE (unset train.select_on)")
+        known = [metric_name(q.name) for q in self.quantities]
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ValueError(f"Trainer: select_on names {unknown}, but the evaluation's quantities are {known}")
+
     def evaluate_error(self) -> tuple[float, dict]:
-        r"""The validation error and, for long-time runs, the metrics per solid and quantity."""
+        r"""The validation error (over ``select_on``'s quantities where it is set) and,
+        for long-time runs, the metrics per solid and quantity."""
         if self.task == "rollout":
             result = evaluate_rollout(self.predictor, self.eval_set, self.config.device,
                                       max_trajectories=self.config.eval_items)
             return result["rmse_all"], {}
         result = evaluate(self.predictor, self.eval_set, self.config.device, max_items=self.config.eval_items)
-        return result["error"], result["metrics"]
+        if not self.config.select_on:
+            return result["error"], result["metrics"]
+        # a quantity a solid has none of (an elastic part's PEEQ) is absent from its metrics
+        chosen = [m[n] for m in result["metrics"].values() for n in self.config.select_on if n in m]
+        return (sum(chosen) / len(chosen) if chosen else result["error"]), result["metrics"]
 
     # -- checkpoints ---------------------------------------------------------------------
     def _path(self, name: str) -> Optional[str]:
