@@ -122,7 +122,8 @@ def main() -> int:
         *sorted(os.path.join(designs, d) for d in os.listdir(designs) if d.startswith("run_")),
         "--vtu", os.path.join(out, "designs"))
     print(f"ParaView: open {out}/vtu/*.vtm (prediction_*, target_*, error_* on the original tetrahedra, in mm "
-          f"at the original site) and {out}/designs/*.vtm (the new designs' prediction_*)")
+          f"at the original site; S on the cells too, as the runs store it) and {out}/designs/*.vtm "
+          "(the new designs' prediction_*)")
     return 0
 
 
