@@ -152,6 +152,9 @@ def test_predict_a_new_design_as_the_same_run_with_results_is_predicted(tmp_path
         assert not [k for k in b.point_data if k.startswith(("target_", "error_"))]   # no results to compare
         for key in fields:
             np.testing.assert_allclose(b.point_data[key], a.point_data[key], rtol=1e-5, atol=1e-6)
+        # S is cell data in the runs: the design's goes onto its cells as the run's did
+        assert set(b.cell_data) == {"prediction_S"}
+        np.testing.assert_allclose(b.cell_data["prediction_S"][0], a.cell_data["prediction_S"][0], rtol=1e-5)
     assert np.abs(new[-1].point_data["prediction_displacement"]).max() > 0
 
 

@@ -596,6 +596,12 @@ class FileRuns(SceneDataset):
     def run_names(self) -> list[str]:
         return list(self._split_runs)
 
+    @property
+    def cell_fields(self) -> dict[str, list[str]]:
+        r"""Per deformable solid, the targets its files store on cells (export writes
+        them back onto the cells too; checkpoints keep this for ``predict``)."""
+        return {solid: list(m.get("cell_fields", ())) for solid, m in self._meshes[0].items()} if self._meshes else {}
+
     def meshes(self, i: int) -> dict:
         r"""The original meshes (:class:`~torch_unisoma.io.read.SolidMesh`) of run ``i`` of this split."""
         return original_meshes(self._meshes[i], self.samples[i], self.schema)

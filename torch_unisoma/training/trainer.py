@@ -508,8 +508,10 @@ class Trainer:
         quantities = [(q.name, list(q.columns)) for q in getattr(self.train_set, "quantities", ())]
         # and the mesh edges it was trained on, which evaluation and prediction must build alike
         edges = {"k": mesh_edges_k(self.train_set)} if hasattr(self.train_set, "mesh_edges") else {}
+        # and which targets your own files store on cells, so that predictions of new designs go there too
+        cells = {"cell_fields": self.train_set.cell_fields} if hasattr(self.train_set, "cell_fields") else {}
         save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
-                        config=asdict(self.config), task=self.task, quantities=quantities, **edges)
+                        config=asdict(self.config), task=self.task, quantities=quantities, **edges, **cells)
 
     def resume(self, path: Optional[str] = None) -> "Trainer":
         """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
