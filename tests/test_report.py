@@ -81,3 +81,23 @@ def test_a_best_checkpoint_that_is_the_last_is_one_row(tmp_path):
              if line.startswith("| ") and not line.startswith("| model")]
     table = ["| unisoma (best = last)", "| graphsage (best, epoch 2 of 5)", "| graphsage (last)"]
     assert lines == table + ["| trivial"] + table    # the mean table, then the median one (no trivial median)
+
+
+def test_the_report_states_how_each_run_chose_its_best_checkpoint(tmp_path):
+    from torch_unisoma.training.trainer import selection_rule
+
+    def chosen(select_on=None, **changes):
+        r = result(**changes, **({"train__select_on": select_on} if select_on else {}))
+        r["selection"] = selection_rule(select_on)
+        return r
+
+    write_report([chosen(seed=0), chosen(seed=1)], str(tmp_path), "test data", {"platform": "test"})
+    assert json.loads((tmp_path / "report.json").read_text())["selection"] == selection_rule()
+    assert f"Checkpoints: {selection_rule()}." in (tmp_path / "report.md").read_text()
+    write_report([chosen(), chosen(["geometry"])], str(tmp_path), "test data", {"platform": "test"})
+    by_run = json.loads((tmp_path / "report.json").read_text())["selection"]
+    assert by_run == {"unisoma (select_on=None)": selection_rule(),
+                      "unisoma (select_on=['geometry'])": selection_rule(["geometry"])}
+    text = (tmp_path / "report.md").read_text()
+    assert "Checkpoints, by run:\n- unisoma (select_on=None): best.pt: the lowest validation error smoothed" in text
+    assert "- unisoma (select_on=['geometry']): best.pt: the lowest validation error of geometry (mean" in text

@@ -5,9 +5,10 @@ r"""Reports a person can look at: ``report.md``, ``report.json``,
 
 ``report.json`` has the shape ``{"models": [{"model", "checkpoint" ('best' or
 'last'), "best_epoch", "epochs", "params", "wall_seconds", "train_seconds", "step_ms", "infer_ms",
-"metrics": {solid: {quantity: value}}, "clocks": {...}, "curve": [{step,
-seconds, wall_seconds, error, smoothed, metrics}, ...]}], "selection",
-"comparable", "dataset", "machine"}``; a row ``"model": "trivial"`` (no motion,
+"metrics": {solid: {quantity: value}}, "clocks": {...}, "selection", "curve": [{step,
+seconds, wall_seconds, error, smoothed, metrics}, ...]}], "selection" (the rule that
+chose ``best.pt``, or ``{label: rule}`` where the runs differ), "comparable", "dataset",
+"machine"}``; a row ``"model": "trivial"`` (no motion,
 mean stress) shows what doing nothing scores. ``clocks`` holds the run's CPU
 share and whether it was starved by other work (see
 :mod:`torch_unisoma.training.clock`).
@@ -134,6 +135,7 @@ def _rows(results: Sequence[dict]) -> list[dict]:
     for label, runs in _group(results):
         first = runs[0]
         base = {"model": first["model"], "label": label, "params": first.get("params"),
+                "selection": first.get("selection"),
                 "seeds": [r.get("seed") for r in runs] if len(runs) > 1 else None,
                 "clocks": _merge_clocks([r.get("clocks") for r in runs])}
         for key in ("wall_seconds", "train_seconds", "step_ms", "infer_ms"):
@@ -226,7 +228,14 @@ def _shown(rows: list[dict]) -> list[tuple[str, dict]]:
     return shown
 
 
-def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional[str], error_map: bool) -> str:
+def _selection(rows: list[dict]):
+    r"""How each run chose its ``best.pt``: one rule, or ``{label: rule}`` where runs differ."""
+    rules = {r["label"]: r["selection"] for r in rows if r.get("checkpoint") == "best" and r.get("selection")}
+    distinct = list(dict.fromkeys(rules.values()))
+    return None if not distinct else distinct[0] if len(distinct) == 1 else rules
+
+
+def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map: bool) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
     head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
         f"{s} {q}" for s, q in columns]
@@ -242,7 +251,9 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection: Optional
              "other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
              "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
              "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
-    if selection:
+    if isinstance(selection, dict):
+        lines += ["Checkpoints, by run:"] + [f"- {label}: {rule}." for label, rule in selection.items()] + [""]
+    elif selection:
         lines += [f"Checkpoints: {selection}.", ""]
     seeds = next((r["seeds"] for r in rows if r.get("seeds")), None)
     if seeds:
@@ -299,7 +310,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     _check_one_dataset(results)
     os.makedirs(out_dir, exist_ok=True)
     rows = _rows(results)
-    selection = next((r.get("selection") for r in results if r.get("selection")), None)
+    selection = _selection(rows)
     comparable, starved = _comparable(rows)
     report = {"models": rows, "selection": selection, "comparable": comparable, "starved": starved,
               "dataset": dataset, "machine": machine}
