@@ -340,3 +340,18 @@ def test_resuming_with_other_model_settings_names_them(press, tmp_path):
     other = small(train, "graphsage")
     with pytest.raises(ValueError, match=r"holds a unisoma with .* but this run builds a graphsage"):
         Trainer(other, train, evaluation, settings, out_dir=str(tmp_path)).resume()
+
+
+def test_resuming_with_another_selection_rule_chooses_best_afresh(press, tmp_path):
+    train, evaluation = press
+    Trainer(small(train), train, evaluation, TrainConfig(epochs=2, **CONFIG), out_dir=str(tmp_path)).train()
+    same = Trainer(small(train), train, evaluation, TrainConfig(epochs=3, **CONFIG), out_dir=str(tmp_path)).resume()
+    assert same.state.best < float("inf") and same.state.best_epoch > 0
+    said = []
+    other = Trainer(small(train), train, evaluation, TrainConfig(epochs=3, select_on=["geometry"], **CONFIG),
+                    out_dir=str(tmp_path), log=said.append).resume()
+    assert other.state.best == float("inf") and other.state.smoothed is None and other.state.best_epoch == 0
+    assert "select_on is ['geometry'] where the run had None: best.pt is chosen afresh" in said[-1]
+    state = other.train()
+    geometry = state.curve[-1]["metrics"]["plate"]["geometry"]
+    assert state.best_epoch == 3 and state.curve[-1]["error"] == pytest.approx(geometry, rel=1e-12)

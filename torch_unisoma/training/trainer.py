@@ -523,4 +523,10 @@ class Trainer:
         self.state = TrainState(**payload["progress"]["state"])
         within = f" (epoch {self.state.epoch + 1}, batch {self.state.batch})" if self.state.batch else ""
         self.log(f"resumed from {path} at epoch {self.state.epoch}{within}")
+        before = payload["progress"].get("config", {}).get("select_on")
+        if before != self.config.select_on:
+            # the smoothed curve and its minimum were of other quantities: choose afresh from here
+            self.state.best, self.state.smoothed, self.state.best_epoch = math.inf, None, 0
+            self.log(f"select_on is {self.config.select_on} where the run had {before}: best.pt is chosen "
+                     "afresh from the next evaluation on")
         return self
