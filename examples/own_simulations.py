@@ -121,9 +121,8 @@ def main() -> int:
     cli("predict", "--config", config, "--checkpoint", os.path.join(out, "best.pt"),
         *sorted(os.path.join(designs, d) for d in os.listdir(designs) if d.startswith("run_")),
         "--vtu", os.path.join(out, "designs"))
-    print(f"ParaView: open {out}/vtu/*.vtm (prediction_*, target_*, error_* on the original tetrahedra, in mm "
-          f"at the original site; S on the cells too, as the runs store it) and {out}/designs/*.vtm "
-          "(the new designs' prediction_*)")
+    print(f"ParaView: open {out}/vtu/*.vtm (prediction_*, target_*, error_* on the original tetrahedra, in mm at the "
+          f"site; S on the cells too, as stored) and {out}/designs/*.vtm (the new designs' prediction_*)")
     return 0
 
 
