@@ -170,10 +170,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
         if given != taken:
             raise ValueError(f"predict: run {name!r}: the checkpoint takes {taken} input channels per point, "
                              f"the design gives {given} (its coordinates and the manifest's inputs)")
-        meshes = original_meshes(item["meshes"], sample, schema)
-        for solid, names in payload["progress"].get("cell_fields", {}).items():   # a design has no results to tell
-            if solid in meshes:
-                meshes[solid].cell_fields = tuple(names)
+        meshes = original_meshes(item["meshes"], sample, schema, payload["progress"].get("cell_fields"))
 
         def scene(t: int, target: int, edges: Optional[ObjectKNNGraph] = None):
             data = with_file_frame(scene_from_frames(schema, sample, t, target, edges), sample, manifest)

@@ -293,14 +293,17 @@ def with_file_frame(data: HeteroData, sample: dict, manifest: dict) -> HeteroDat
     return data
 
 
-def original_meshes(meshes: dict, sample: dict, schema: SceneSchema) -> dict[str, SolidMesh]:
-    r"""Per deformable solid, its original mesh as :func:`read_run` kept it (``item["meshes"]``)."""
+def original_meshes(meshes: dict, sample: dict, schema: SceneSchema,
+                    cell_fields: Optional[dict] = None) -> dict[str, SolidMesh]:
+    r"""Per deformable solid, its original mesh as :func:`read_run` kept it (``item["meshes"]``);
+    ``cell_fields`` (solid → names, as a checkpoint keeps them) says which targets are
+    cell data where the files cannot (a new design has no results)."""
     out = {}
     for solid, m in meshes.items():
         cells = [(kind, index.numpy()) for kind, index in m["cells"]]
         used = sample["node_id"][schema.deformable.index(solid)].numpy()
-        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used,
-                               cell_fields=tuple(m.get("cell_fields", ())))
+        names = cell_fields.get(solid, ()) if cell_fields is not None else m.get("cell_fields", ())
+        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used, cell_fields=tuple(names))
     return out
 
 
