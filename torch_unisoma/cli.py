@@ -310,9 +310,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"interrupted: {error or 'stopped; finished files are kept, run the command again to go on'}",
               file=sys.stderr)
         return 128 + getattr(error, "signum", signal.SIGINT)   # the shell's convention: 130 for Ctrl-C
-    except (ValueError, FileNotFoundError, ImportError) as error:
-        # bad input (a config key, a data file, a field, a missing extra) is said in one line;
-        # TORCH_UNISOMA_DEBUG=1 shows the traceback instead
+    except (ValueError, OSError, ImportError) as error:
+        # bad input (a config key, a data file, a field, a missing extra, a folder that cannot be
+        # written) is said in one line; TORCH_UNISOMA_DEBUG=1 shows the traceback instead
         import os
 
         if os.environ.get("TORCH_UNISOMA_DEBUG", "") not in ("", "0"):

@@ -7,6 +7,7 @@ Sections and keys (unknown keys are errors that name the key)::
     source = "simulated"         # or "paper", or "files" (your own runs, described by a manifest)
     scene = "press"              # a simulated family, or a paper dataset name
     manifest = "runs.toml"       # files: the manifest of your runs (see torch_unisoma.datasets.files)
+    cache = "cache"              # files: where the processed runs go (default: beside the manifest)
     root = "data"                # cache (simulated) or the folder of the pickles (paper)
     task = "longtime"            # or "rollout"
     num_train = 256              # simulated samples per split
@@ -20,6 +21,10 @@ Sections and keys (unknown keys are errors that name the key)::
     name = "unisoma"             # or "meshgraphnet", "graphsage"; other keys are its constructor kwargs
     [train]                      # the fields of torch_unisoma.training.TrainConfig
     epochs = 100
+
+Relative paths in a file (``out``, ``data.root``, ``data.manifest``, ``data.cache``)
+are relative to that file's folder; given as flags or ``--set``, to the current
+directory. A run's own ``config.json`` holds them absolute.
 """
 from __future__ import annotations
 
@@ -42,7 +47,7 @@ DEFAULTS: dict[str, Any] = {
     "out": "runs/default",
     "data": {"source": "simulated", "scene": "press", "root": "data", "task": None, "num_train": 256,
              "num_eval": 32, "num_test": 32, "seed": 0, "k": 3, "frames": None, "ood": False,
-             "manifest": None},
+             "manifest": None, "cache": None},
     "model": {"name": "unisoma"},
     "train": {f.name: f.default for f in dataclasses.fields(TrainConfig)},
 }
@@ -132,8 +137,25 @@ def validate_config(config: dict) -> dict:
     data, model, train = config["data"], config["model"], config["train"]
     if data["source"] not in ("simulated", "paper", "files"):
         raise ConfigError(f"config: 'data.source' must be 'simulated', 'paper' or 'files', got {data['source']!r}")
-    if data["source"] == "files" and not isinstance(data["manifest"], str):
-        raise ConfigError("config: 'data.manifest' must name the manifest (TOML) of your runs for source 'files'")
+    if data["source"] == "files" and not (isinstance(data["manifest"], str) and data["manifest"]):
+        raise ConfigError("config: 'data.manifest' must name the manifest (TOML) of your runs for source 'files', "
+                          f"got {data['manifest']!r}")
+    if not (isinstance(config["out"], str) and config["out"]):
+        raise ConfigError(f"config: 'out' must be the path of the run folder, got {config['out']!r}")
+    for key in ("root", "scene"):
+        if not (isinstance(data[key], str) and data[key]):
+            raise ConfigError(f"config: 'data.{key}' must be a string, got {data[key]!r}")
+    for key in ("manifest", "cache"):
+        if data[key] is not None and not (isinstance(data[key], str) and data[key]):
+            raise ConfigError(f"config: 'data.{key}' must be a path (a string), got {data[key]!r}")
+    if data["task"] is not None and data["task"] not in ("longtime", "rollout"):
+        raise ConfigError(f"config: 'data.task' must be 'longtime' or 'rollout', got {data['task']!r}")
+    if isinstance(data["seed"], bool) or not isinstance(data["seed"], int):
+        raise ConfigError(f"config: 'data.seed' must be an integer, got {data['seed']!r}")
+    if data["frames"] is not None and not (is_positive_int(data["frames"]) and data["frames"] >= 2):
+        raise ConfigError(f"config: 'data.frames' must be an integer >= 2, got {data['frames']!r}")
+    if not isinstance(data["ood"], bool):
+        raise ConfigError(f"config: 'data.ood' must be true or false, got {data['ood']!r}")
     if model["name"] not in MODELS:
         raise ConfigError(f"config: 'model.name' must be one of {sorted(MODELS)}, got {model['name']!r}")
     accepted = inspect.signature(MODELS[model["name"]]).parameters
@@ -154,12 +176,31 @@ def validate_config(config: dict) -> dict:
     return config
 
 
+PATHS = (("out",), ("data", "root"), ("data", "manifest"), ("data", "cache"))
+
+
+def _resolve_paths(config: dict, given: Mapping, base: str) -> dict:
+    r"""The path keys that ``given`` sets, relative to ``base``, made absolute (an absolute
+    one stays as it is)."""
+    for keys in PATHS:
+        node, raw = config, given
+        for key in keys[:-1]:
+            node, raw = node[key], raw.get(key, {}) if isinstance(raw, Mapping) else {}
+        value = raw.get(keys[-1]) if isinstance(raw, Mapping) else None
+        if isinstance(value, str) and value:
+            node[keys[-1]] = os.path.abspath(os.path.join(base, os.path.expanduser(value)))
+    return config
+
+
 def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> dict:
-    """Defaults, then the file, then the overrides; validated."""
+    """Defaults, then the file, then the overrides; validated. Relative paths in the file
+    are taken from the file's folder, those of overrides from the current directory."""
     config = copy.deepcopy(DEFAULTS)
     if path:
-        config = _merge(config, _read(path))
-    return validate_config(apply_overrides(config, overrides))
+        given = _read(path)
+        config = _resolve_paths(_merge(config, given), given, os.path.dirname(os.path.abspath(path)))
+    config = validate_config(apply_overrides(config, overrides))
+    return _resolve_paths(config, config, os.getcwd())       # the defaults' and the flags' from here
 
 
 def train_config(config: dict) -> TrainConfig:

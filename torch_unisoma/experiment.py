@@ -25,13 +25,15 @@ __all__ = ["make_dataset", "run_training", "run_evaluation", "run_demo", "demo_o
 def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
     data = config["data"]
     task = task or data["task"]
+    progress = progress and config["train"]["progress"]       # train.progress = false quiets every bar
     if data["source"] == "simulated":
         count = {"train": data["num_train"], "eval": data["num_eval"], "test": data["num_test"]}[split]
         kwargs = {"frames": data["frames"]} if data["frames"] else {}
         return SimulatedScenes(data["root"], data["scene"], split=split, task=task, num_samples=count,
                                seed=data["seed"], ood=data["ood"], k=data["k"], progress=progress, **kwargs)
     if data["source"] == "files":
-        return FileRuns(data["manifest"], split=split, task=task, k=data["k"], progress=progress)
+        return FileRuns(data["manifest"], split=split, task=task, k=data["k"], progress=progress,
+                        root=data["cache"])
     if data["scene"] not in PAPER_DATASETS:
         raise ValueError(f"config: 'data.scene' must be one of {sorted(PAPER_DATASETS)} for source 'paper', "
                          f"got {data['scene']!r}")

@@ -128,7 +128,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
                     task: Optional[str] = None, progress: bool = False) -> list[str]:
     r"""Predicts new designs: run folders laid out as the manifest of ``config``
     (``data.source = "files"``) says, without results. Each solid is read at its
-    input frame, the tools along their motion (:func:`~torch_unisoma.datasets.files.read_run`
+    input frame, the tools along their motion (:func:`~torch_unisoma.datasets.run_reader.read_run`
     with ``design=True``), and the predictions go onto each solid's original mesh,
     numbering and units: ``{run}.vtm`` of the target frame for ``task='longtime'``,
     ``{run}.pvd`` over every frame for ``'rollout'`` (default: the configuration's
@@ -136,7 +136,8 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     deviations of the training runs from their mean (a tool pressed far deeper, a
     solid far larger) is warned about, naming the object and channel. ``progress``
     shows a bar of designs (on a terminal). Returns the paths written."""
-    from .datasets.files import original_meshes, read_manifest, read_run, target_frame, with_file_frame
+    from .datasets.manifest import read_manifest
+    from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
     from .datasets.scenes import Quantity, scene_from_frames, trajectory_length
     from .io import export_scene
     from .io.write import default_quantities

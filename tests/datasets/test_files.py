@@ -9,7 +9,7 @@ import torch
 
 from cae_runs import SITE, write_run, write_runs
 from torch_unisoma import validate_scene
-from torch_unisoma.datasets import FileRuns, files, read_manifest
+from torch_unisoma.datasets import FileRuns, files, read_manifest, run_reader
 
 
 def test_runs_become_scenes_in_metres_about_a_local_origin(tmp_path):
@@ -78,20 +78,50 @@ def test_time_series_forms_give_the_same_scenes(tmp_path, form):
         torch.testing.assert_close(a["load"].x, b["load"].x)
 
 
-def test_processed_once_and_rebuilt_when_a_run_changes(tmp_path, monkeypatch):
+def test_processed_per_run_and_only_the_changed_run_again(tmp_path, monkeypatch):
     manifest = write_runs(str(tmp_path), 4, 3)
     first = FileRuns(manifest, "train", progress=False)
+    processed = first.processed_dir
+    assert sorted(f for f in os.listdir(processed) if f.startswith("run_")) == [f"run_{i:03d}.pt" for i in range(4)]
+    read = []
+    real = run_reader.read_run
 
-    def fail(*args, **kwargs):
-        raise AssertionError("processed again")
+    def counting(manifest, name, *args, **kwargs):
+        read.append(name)
+        return real(manifest, name, *args, **kwargs)
 
-    monkeypatch.setattr(files, "_read_run_unchecked", fail)
-    assert len(FileRuns(manifest, "eval", progress=False)) == 1          # from processed/
-    monkeypatch.undo()
-    write_run(str(tmp_path / "run_000"), 7, 3)                           # the run changes on disk
+    monkeypatch.setattr(files, "read_run", counting)
+    assert len(FileRuns(manifest, "eval", progress=False)) == 1 and read == []         # all from processed/
+    # another split of the same runs reads nothing again either
+    text = open(manifest).read()
+    open(manifest, "w").write(text.replace('eval = ["run_002"]', 'eval = ["run_001"]'))
+    assert FileRuns(manifest, "eval", progress=False).run_names == ["run_001"] and read == []
+    open(manifest, "w").write(text)
+    write_run(str(tmp_path / "run_000"), 7, 3)                           # one run changes on disk
     changed = FileRuns(manifest, "train", progress=False)
-    assert changed.processed_dir != first.processed_dir
+    assert read == ["run_000"] and changed.processed_dir == processed    # that run only, in place
     assert not torch.equal(changed[0]["deformable"].y, first[0]["deformable"].y)
+    write_run(str(tmp_path / "run_004"), 4, 3)                           # a run is added
+    FileRuns(manifest, "train", progress=False)
+    assert read == ["run_000", "run_004"]
+    shutil.rmtree(tmp_path / "run_001")                                  # a run is removed
+    assert FileRuns(manifest, "train", progress=False).run_names == ["run_000", "run_004"]
+    assert read == ["run_000", "run_004"]
+    assert not os.path.exists(os.path.join(processed, "run_001.pt"))     # nothing stale left behind
+    assert os.listdir(os.path.dirname(processed)) == [os.path.basename(processed)]
+    # a change of how runs are read (not of the splits) reprocesses every run
+    open(manifest, "w").write(text.replace("length_scale = 1e-3", "length_scale = 1e-2"))
+    FileRuns(manifest, "train", progress=False)
+    assert sorted(read[2:]) == ["run_000", "run_002", "run_003", "run_004"]
+
+
+def test_the_cache_can_go_elsewhere_and_an_unwritable_one_is_named(tmp_path):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    elsewhere = FileRuns(manifest, "train", progress=False, root=str(tmp_path / "cache"))
+    assert elsewhere.processed_dir.startswith(str(tmp_path / "cache")) and not (tmp_path / "runs" / "processed").exists()
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(ValueError, match=r"the processed runs cannot be written to .*file.*: set data.cache"):
+        FileRuns(manifest, "train", progress=False, root=str(tmp_path / "file"))
 
 
 def test_tools_as_frame_files_and_as_rigid_transforms(tmp_path):
@@ -162,23 +192,29 @@ def test_a_design_is_read_at_its_input_frame_with_the_tools_motion(tmp_path):
     shutil.copy(tmp_path / "run_000" / "punch.stl", design / "punch.stl")
     motion = np.array([[0.0, 0.0, -0.3 * t] for t in range(6)])        # longer than the training runs
     np.savetxt(design / "punch.csv", motion, delimiter=",")
-    item = files.read_run(read_manifest(manifest), "new", str(design), design=True)
+    item = run_reader.read_run(read_manifest(manifest), "new", str(design), design=True)
     sample = item["sample"]
     assert sample["extra"] is None and item["info"]["quantities"] == [("displacement", [0, 1, 2])]
     positions, punch = sample["deformable"][0], sample["rigid"][0]
     assert positions.shape[0] == punch.shape[0] == 6                    # the frames of the motion
     assert torch.equal(positions, positions[:1].expand_as(positions))   # later positions unknown: frame 0's
     torch.testing.assert_close(punch[-1] - punch[0], torch.tensor([0.0, 0.0, -1.5e-3]).expand_as(punch[0]))
-    assert files.target_frame(read_manifest(manifest), sample) == 5     # max_load: where the punch is deepest
+    assert run_reader.target_frame(read_manifest(manifest), sample) == 5     # max_load: where the punch is deepest
 
     static = tmp_path / "static.toml"
     static.write_text(open(manifest).read().replace('translation = "punch.csv"\n', "").replace(
         'folders = "run_*"', 'folders = ["run_000"]'))
+    with pytest.raises(ValueError, match=r"static.toml': tool 'punch' is a load \(schema.loads\) but \[tools.punch\] "
+                                         "gives it no motion"):
+        read_manifest(str(static))
+    still = tmp_path / "still.toml"                 # a tool that is no load may stand still, but not in a design
+    still.write_text(static.read_text().replace('loads = ["punch"]', "loads = []"))
     with pytest.raises(ValueError, match="run 'new': a design's frames come from its tools' motion, but no tool moves"):
-        files.read_run(read_manifest(str(static)), "new", str(design), design=True)
-    with pytest.raises(ValueError, match=r"run 'new': solid 'plate': .* gives 1 frame\(s\); a sample needs frames 0 "
-                                         r"and later \(a new design without results is predicted by `predict`\)"):
-        files.read_run(read_manifest(manifest), "new", str(design))
+        run_reader.read_run(read_manifest(str(still)), "new", str(design), design=True)
+    with pytest.raises(ValueError, match=r"run 'new': solid 'plate': .* gives no frame after the input frame 0: a "
+                                         r"sample needs a later frame \(a new design without results is predicted "
+                                         r"by `predict`\)"):
+        run_reader.read_run(read_manifest(manifest), "new", str(design))
 
 
 CRUSH = """\

@@ -1,6 +1,7 @@
 r"""Datasets of multi-solid scenes in the scene contract, each with its ``.schema``."""
 from .base import SceneDataset
-from .files import FileRuns, read_manifest
+from .files import FileRuns
+from .manifest import read_manifest
 from .paper import (BilateralStamping, CavityExtruding, CavityGrasping, DeformingPlate, PaperDataset, RiceGrip,
                     TissueManipulation, UnilateralStamping)
 from .scenes import Quantity

@@ -156,6 +156,41 @@ class SolidMesh:
         return (total / np.maximum(count, 1)[:, None])[self.used]
 
 
+def cut_short(path: str) -> Optional[str]:
+    r"""How ``path`` shows that it ends before its data does, or ``None``: an XML file
+    (VTK, XDMF) without its closing tag, a binary STL shorter than its triangle count
+    says. A reader's own message for such a file rarely says so."""
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as f:
+            head = f.read(84)
+            f.seek(max(0, size - 256))
+            tail = f.read().rstrip()
+    except OSError:
+        return None
+    text = head.lstrip()
+    if text.startswith(b"<"):
+        for root in (b"VTKFile", b"Xdmf"):
+            if root in head and not tail.endswith(b"</" + root + b">"):
+                return f"it ends without the closing </{root.decode()}> tag"
+        return None
+    if path.lower().endswith(".stl") and not text.lower().startswith(b"solid") and len(head) == 84:
+        triangles = int(np.frombuffer(head[80:84], dtype="<u4")[0])
+        if size < 84 + 50 * triangles:
+            return f"its header counts {triangles} triangles ({84 + 50 * triangles} bytes) but it has {size} bytes"
+    return None
+
+
+def unreadable(what: str, path: str, reader: str, detail: str = "") -> ValueError:
+    r"""The error for a file that ``reader`` could not read, saying so plainly when the
+    file is cut short (a truncated copy, or one still being written)."""
+    short = cut_short(path)
+    if short:
+        return ValueError(f"{what}: {path!r} is cut short ({short}): a truncated copy, or a file still "
+                          "being written?")
+    return ValueError(f"{what}: {reader} cannot read {path!r}" + (f": {detail}" if detail else ""))
+
+
 def _meshio_read(path: str, what: str):
     import meshio
 
@@ -163,9 +198,9 @@ def _meshio_read(path: str, what: str):
         return meshio.read(path)
     except SystemExit:
         # meshio ends the process when no reader accepts the file; a folder of runs must go on
-        raise ValueError(f"{what}: meshio cannot read {path!r} (no reader for its format accepted it)") from None
+        raise unreadable(what, path, "meshio", "no reader for its format accepted it") from None
     except Exception as error:  # meshio raises many types for unreadable files
-        raise ValueError(f"{what}: meshio cannot read {path!r}: {error}") from None
+        raise unreadable(what, path, "meshio", f"{type(error).__name__}: {error}") from None
 
 
 def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = None, step: int = 0) -> SolidMesh:
@@ -225,7 +260,16 @@ def solid_mesh(mesh, path: str = "<meshio.Mesh>", what: str = "read_solid") -> S
                              f"but the file has {len(points)} points")
     used = (np.unique(np.concatenate([c.reshape(-1) for _, c in cells])) if any(c.size for _, c in cells)
             else np.arange(len(points)))
+    check_finite_points(points[used], path, what)
     return SolidMesh(path, points, cells, dict(mesh.point_data), dict(mesh.cell_data), used.astype(np.int64))
+
+
+def check_finite_points(points: np.ndarray, path: str, what: str) -> None:
+    r"""A ``ValueError`` naming the file when a point it uses has a NaN or infinite coordinate."""
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{what}: {path!r}: {int(bad.sum())} point(s) have NaN or infinite coordinates "
+                         f"(the first: point {int(np.flatnonzero(bad)[0])} of those its cells use)")
 
 
 def _warn_orphans(mesh: SolidMesh) -> None:
@@ -243,15 +287,18 @@ def read_solid(path: str, fields: Sequence[str] = (), instance: Optional[str] = 
     return mesh.points[mesh.used], {name: mesh.field(name) for name in fields}
 
 
-def _load_trimesh(path: str):
+def _load_trimesh(path: str, what: str = "read_tool"):
     import trimesh
 
+    short = cut_short(path)     # trimesh reads a cut-short binary STL as fewer triangles, without a word
+    if short:
+        raise unreadable(what, path, "trimesh")
     try:
         loaded = trimesh.load(path)
     except SystemExit:
-        raise ValueError(f"read_tool: trimesh cannot read {path!r}") from None
+        raise unreadable(what, path, "trimesh") from None
     except Exception as error:
-        raise ValueError(f"read_tool: trimesh cannot read {path!r}: {error}") from None
+        raise unreadable(what, path, "trimesh", f"{type(error).__name__}: {error}") from None
     if isinstance(loaded, trimesh.Scene):
         geometries = list(loaded.dump()) if len(loaded.geometry) else []
         meshes = [g for g in geometries if isinstance(g, trimesh.Trimesh)]
@@ -262,43 +309,45 @@ def _load_trimesh(path: str):
     return loaded
 
 
-def read_tool(path: str, num_points: Optional[int] = None, seed: int = 0) -> np.ndarray:
+def read_tool(path: str, num_points: Optional[int] = None, seed: int = 0, what: str = "read_tool") -> np.ndarray:
     r"""Points ``[M, 3]`` (float64) of a rigid tool.
 
     Surfaces (STL, OBJ, PLY, ...) give their vertices, or with ``num_points``
     exactly that many points on the surface: trimesh's even sampling, topped up
     by area-weighted sampling where it returns fewer. Point clouds (a PLY of
     vertices only) give their points, or ``num_points`` of them drawn without
-    replacement. Other formats are read with meshio (their used points).
+    replacement. Other formats are read with meshio (their used points). ``what``
+    names the tool in errors.
     """
     import trimesh
 
-    _exists(path, "read_tool")
+    _exists(path, what)
     if num_points is not None and (not isinstance(num_points, (int, np.integer)) or num_points < 1):
-        raise ValueError(f"read_tool: {path!r}: num_points must be a positive integer, got {num_points!r}")
+        raise ValueError(f"{what}: {path!r}: num_points must be a positive integer, got {num_points!r}")
     if not path.lower().endswith(TOOL_SURFACE_FORMATS):
-        mesh = read_mesh(path, "read_tool")
+        mesh = read_mesh(path, what)
         vertices = mesh.points[mesh.used]
         faces = None
     else:
-        loaded = _load_trimesh(path)
+        loaded = _load_trimesh(path, what)
         vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
         faces = getattr(loaded, "faces", None)
         if faces is not None and len(faces) == 0:
             faces = None
     if len(vertices) == 0:
-        raise ValueError(f"read_tool: {path!r} has no vertices")
+        raise ValueError(f"{what}: {path!r} has no vertices")
+    check_finite_points(vertices, path, what)
     if num_points is None:
         return vertices
     rng = np.random.default_rng(seed)
     if faces is None:
         if num_points > len(vertices):
-            raise ValueError(f"read_tool: {path!r} is a point cloud of {len(vertices)} points; "
+            raise ValueError(f"{what}: {path!r} is a point cloud of {len(vertices)} points; "
                              f"cannot take {num_points}")
         return vertices[np.sort(rng.choice(len(vertices), num_points, replace=False))]
     surface = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     if not surface.area > 0:
-        raise ValueError(f"read_tool: {path!r}: the surface has zero area; cannot sample points on it")
+        raise ValueError(f"{what}: {path!r}: the surface has zero area; cannot sample points on it")
     points, _ = trimesh.sample.sample_surface_even(surface, num_points, seed=seed)
     points = np.asarray(points, dtype=np.float64)[:num_points]
     if len(points) < num_points:

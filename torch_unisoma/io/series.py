@@ -34,7 +34,7 @@ import numpy as np
 from .exodus import is_exodus
 from .read import SolidMesh, exodus_frames, read_mesh
 
-__all__ = ["read_frames", "frame_pattern_files"]
+__all__ = ["read_frames", "frame_pattern_files", "frame_numbers"]
 
 _FIELD = re.compile(r"\{frame(?::[^}]*)?\}")
 
@@ -42,6 +42,17 @@ _FIELD = re.compile(r"\{frame(?::[^}]*)?\}")
 def frame_pattern_files(pattern: str, folder: str) -> list[str]:
     r"""The files matching a ``{frame}`` pattern under ``folder``, ordered by frame number."""
     return [p for _, p in _numbered_files(pattern, folder)]
+
+
+def frame_numbers(spec: str, folder: str, count: int) -> list[int]:
+    r"""The numbers of the ``count`` frames :func:`read_frames` gives for ``spec``: those in
+    the file names for a ``{frame}`` pattern, else their positions (0, 1, ...): a ``.pvd``,
+    XDMF or Exodus series is counted from 0 in time order."""
+    if _FIELD.search(spec):
+        numbers = [n for n, _ in _numbered_files(spec, folder)]
+        if len(numbers) == count:
+            return numbers
+    return list(range(count))
 
 
 def _warn_if_frames_missing(numbers: list[int], pattern: str, folder: str, what: str) -> None:
