@@ -10,6 +10,8 @@ __all__ = ["SceneSchema"]
 def _names(field: str, values: Iterable[str]) -> tuple[str, ...]:
     if isinstance(values, str):
         raise ValueError(f"SceneSchema.{field} must be a list of names, got the string {values!r}")
+    if isinstance(values, (dict, set)) or not hasattr(values, "__iter__"):
+        raise ValueError(f"SceneSchema.{field} must be a list of names, got {values!r}")
     names = tuple(values)
     for name in names:
         if not isinstance(name, str) or not name:
@@ -53,8 +55,12 @@ class SceneSchema:
         object.__setattr__(self, "deformable", _names("deformable", deformable))
         object.__setattr__(self, "rigid", _names("rigid", rigid))
         object.__setattr__(self, "loads", _names("loads", loads))
+        if isinstance(contacts, (str, dict, set)) or not hasattr(contacts, "__iter__"):
+            raise ValueError(f"SceneSchema.contacts must be a list of pairs of names, got {contacts!r}")
         pairs = []
         for pair in contacts:
+            if isinstance(pair, str) or not hasattr(pair, "__iter__"):
+                raise ValueError(f"SceneSchema.contacts: each contact is a pair of names, got {pair!r}")
             pair = tuple(pair)
             if len(pair) != 2:
                 raise ValueError(f"SceneSchema.contacts: each contact is a pair of names, got {pair!r}")

@@ -63,12 +63,13 @@ as cell data (each cell the mean of its nodes).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import os.path as osp
 import shutil
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 import torch
 from torch_geometric.data import HeteroData
@@ -141,12 +142,12 @@ class FileRuns(SceneDataset):
             raise ValueError(f"manifest {self.manifest['path']!r}: run folders must have distinct names")
         self._split_runs = split_runs(self.manifest, self._names)[split] if split in SPLITS else []
         self._refreshed = False
-        try:
-            # PyG processes when the index is missing; _refresh() then brings every run up to date
-            super().__init__(root or self.manifest["folder"], split, task or self.tasks[0], k, transform,
-                             pre_transform, pre_filter, log=False)
-        except OSError as error:
-            raise self._unwritable(error) from None
+        self._cache_root = osp.abspath(osp.expanduser(root or self.manifest["folder"]))
+        with self._writing():         # before PyG makes it, so that a folder that cannot be is named
+            os.makedirs(self.processed_dir, exist_ok=True)
+        # PyG processes when the index is missing; _refresh() then brings every run up to date
+        super().__init__(self._cache_root, split, task or self.tasks[0], k, transform, pre_transform, pre_filter,
+                         log=False)
         if not self._refreshed:
             self._refresh()
         if not self._split_runs:
@@ -163,7 +164,7 @@ class FileRuns(SceneDataset):
     # -- PyG's raw / processed pattern, one processed file per run ---------------------
     @property
     def processed_dir(self) -> str:
-        return osp.join(self.root, "processed", osp.splitext(osp.basename(self.manifest["path"]))[0])
+        return osp.join(self._cache_root, "processed", osp.splitext(osp.basename(self.manifest["path"]))[0])
 
     @property
     def raw_file_names(self) -> list[str]:
@@ -198,6 +199,15 @@ class FileRuns(SceneDataset):
             with open(tmp, "w") as f:
                 json.dump(index, f, indent=1)
 
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        r"""A failure to write the processed files is one error naming the folder (reading
+        a run is outside: its own errors name the run)."""
+        try:
+            yield
+        except OSError as error:
+            raise self._unwritable(error) from None
+
     def _refresh(self) -> None:
         r"""Reprocesses the runs whose files or reading settings changed (only those), removes
         what no matched run needs, and checks that every run gives the same fields."""
@@ -205,25 +215,24 @@ class FileRuns(SceneDataset):
 
         self._refreshed = True
         settings = processing_key(self.manifest)
-        try:
+        with self._writing():
             os.makedirs(self.processed_dir, exist_ok=True)
-            index = self._read_index()
-            runs = index.get("runs", {})
-            keys = {name: _run_key(folder, settings) for name, folder in zip(self._names, self._runs)}
-            todo = [(name, folder) for name, folder in zip(self._names, self._runs)
-                    if runs.get(name, {}).get("key") != keys[name] or not osp.exists(self._run_path(name))]
-            index = {"format": _FORMAT, "manifest": self.manifest["path"], "runs": runs}
-            for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
-                item = read_run(self.manifest, name, folder)
+        runs = self._read_index().get("runs", {})
+        keys = {name: _run_key(folder, settings) for name, folder in zip(self._names, self._runs)}
+        todo = [(name, folder) for name, folder in zip(self._names, self._runs)
+                if runs.get(name, {}).get("key") != keys[name] or not osp.exists(self._run_path(name))]
+        index = {"format": _FORMAT, "manifest": self.manifest["path"], "runs": runs}
+        for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
+            item = read_run(self.manifest, name, folder)
+            with self._writing():
                 with atomic_path(self._run_path(name)) as tmp:
                     torch.save(item, tmp)
                 runs[name] = {"key": keys[name], "info": json.loads(json.dumps(item["info"])),
                               "fields": item["fields"]}
                 self._write_index(index)          # after every run: an interruption loses at most one
+        with self._writing():
             self._remove_stale(runs)
             self._write_index(index)
-        except OSError as error:
-            raise self._unwritable(error) from None
         self._check_runs_agree(runs)
 
     def _remove_stale(self, runs: dict) -> None:

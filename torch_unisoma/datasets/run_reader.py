@@ -11,7 +11,6 @@ an evaluation divides by zero.
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import os.path as osp
 import warnings
 from typing import Iterator, Optional, Sequence
@@ -29,17 +28,15 @@ from .scenes import Quantity, scene_from_frames, trajectory_length
 
 __all__ = ["read_run", "target_frame", "with_file_frame", "original_meshes"]
 
-# the file being read, for the rare failure that does not name it itself
-_reading: contextvars.ContextVar[Optional[str]] = contextvars.ContextVar("reading", default=None)
-
-
 @contextlib.contextmanager
 def _file(path: str) -> Iterator[None]:
-    token = _reading.set(path)
+    r"""Marks a failure while ``path`` is read with it, for the rare one that does not name it."""
     try:
         yield
-    finally:
-        _reading.reset(token)
+    except Exception as error:
+        if getattr(error, "reading", None) is None:
+            error.reading = path
+        raise
 
 
 def _in_run(name: str, error: BaseException) -> str:
@@ -47,7 +44,7 @@ def _in_run(name: str, error: BaseException) -> str:
     if not isinstance(error, (ValueError, FileNotFoundError, ImportError)):
         # a failure no check foresaw (a permission, a reader's TypeError): its type and the file
         message = f"{type(error).__name__}: {getattr(error, 'strerror', None) or message}"
-        path = getattr(error, "filename", None) or _reading.get()
+        path = getattr(error, "filename", None) or getattr(error, "reading", None)
         if path and str(path) not in message:
             message = f"{path!r}: {message}"
     prefix = f"run {name!r}: "

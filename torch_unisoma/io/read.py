@@ -177,7 +177,8 @@ def cut_short(path: str) -> Optional[str]:
     if path.lower().endswith(".stl") and not text.lower().startswith(b"solid") and len(head) == 84:
         triangles = int(np.frombuffer(head[80:84], dtype="<u4")[0])
         if size < 84 + 50 * triangles:
-            return f"its header counts {triangles} triangles ({84 + 50 * triangles} bytes) but it has {size} bytes"
+            return (f"its header counts {triangles} triangles, {84 + 50 * triangles} bytes, but it has {size}; "
+                    "or it is corrupt")
     return None
 
 
@@ -188,17 +189,28 @@ def unreadable(what: str, path: str, reader: str, detail: str = "") -> ValueErro
     if short:
         return ValueError(f"{what}: {path!r} is cut short ({short}): a truncated copy, or a file still "
                           "being written?")
-    return ValueError(f"{what}: {reader} cannot read {path!r}" + (f": {detail}" if detail else ""))
+    ended = any(word in detail.lower() for word in ("eof", "end of file", "unexpected end", "cannot reshape",
+                                                     "buffer is smaller", "truncat"))
+    return ValueError(f"{what}: {reader} cannot read {path!r}" + (f": {detail}" if detail else "")
+                      + (" (the file may be cut short: fewer values than it announces)" if ended else ""))
 
 
 def _meshio_read(path: str, what: str):
+    import contextlib
+    import io
+
     import meshio
 
+    # meshio prints its readers' complaints (stdout) and its verdict (stderr); they belong in the one error
+    said, verdict = io.StringIO(), io.StringIO()
     try:
-        return meshio.read(path)
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(verdict):
+            return meshio.read(path)
     except SystemExit:
         # meshio ends the process when no reader accepts the file; a folder of runs must go on
-        raise unreadable(what, path, "meshio", "no reader for its format accepted it") from None
+        complaints = [line.strip() for line in said.getvalue().splitlines() if line.strip()]
+        detail = "; ".join(complaints[:2]) or "no reader for its format accepted it"
+        raise unreadable(what, path, "meshio", " ".join(detail.split())) from None
     except Exception as error:  # meshio raises many types for unreadable files
         raise unreadable(what, path, "meshio", f"{type(error).__name__}: {error}") from None
 
