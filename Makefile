@@ -1,13 +1,14 @@
 # Two entry points, both self-installing into a git-ignored .venv/ (created or reused):
 #   make demo   the main job: simulate scenes, train Unisoma, MeshGraphNet, GraphSAGE, write runs/demo/report.md
 #   make test   the test suite
+#   make test-slow  its slow tier (the fuzzing of own runs), which CI runs after it
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test test-slow install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +31,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	TORCH_UNISOMA_REQUIRE_EXTENSIONS=1 $(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q --slow -m slow
 
 clean:
 	rm -rf $(VENV) build *.egg-info
