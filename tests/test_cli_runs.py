@@ -33,8 +33,12 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     result = json.loads((run / "result.json").read_text())
     assert result["model"] == "unisoma" and result["epochs"] == 2 and "plate" in result["metrics"]
     printed = capsys.readouterr().out.splitlines()          # a table: both checkpoints and the trivial row
-    header = printed.index("test error, relative L2: mean over scenes (median in brackets)")
-    assert printed[header + 1].split() == ["plate", "geometry", "stress"]
+    header = next(i for i, line in enumerate(printed) if line.startswith("test error per solid (median over "
+                                                                          "scenes in brackets)"))
+    assert "its largest nodal error in m" in printed[header]
+    columns = ["plate", "displacement", "displacement_max", "[m]", "displacement_peak", "geometry", "stress",
+               "stress_at_peak"]
+    assert printed[header + 1].split() == columns
     rows = {line.split("  ")[1].strip(): line for line in printed[header + 2:header + 5]}
     assert set(rows) == {f"best.pt (epoch {result['best_epoch']}"
                          + (", the last)" if result["best_epoch"] == 2 else " of 2)"), "last.pt", "trivial"}
@@ -43,7 +47,7 @@ def test_train_evaluate_and_report(tmp_path, capsys):
     assert main(["evaluate", "--config", config, "--checkpoint", str(run / "best.pt"), "--json",
                  str(tmp_path / "m.json")] + TINY) == 0
     printed = capsys.readouterr().out
-    assert printed.splitlines()[1].split() == ["plate", "geometry", "stress"]
+    assert printed.splitlines()[1].split() == columns
     assert printed.splitlines()[2].split()[0] == "best.pt" and printed.splitlines()[3].split()[0] == "trivial"
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     report = json.loads((tmp_path / "report" / "report.json").read_text())
@@ -60,8 +64,12 @@ def test_train_evaluate_and_report(tmp_path, capsys):
         f"| unisoma (best, epoch {result['best_epoch']} of 2) |", "| unisoma (last) |")
     assert all(label in text for label in both) and "Checkpoints: best.pt" in text
     for row in report["models"]:
-        assert set(row["median_metrics"]["plate"]) == set(row["metrics"]["plate"]) == {"geometry", "stress"}
+        assert set(row["median_metrics"]["plate"]) == set(row["metrics"]["plate"]) == {
+            "displacement", "displacement_max", "displacement_peak", "geometry", "stress", "stress_at_peak"}
     assert "The typical scene: the median over test scenes" in text
+    assert "| plate displacement max error [m] |" in text and "plate geometry (paper)" in text
+    assert [c["of"] for c in report["models"][0]["convergence"]] == ["validation displacement error"]
+    assert "Convergence: is each run's validation curve still falling at the end?" in text
     assert_every_linked_image_exists(tmp_path / "report")
 
 
@@ -147,8 +155,8 @@ def test_a_second_training_into_a_busy_run_folder_is_refused(tmp_path, capsys):
 
 def test_a_selection_on_a_quantity_the_data_lacks_is_refused_before_a_run_folder_is_made(tmp_path, capsys):
     assert main(["train", "--config", config_file(tmp_path), "--set", 'train.select_on=["peeq"]'] + TINY) == 2
-    assert "select_on names ['peeq'], but the evaluation's quantities are ['geometry', 'stress']" in \
-        capsys.readouterr().err
+    assert "select_on names ['peeq'], but the evaluation's quantities are ['displacement', 'displacement_max', " \
+        "'displacement_peak', 'geometry', 'stress', 'stress_at_peak']" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 

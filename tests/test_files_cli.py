@@ -199,7 +199,8 @@ def test_a_checkpoint_brings_its_run_configuration_when_none_is_given(tmp_path, 
     # without --config the defaults would be simulated press scenes: these are the run's own runs
     assert main(["evaluate", "--checkpoint", best, "--json", str(tmp_path / "m.json")]) == 0
     assert f"config: {tmp_path / 'run' / 'config.json'} (the run's own" in capsys.readouterr().err
-    assert set(json.loads((tmp_path / "m.json").read_text())["metrics"]["plate"]) == {"geometry", "S"}
+    assert set(json.loads((tmp_path / "m.json").read_text())["metrics"]["plate"]) == {
+        "displacement", "displacement_max", "displacement_peak", "geometry", "S", "S_at_peak"}
     design = design_of(tmp_path / "runs" / "run_003", tmp_path / "designs" / "new")
     assert main(["predict", "--checkpoint", best, str(design), "--vtu", str(tmp_path / "new")]) == 0
     assert (tmp_path / "new" / "new.vtm").exists()

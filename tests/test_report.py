@@ -99,5 +99,5 @@ def test_the_report_states_how_each_run_chose_its_best_checkpoint(tmp_path):
     assert by_run == {"unisoma (select_on=None)": selection_rule(),
                       "unisoma (select_on=['geometry'])": selection_rule(["geometry"])}
     text = (tmp_path / "report.md").read_text()
-    assert "Checkpoints, by run:\n- unisoma (select_on=None): best.pt: the lowest validation error smoothed" in text
+    assert "Checkpoints, by run:\n- unisoma (select_on=None): best.pt: the lowest validation error (the paper" in text
     assert "- unisoma (select_on=['geometry']): best.pt: the lowest validation error of geometry (mean" in text

@@ -79,15 +79,19 @@ def _train(args: argparse.Namespace) -> int:
 def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
     r"""A table per solid: one row per checkpoint (``(label, result)``, each with
     ``metrics`` and ``median_metrics``), a column per quantity."""
-    print(f"{split} error, relative L2: mean over scenes (median in brackets)")
+    units = rows[0][1].get("units", "scene units")
+    print(f"{split} error per solid (median over scenes in brackets): the displacement's own relative L2, its "
+          f"largest nodal error in {units} and the peak displacement's relative error; each target's relative "
+          "L2 and its error at its peak; geometry is the paper's metric, the relative L2 of absolute positions")
     width = max(len(label) for label, _ in rows) + 2
     for solid, first in rows[0][1]["metrics"].items():
         quantities = list(first)
+        headers = [f"{q} [{units}]" if q == "displacement_max" else q for q in quantities]
         cells = [[f"{entry['metrics'][solid][q]:.4g}"
                   + (f" ({entry['median_metrics'][solid][q]:.4g})" if "median_metrics" in entry else "")
                   for q in quantities] for _, entry in rows]
-        widths = [max(len(q), *(len(row[i]) for row in cells)) + 2 for i, q in enumerate(quantities)]
-        print(f"{solid:{width + 2}s}" + "".join(f"{q:{w}s}" for q, w in zip(quantities, widths)).rstrip())
+        widths = [max(len(q), *(len(row[i]) for row in cells)) + 2 for i, q in enumerate(headers)]
+        print(f"{solid:{width + 2}s}" + "".join(f"{q:{w}s}" for q, w in zip(headers, widths)).rstrip())
         for (label, _), row in zip(rows, cells):
             print(f"  {label:{width}s}" + "".join(f"{c:{w}s}" for c, w in zip(row, widths)).rstrip())
     if "rollout" in rows[0][1]:

@@ -131,8 +131,9 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
 
 
 def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
-    r"""Test metrics of a checkpoint: ``{"metrics": {solid: {quantity: rel. L2}},
-    "infer_ms", "error", "trivial": {...}}`` plus ``"rollout"`` for rollout runs."""
+    r"""Test metrics of a checkpoint: ``{"metrics": {solid: {name: value}}, "median_metrics",
+    "units", "infer_ms", "error", "trivial": {...}}`` plus ``"rollout"`` for rollout runs
+    (see :func:`~torch_unisoma.training.evaluate` for the names)."""
     device = config["train"]["device"]
     test_set = make_dataset(config, split)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=test_set)
@@ -146,7 +147,7 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
         rollout = trivial_rollout = None
     trivial = evaluate(TrivialPredictor(predictor.normalizer), test_set, device)
     out = {"metrics": result["metrics"], "error": result["error"], "median_metrics": result["median_metrics"],
-           "infer_ms": result["infer_ms"],
+           "units": result["units"], "infer_ms": result["infer_ms"],
            "trivial": {"metrics": trivial["metrics"], "error": trivial["error"],
                        "median_metrics": trivial["median_metrics"]}, "split": split,
            "evaluated_at": time.strftime("%Y-%m-%d %H:%M:%S")}

@@ -21,7 +21,10 @@ from typing import Optional, Sequence
 
 import torch
 
-__all__ = ["write_report", "plot_error_maps"]
+from .training.convergence import verdict
+from .training.engineering import is_paper_metric
+
+__all__ = ["write_report", "plot_error_maps", "convergence"]
 
 
 def _plt():
@@ -137,7 +140,7 @@ def _rows(results: Sequence[dict]) -> list[dict]:
         base = {"model": first["model"], "label": label, "params": first.get("params"),
                 "selection": first.get("selection"),
                 "seeds": [r.get("seed") for r in runs] if len(runs) > 1 else None,
-                "clocks": _merge_clocks([r.get("clocks") for r in runs])}
+                "clocks": _merge_clocks([r.get("clocks") for r in runs]), "units": first.get("units")}
         for key in ("wall_seconds", "train_seconds", "step_ms", "infer_ms"):
             values = [r.get(key) for r in runs]
             base[key] = None if any(v is None for v in values) else _mean_std(values)[0]
@@ -145,7 +148,8 @@ def _rows(results: Sequence[dict]) -> list[dict]:
         base["epochs"] = [r.get("epochs") for r in runs] if len(runs) > 1 else first.get("epochs")
         metrics, std = _merge_metrics([r["metrics"] for r in runs])
         row = dict(base, checkpoint="best", metrics=metrics, metrics_std=std, median_metrics=_medians(runs),
-                   curve=_curve(first), curves=[_curve(r) for r in runs])
+                   curve=_curve(first), curves=[_curve(r) for r in runs],
+                   convergence=[convergence(_curve(r)) for r in runs])
         if "rollout" in first:
             values = [r["rollout"]["rmse_all"] for r in runs]
             row["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
@@ -171,6 +175,23 @@ def _rows(results: Sequence[dict]) -> list[dict]:
                               "rmse_per_step": trivial["rollout"]["rmse_per_step"]}
         rows.append(row)
     return rows
+
+
+def convergence(curve: list[dict]) -> dict:
+    r"""The verdict of :func:`~torch_unisoma.training.convergence.verdict` on a run's
+    validation curve: its displacement error (the mean over solids), where the
+    evaluations hold it, else its validation error; ``"of"`` says which."""
+    def displacement(c: dict) -> Optional[float]:
+        values = [m["displacement"] for m in (c.get("metrics") or {}).values() if "displacement" in m]
+        return sum(values) / len(values) if values else None
+
+    if curve and all(displacement(c) is not None for c in curve):
+        out = verdict([(c["wall_seconds"], displacement(c)) for c in curve])
+        out["of"] = "validation displacement error"
+    else:
+        out = verdict([(c["wall_seconds"], c["error"]) for c in curve if c.get("wall_seconds") is not None])
+        out["of"] = "validation error"
+    return out
 
 
 def _comparable(rows: list[dict]) -> tuple[Optional[bool], list[str]]:
@@ -235,10 +256,19 @@ def _selection(rows: list[dict]):
     return None if not distinct else distinct[0] if len(distinct) == 1 else rules
 
 
+def _header(solid: str, name: str, units: Optional[str]) -> str:
+    if name == "displacement_max":
+        return f"{solid} displacement max error [{units or 'scene units'}]"
+    if name == "geometry":
+        return f"{solid} geometry (paper)"
+    return f"{solid} {name.replace('_at_peak', ' at its peak').replace('_peak', ' peak')}"
+
+
 def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map: bool) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
+    units = next((r["units"] for r in rows if r.get("units")), None)
     head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
-        f"{s} {q}" for s, q in columns]
+        _header(s, q, units) for s, q in columns]
     has_rollout = any("rollout" in r for r in rows)
     if has_rollout:
         head.append("rollout RMSE-all")
@@ -246,9 +276,14 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_ma
     lines = [f"# Report: {dataset}", "",
              f"Machine: {machine.get('platform')}, {machine.get('cpus')} CPUs, torch {machine.get('torch')}, "
              f"device {machine.get('device')}" + (f" ({machine['gpu']})" if machine.get("gpu") else ""), "",
-             "Test error: relative L2 per solid and quantity in physical units (geometry on absolute "
-             "positions); lower is better. `trivial` predicts no motion and the training mean of every "
-             "other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
+             "Test error per solid, lower is better, in the engineer's terms first: *displacement* is the "
+             "relative L2 of the displacement itself over every node of the test scenes, *displacement max "
+             f"error* the largest nodal displacement error in the data's units ({units or 'scene units'}), "
+             "*displacement peak* the relative error of each scene's peak displacement; each target (stress, "
+             "PEEQ) has its relative L2 and its relative error at the node where it peaks. *geometry (paper)* "
+             "is the paper's metric, the relative L2 of absolute positions, which the coordinates dominate: "
+             "compare it with the paper's tables, not with a tolerance. `trivial` predicts no motion and the "
+             "training mean of every other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
              "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
              "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
     if isinstance(selection, dict):
@@ -286,11 +321,19 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_ma
         lines += ["", "The typical scene: the median over test scenes of the same relative L2 (the table above "
                   "is their mean, which scenes with little of a quantity, a solid barely stressed, can "
                   "dominate).", "",
-                  "| " + " | ".join(["model"] + [f"{s} {q}" for s, q in columns]) + " |",
+                  "| " + " | ".join(["model"] + [_header(s, q, units) for s, q in columns]) + " |",
                   "|" + "---|" * (1 + len(columns))]
         for label, r in _shown(medians):
             cells = [_fmt(r["median_metrics"].get(s, {}).get(q)) for s, q in columns]
             lines.append("| " + " | ".join([label] + cells) + " |")
+    judged = [(label, r) for label, r in _shown(rows) if r.get("convergence")]
+    if judged:
+        lines += ["", "Convergence: is each run's validation curve still falling at the end? (the slope of its "
+                  "log error over the last fifth of training, against the curve's noise)", ""]
+        for label, r in judged:
+            seeds = r.get("seeds") or [None] * len(r["convergence"])
+            for seed, c in zip(seeds, r["convergence"]):
+                lines.append(f"- {label}" + (f", seed {seed}" if seed is not None else "") + f", {c['of']}: {c['text']}.")
     lines += ["", "![validation error against wall-clock](error_vs_time.png)",
               "![validation error against steps](error_vs_steps.png)",
               "![validation error per solid and quantity](validation_curves.png)", ""]
@@ -345,18 +388,33 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     return report
 
 
+_PLOTTED = ("displacement", "displacement_max", "geometry")
+
+
 def _plot_quantities(plt, rows: list[dict], path: str) -> None:
-    r"""One panel per solid and quantity: the validation error along training, so that a
-    quantity whose error rises while the mean falls (stress, often) is seen."""
+    r"""A row of panels per solid, one per quantity: the validation error along training, so
+    that a quantity whose error rises while the mean falls (stress, often) is seen. The
+    displacement's own errors and the paper's relative L2 are drawn; the errors at peaks
+    are in the tables."""
     keys = []
     for r in rows:
         for c in r["curve"]:
             for solid, metrics in (c.get("metrics") or {}).items():
-                keys += [(solid, q) for q in metrics if (solid, q) not in keys]
+                keys += [(solid, q) for q in metrics if (solid, q) not in keys
+                         and (q in _PLOTTED or is_paper_metric(q))]
     if not keys:
         keys = [("all", "error")]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.4), squeeze=False)
-    for ax, (solid, q) in zip(axes[0], keys):
+    solids = list(dict.fromkeys(solid for solid, _ in keys))
+    width = max(sum(1 for s, _ in keys if s == solid) for solid in solids)
+    units = next((r["units"] for r in rows if r.get("units")), None) or "scene units"
+    fig, axes = plt.subplots(len(solids), width, figsize=(3.6 * width, 3.1 * len(solids)), squeeze=False)
+    places = []
+    for i, solid in enumerate(solids):
+        mine = [key for key in keys if key[0] == solid]
+        places += [(axes[i][j], key) for j, key in enumerate(mine)]
+        for j in range(len(mine), width):
+            axes[i][j].axis("off")
+    for ax, (solid, q) in places:
         for i, r in enumerate(rows):
             for k, curve in enumerate(r.get("curves") or [r["curve"]]):
                 if keys == [("all", "error")]:
@@ -366,12 +424,14 @@ def _plot_quantities(plt, rows: list[dict], path: str) -> None:
                               if solid in (c.get("metrics") or {}) and q in c["metrics"][solid]]
                 if points:
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r["label"] if k == 0 else None)
-        ax.set_title(f"{solid} {q}", fontsize=9)
+        ax.set_title(f"{solid} {q}" + (f" [{units}]" if q == "displacement_max" else
+                                       " (paper)" if q == "geometry" else ""), fontsize=9)
         ax.set_xlabel("wall-clock (s)")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("validation rel. L2")
-    axes[0][-1].legend(fontsize=8)
+    for i in range(len(solids)):
+        axes[i][0].set_ylabel("validation error")
+    places[-1][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -389,7 +449,8 @@ def _finish(plt, fig, ax, xlabel: str, ylabel: str, path: str) -> None:
 
 
 def _mean_error(metrics: dict) -> float:
-    values = [v for m in metrics.values() for v in m.values()]
+    r"""The mean of the paper's metrics, as the evaluation's ``error`` is."""
+    values = [v for m in metrics.values() for k, v in m.items() if is_paper_metric(k)]
     return sum(values) / len(values)
 
 

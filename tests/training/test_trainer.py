@@ -99,7 +99,7 @@ def test_training_lowers_the_training_loss(press, model):
     state = Trainer(predictor, train, evaluation, TrainConfig(epochs=8, lr=3e-3, **CONFIG)).train()
     assert state.history[-1] < state.history[0]
     result = evaluate(predictor, evaluation)
-    assert set(result["metrics"]["plate"]) == {"geometry", "stress"} and result["infer_ms"] > 0
+    assert set(result["metrics"]["plate"]) == {"displacement", "displacement_max", "displacement_peak", "geometry", "stress", "stress_at_peak"} and result["infer_ms"] > 0
 
 
 def test_one_step_at_a_time_is_what_the_loop_does(press):
@@ -174,13 +174,17 @@ def test_best_can_be_chosen_on_the_quantities_named(press, grasp_rollout):
     predictor = small(train)
     result = evaluate(predictor, evaluation)
     metrics = result["metrics"]["plate"]
-    assert set(metrics) == {"geometry", "stress"} and metrics["geometry"] != metrics["stress"]
+    assert set(metrics) == {"displacement", "displacement_max", "displacement_peak", "geometry", "stress",
+                            "stress_at_peak"} and metrics["geometry"] != metrics["stress"]
     for select_on, expected in ((None, result["error"]), (["geometry"], metrics["geometry"]),
-                                (["stress"], metrics["stress"]), (["geometry", "stress"], result["error"])):
+                                (["stress"], metrics["stress"]), (["geometry", "stress"], result["error"]),
+                                (["displacement"], metrics["displacement"]),
+                                (["displacement_max"], metrics["displacement_max"])):
         trainer = Trainer(predictor, train, evaluation, TrainConfig(epochs=1, select_on=select_on, **CONFIG))
         assert trainer.evaluate_error()[0] == pytest.approx(expected, rel=1e-12)
     with pytest.raises(ValueError, match=r"select_on names \['peeq'\], but the evaluation's quantities are "
-                                         r"\['geometry', 'stress'\]"):
+                                         r"\['displacement', 'displacement_max', 'displacement_peak', 'geometry', "
+                                         r"'stress', 'stress_at_peak'\]"):
         Trainer(predictor, train, evaluation, TrainConfig(select_on=["geometry", "peeq"], **CONFIG))
     with pytest.raises(ValueError, match="select_on must be a list of quantity names"):
         TrainConfig(select_on="geometry")

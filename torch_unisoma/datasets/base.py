@@ -52,6 +52,7 @@ class SceneDataset(Dataset):
     schema: SceneSchema
     quantities: tuple[Quantity, ...]
     tasks: tuple[str, ...] = TASKS
+    units: str = "scene units"      # the length unit that errors are reported in
 
     def __init__(self, root: Optional[str], split: str, task: str, k: Optional[int] = 3,
                  transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,

@@ -74,6 +74,7 @@ from typing import Callable, Iterator, Optional
 import torch
 from torch_geometric.data import HeteroData
 
+from ..training.engineering import unit_name
 from ..utils.atomic import atomic_path
 from .base import SPLITS, SceneDataset, load_processed
 from .manifest import processing_key, read_manifest, run_folders, split_runs
@@ -295,6 +296,11 @@ class FileRuns(SceneDataset):
 
     def frame(self, i: int, t: int) -> HeteroData:
         return self._decorate(super().frame(i, t), i)
+
+    @property
+    def units(self) -> str:
+        r"""The files' length unit (from the manifest's ``length_scale``), which errors are reported in."""
+        return unit_name(float(self.manifest["runs"]["length_scale"]))
 
     @property
     def run_names(self) -> list[str]:

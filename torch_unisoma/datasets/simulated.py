@@ -137,6 +137,8 @@ class SimulatedScenes(SceneDataset):
             (rollout, asked of its first frame) when it returns ``True``.
     """
 
+    units = "m"
+
     def __init__(self, root: str, scene: str = "press", split: str = "train", task: Optional[str] = None,
                  num_samples: int = 64, seed: int = 0, ood: bool = False, cell: float = 0.004, steps: int = 100,
                  frames: int = 11, k: Optional[int] = 3, workers: Optional[int] = None, progress: bool = True,

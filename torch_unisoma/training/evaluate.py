@@ -8,6 +8,7 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.loader import DataLoader
 
+from .engineering import EngineeringErrors, is_paper_metric
 from .losses import scene_metrics
 from ..utils.progress import progress_bar
 from .rollout import rollout_positions, rollout_rmse, rollout_steps
@@ -23,17 +24,22 @@ def metric_name(quantity: str) -> str:
 @torch.no_grad()
 def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_items: Optional[int] = None,
              progress: bool = False) -> dict:
-    r"""``{"metrics": {solid: {quantity: mean relative L2}}, "error": mean over
-    solids and quantities, "median_metrics": {solid: {quantity: median over
-    scenes}}, "per_scene": [B, O, Q], "infer_ms": per scene}``.
+    r"""``{"metrics": {solid: {name: value}}, "error": mean of the paper's metrics over
+    solids and quantities, "median_metrics": {solid: {name: median over scenes}},
+    "per_scene": [B, O, Q], "units": the data's length unit, "infer_ms": per scene}``.
 
-    ``metrics`` is the paper's figure, the mean over scenes of each scene's
-    relative L2. A scene with little of a quantity (a plate barely touched, so
-    barely stressed) has a small denominator and can weigh on that mean far more
-    than the others; ``median_metrics`` is the typical scene's error beside it.
-    A quantity whose targets are all zero for a solid (the PEEQ of an elastic
-    insert) has no relative error and is left out of that solid's metrics.
-    ``progress`` shows a bar of scenes (on a terminal)."""
+    Each solid's ``metrics`` hold first the errors an engineer reads
+    (:mod:`~torch_unisoma.training.engineering`: the displacement's own relative
+    L2, its largest nodal error in ``units``, the peak displacement's error, and
+    every other target's error at its peak), then the paper's figures: ``geometry``
+    (relative L2 of absolute positions, which the coordinates dominate) and each
+    target's relative L2, the mean over scenes of each scene's. A scene with little
+    of a quantity (a plate barely touched, so barely stressed) has a small
+    denominator and can weigh on that mean far more than the others;
+    ``median_metrics`` is the typical scene's error beside it. A quantity whose
+    targets are all zero for a solid (the PEEQ of an elastic insert) has no relative
+    error and is left out of that solid's metrics. ``error`` and ``per_scene`` are
+    the paper's metrics only. ``progress`` shows a bar of scenes (on a terminal)."""
     if hasattr(predictor, "eval"):
         predictor.eval()
     items = range(len(dataset)) if max_items is None else range(min(max_items, len(dataset)))
@@ -41,6 +47,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     rows, seconds, count = [], 0.0, 0
     num_q = len(dataset.quantities)
     present = torch.zeros(dataset.schema.num_deformable, num_q, dtype=torch.bool)
+    engineering = EngineeringErrors(dataset.schema.deformable, dataset.quantities)
     for data in progress_bar(loader, progress, "evaluating", "batch"):
         data = data.to(device)
         start = time.perf_counter()
@@ -51,22 +58,34 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
         store = data["deformable"]
         rows.append(scene_metrics(pred, store.y, store.pos, store.object_id, getattr(store, "batch", None),
                                   dataset.schema.deformable, dataset.quantities).cpu())
+        engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None), data.num_graphs,
+                           getattr(data, "length_scale", None))
         count += data.num_graphs
         for i, q in enumerate(dataset.quantities):
             nonzero = store.y[:, list(q.columns)].abs().amax(dim=1) > 0
             present[:, i] |= torch.bincount(store.object_id[nonzero].cpu(), minlength=len(present)) > 0
     per_scene = torch.cat(rows).double()                                   # [B, O, Q]
 
-    def per_quantity(values: torch.Tensor) -> dict:                        # [O, Q] -> {solid: {quantity}}
-        return {solid: {metric_name(q.name): float(values[o, i]) for i, q in enumerate(dataset.quantities)
-                        if present[o, i]}
-                for o, solid in enumerate(dataset.schema.deformable)}
+    ours, our_medians = engineering.result()
 
-    metrics = per_quantity(per_scene.mean(dim=0))
-    values = [v for m in metrics.values() for v in m.values()]
+    def per_quantity(values: torch.Tensor, extra: dict) -> dict:           # [O, Q] -> {solid: {name}}
+        out = {}
+        for o, solid in enumerate(dataset.schema.deformable):
+            mine = extra[solid]
+            row = {k: mine[k] for k in ("displacement", "displacement_max", "displacement_peak") if k in mine}
+            for i, q in enumerate(dataset.quantities):
+                if present[o, i]:
+                    row[metric_name(q.name)] = float(values[o, i])
+                    if f"{q.name}_at_peak" in mine:
+                        row[f"{q.name}_at_peak"] = mine[f"{q.name}_at_peak"]
+            out[solid] = row
+        return out
+
+    metrics = per_quantity(per_scene.mean(dim=0), ours)
+    values = [v for m in metrics.values() for k, v in m.items() if is_paper_metric(k)]
     return {"metrics": metrics, "error": sum(values) / len(values),
-            "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0)), "per_scene": per_scene,
-            "infer_ms": 1e3 * seconds / max(count, 1)}
+            "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0), our_medians), "per_scene": per_scene,
+            "units": getattr(dataset, "units", "scene units"), "infer_ms": 1e3 * seconds / max(count, 1)}
 
 
 @torch.no_grad()

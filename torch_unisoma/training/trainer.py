@@ -90,10 +90,12 @@ class TrainConfig:
         balance_points (bool): under ``torchrun``, split each global batch across
             ranks by points instead of by count. (default: ``False``)
         select_on (list[str], optional): the quantities ``best.pt`` is chosen on, as
-            the evaluation names them (``'geometry'``, a target field such as
-            ``'stress'``): the validation error is then the mean over solids of
-            these quantities' errors. ``None``: every quantity (the evaluation's
-            error). Long-time runs only; a rollout is chosen on its RMSE.
+            the evaluation names them (``'displacement'``, ``'displacement_max'``,
+            ``'geometry'``, a target field such as ``'stress'`` or ``'stress_at_peak'``;
+            see :mod:`~torch_unisoma.training.engineering`): the validation error is then
+            the mean over solids of these quantities' errors. ``None``: the paper's
+            metrics (the evaluation's error). Long-time runs only; a rollout is chosen
+            on its RMSE.
             (default: ``None``)
     """
 
@@ -185,9 +187,21 @@ def _device_problem(value) -> Optional[str]:
 SMOOTHING = 0.3
 
 
+def _displacement_words(metrics: dict, dataset) -> str:
+    r"""``, displacement 0.1234 (max 0.5678 mm)`` for the epoch log: the displacement's own
+    relative L2 and largest nodal error, worst over the solids."""
+    rows = [m for m in metrics.values() if "displacement" in m]
+    if not rows:
+        return ""
+    units = getattr(dataset, "units", "scene units")
+    return (f", displacement {max(m['displacement'] for m in rows):#.4g} "
+            f"(max {max(m['displacement_max'] for m in rows):#.4g} {units})")
+
+
 def selection_rule(select_on: Optional[Sequence[str]] = None) -> str:
     r"""How ``best.pt`` is chosen, in words (the report prints it)."""
-    error = f"validation error of {' and '.join(select_on)} (mean over the solids)" if select_on else "validation error"
+    error = (f"validation error of {' and '.join(select_on)} (mean over the solids)" if select_on
+             else "validation error (the paper's metrics: geometry and each target's relative L2)")
     return (f"best.pt: the lowest {error} smoothed by an exponential moving average over evaluations "
             f"(weight {SMOOTHING} on the newest); last.pt: the final weights")
 
@@ -433,7 +447,8 @@ class Trainer:
                 s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
                                 "error": error, "smoothed": s.smoothed, "metrics": metrics})
                 self.log(f"epoch {s.epoch}: train loss {s.history[-1]:#.4g}, eval error {error:#.4g} "
-                         f"(smoothed {s.smoothed:#.4g}), {_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
+                         f"(smoothed {s.smoothed:#.4g}){_displacement_words(metrics, self.eval_set)}, "
+                         f"{_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
                 if s.smoothed < s.best:
                     s.best, s.best_epoch = s.smoothed, s.epoch
                     self.clock.update()
@@ -477,7 +492,9 @@ class Trainer:
         if self.task == "rollout":
             raise ValueError(f"Trainer: select_on = {list(names)} applies to long-time runs; a rollout's "
                              "best.pt is chosen on its RMSE (unset train.select_on)")
-        known = [metric_name(q.name) for q in self.quantities]
+        known = (["displacement", "displacement_max", "displacement_peak"]
+                 + [n for q in self.quantities for n in (metric_name(q.name), f"{q.name}_at_peak")
+                    if n != "displacement_at_peak"])
         unknown = [n for n in names if n not in known]
         if unknown:
             raise ValueError(f"Trainer: select_on names {unknown}, but the evaluation's quantities are {known}")

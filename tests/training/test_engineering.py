@@ -1,0 +1,106 @@
+r"""Errors an engineer reads: the displacement's own error in the data's units, the
+peaks, and the convergence verdict."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cae_runs import write_runs
+from torch_unisoma.datasets import FileRuns, Quantity
+from torch_unisoma.training import evaluate
+from torch_unisoma.training.convergence import verdict
+from torch_unisoma.training.engineering import EngineeringErrors, is_paper_metric, unit_name
+
+QUANTITIES = (Quantity("displacement", (0, 1, 2)), Quantity("S", (3,)))
+
+
+def scenes():
+    r"""Two scenes of one solid with 4 points each: targets [8, 4], object ids, batch."""
+    g = torch.Generator().manual_seed(0)
+    target = torch.randn(8, 4, generator=g, dtype=torch.float64)
+    return target, torch.zeros(8, dtype=torch.long), torch.arange(2).repeat_interleave(4)
+
+
+def errors(pred, target, object_id, batch, scale=None):
+    e = EngineeringErrors(["plate"], QUANTITIES)
+    e.update(pred, target, object_id, batch, 2, scale)
+    return e.result()
+
+
+def test_a_perfect_prediction_scores_zero_and_doing_nothing_scores_one():
+    target, object_id, batch = scenes()
+    mean, median = errors(target.clone(), target, object_id, batch)
+    assert all(v == 0 for v in mean["plate"].values()) and all(v == 0 for v in median["plate"].values())
+    still = target.clone()
+    still[:, :3] = 0
+    mean, _ = errors(still, target, object_id, batch)
+    assert mean["plate"]["displacement"] == pytest.approx(1.0) and mean["plate"]["displacement_peak"] == pytest.approx(1.0)
+    assert mean["plate"]["displacement_max"] == pytest.approx(float(target[:, :3].norm(dim=1).max()))
+
+
+def test_the_largest_nodal_error_is_in_the_data_units_and_the_pooled_error_is_over_every_node():
+    target, object_id, batch = scenes()
+    pred = target.clone()
+    pred[5, :3] += torch.tensor([3e-4, 0.0, -4e-4], dtype=torch.float64)      # 0.5 mm at one node, in metres
+    mean, median = errors(pred, target, object_id, batch, scale=torch.tensor([1e-3, 1e-3]))
+    assert mean["plate"]["displacement_max"] == pytest.approx(0.5)            # mm
+    assert median["plate"]["displacement_max"] == pytest.approx(0.25)         # scenes 0.0 and 0.5: their median
+    expected = math.sqrt(25e-8 / float(target[:, :3].square().sum()))
+    assert mean["plate"]["displacement"] == pytest.approx(expected)
+
+
+def test_the_error_at_the_peak_is_where_the_target_peaks():
+    target, object_id, batch = scenes()
+    peak = int(target[:4, 3].abs().argmax())
+    elsewhere = (peak + 1) % 4
+    pred = target.clone()
+    pred[elsewhere, 3] += 10.0                                       # a miss away from the peak: not counted
+    assert errors(pred, target, object_id, batch)[0]["plate"]["S_at_peak"] == 0
+    pred = target.clone()
+    pred[peak, 3] += 0.1 * target[peak, 3].abs()                     # 10 % off at the peak of scene 0
+    mean, _ = errors(pred, target, object_id, batch)
+    assert mean["plate"]["S_at_peak"] == pytest.approx(0.05)         # the mean over the two scenes
+
+
+class Offset:
+    r"""Predicts every target plus a fixed offset (metres for the displacement)."""
+
+    def __init__(self, offset):
+        self.offset = torch.as_tensor(offset, dtype=torch.float32)
+
+    def predict(self, data):
+        return data["deformable"].y + self.offset
+
+
+def test_evaluate_reports_them_beside_the_paper_metrics_in_the_files_units(tmp_path):
+    test = FileRuns(write_runs(str(tmp_path), 4, 3), "test", progress=False)
+    result = evaluate(Offset([1e-4, 1e-4, 1e-4, 0.0]), test)
+    assert result["units"] == "mm"
+    plate = result["metrics"]["plate"]
+    assert list(plate) == ["displacement", "displacement_max", "displacement_peak", "geometry", "S", "S_at_peak"]
+    assert plate["displacement_max"] == pytest.approx(0.1 * math.sqrt(3), rel=1e-4)    # 0.1 mm per component
+    assert plate["S"] == 0 and plate["S_at_peak"] == 0
+    # the mean error (what best.pt is chosen on by default) is the paper's metrics only
+    assert result["error"] == pytest.approx((plate["geometry"] + plate["S"]) / 2)
+    assert [k for k in plate if is_paper_metric(k)] == ["geometry", "S"]
+
+
+def test_unit_names():
+    assert unit_name(1e-3) == "mm" and unit_name(1.0) == "m" and unit_name(0.0254) == "in"
+    assert unit_name(0.5) == "× 0.5 m"
+
+
+def test_the_verdict_tells_a_falling_curve_from_a_flat_and_a_rising_one():
+    rng = np.random.default_rng(0)
+    t = np.linspace(10, 600, 30)
+    noise = lambda: np.exp(0.02 * rng.standard_normal(len(t)))  # noqa: E731
+    falling = verdict(list(zip(t, 0.5 * np.exp(-t / 300) * noise())))
+    assert falling["verdict"] == "still improving" and "a larger --budget" in falling["text"]
+    assert falling["change_per_100s"] < 0
+    flat = verdict(list(zip(t, 0.1 * noise())))
+    assert flat["verdict"] == "flat"
+    rising = verdict(list(zip(t, 0.1 * np.exp(np.maximum(t - 400, 0) / 200) * noise())))
+    assert rising["verdict"] == "rising"
+    assert verdict([(1, 0.5), (2, 0.4), (3, 0.3)])["verdict"] == "too few evaluations"
+    assert verdict(list(zip(t, np.full(len(t), np.nan))))["verdict"] == "too few evaluations"
