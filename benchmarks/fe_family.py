@@ -11,12 +11,17 @@ user has after solving it and converting the results with ccx2paraview:
 - ``job.inp`` (the deck), ``job.frd`` / ``job.dat`` (CalculiX's results);
 - ``job.1.vtu`` … ``job.7.vtu`` (ccx2paraview, one per increment; frame 1 is the
   unloaded state): displacement ``U`` on the points, in millimetres, the block
-  10 km from the origin (the site's coordinates), plus ccx2paraview's nodal
+  10 km from the origin (the site's coordinates: CalculiX's ``.frd`` keeps 6
+  significant digits of a coordinate, a 100 mm resolution there, so the model is
+  solved about its own corner and the points of each VTU are written at the site,
+  exactly, in float64, as a user's export with a survey offset would), plus
+  ccx2paraview's nodal
   stress tensor ``S`` and ``S_Mises``; and, added here from the integration-point
   stresses of ``job.dat`` (``*EL PRINT``), the element stress ``MISES`` (von Mises,
   MPa, the mean over the element's 8 integration points, as Abaqus names it) as
   cell data;
-- ``punch.stl`` (the punch at frame 1) and ``punch.csv`` (its translation per
+- ``punch.stl`` (the punch at frame 1, ASCII: a binary STL's float32 would round
+  the site's coordinates to a millimetre) and ``punch.csv`` (its translation per
   frame, mm).
 
 ``runs.toml`` beside the runs is the manifest that trains on them:
@@ -127,7 +132,7 @@ def deck(p: dict) -> str:
     r"""The CalculiX input: the block at the site, the punch's nodes, two steps (an unloaded
     increment, then the indentation in ``INCREMENTS`` equal increments)."""
     local, cells = block_mesh(p["size"])
-    points = local + SITE
+    points = local                 # about the block's corner: see the module docstring
     e, nu, _, hardening = MATERIALS[p["material"]]
     lines = ["*HEADING", f"block indented by a {p['shape']} punch", "*NODE"]
     lines += [f"{n + 1}, {x:.6f}, {y:.6f}, {z:.6f}" for n, (x, y, z) in enumerate(points)]
@@ -181,7 +186,7 @@ def _punch(p: dict, folder: str) -> None:
     else:
         tool = trimesh.creation.cylinder(radius=p["half"], height=height, sections=32)
     tool.apply_translation(SITE + [p["centre"][0], p["centre"][1], p["size"][2] + height / 2])
-    tool.export(os.path.join(folder, "punch.stl"))
+    tool.export(os.path.join(folder, "punch.stl"), file_type="stl_ascii")
     depth = np.concatenate([[0.0], p["depth"] * np.arange(1, INCREMENTS + 1) / INCREMENTS])
     np.savetxt(os.path.join(folder, "punch.csv"), np.stack([0 * depth, 0 * depth, -depth], 1), delimiter=",",
                header="dx,dy,dz (mm), one row per frame from job.1.vtu", fmt="%.8f")
@@ -209,9 +214,13 @@ def solve(folder: str, p: dict) -> float:
     if len(stresses) != len(frames) or len(frames) != INCREMENTS + 1:
         raise RuntimeError(f"{folder}: {len(frames)} frames from ccx2paraview, {len(stresses)} in job.dat, "
                            f"expected {INCREMENTS + 1}")
+    local, _ = block_mesh(p["size"])
     for (_, name), s in zip(frames, stresses):
         path = os.path.join(folder, name)
         mesh = meshio.read(path)
+        if mesh.points.shape != local.shape or np.abs(mesh.points - local).max() > 1e-3:
+            raise RuntimeError(f"{path}: ccx2paraview's points are not the deck's nodes in order")
+        mesh.points = local + SITE               # exact, float64, at the site
         mesh.cell_data["MISES"] = [s]
         meshio.write(path, mesh)
     _punch(p, folder)

@@ -77,7 +77,9 @@ class SceneDataset(Dataset):
         """Call once ``self.samples`` is filled: applies ``pre_filter`` (and, for long-time
         items, builds and pre-transforms them once)."""
         if self.task == "longtime":
-            items = [self._scene(i, 0, self.target_frame(sample)) for i, sample in enumerate(self.samples)]
+            every = getattr(self, "_every_increment", False)
+            items = [self._scene(i, 0, target) for i, sample in enumerate(self.samples)
+                     for target in (range(1, trajectory_length(sample)) if every else [self.target_frame(sample)])]
             self._items = [item for item in items if self.pre_filter is None or self.pre_filter(item)]
             self._len = len(self._items)
             return
@@ -88,6 +90,17 @@ class SceneDataset(Dataset):
             starts.append(total)
             total += trajectory_length(sample) - 1
         self._starts, self._len = starts, total
+
+    def use_every_increment(self) -> "SceneDataset":
+        r"""Long-time items from every recorded frame, not only the target frame: frame 0
+        → frame :math:`k` for each :math:`k \geq 1` (the tools where they are at increment
+        :math:`k`, that increment's fields), so that a run of :math:`T` frames teaches
+        :math:`T - 1` loads rather than one. For training sets; a no-op for rollout items
+        and for samples stored as two frames. Returns the dataset."""
+        if self.task == "longtime" and not getattr(self, "_every_increment", False):
+            self._every_increment = True
+            self._index()
+        return self
 
     def _scene(self, i: int, t: int, target: int, sample: Optional[dict] = None) -> HeteroData:
         """Trajectory ``i`` at frame ``t`` with targets at ``target``: edges, then ``pre_transform``."""

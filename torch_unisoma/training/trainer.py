@@ -58,6 +58,14 @@ class TrainConfig:
         batch_size (int): scenes per step. (default: ``1``, the paper's)
         lr (float): peak learning rate; cosine-annealed to ``lr * min_lr_ratio``. (default: ``3e-4``)
         min_lr_ratio (float): (default: ``0.1``)
+        warmup (float): the fraction of the schedule (steps, or the budget's wall-clock)
+            over which the learning rate rises linearly from zero to ``lr`` before the
+            cosine; a higher peak ``lr`` needs it. (default: ``0``)
+        every_increment (bool): long-time training items from every recorded frame
+            of a run, not only its target frame (frame 0 → frame :math:`k` for every
+            :math:`k`; :meth:`~torch_unisoma.datasets.SceneDataset.use_every_increment`):
+            a run of :math:`T` frames teaches :math:`T - 1` loads. Evaluation keeps
+            the target frame. (default: ``False``)
         weight_decay (float): weight decay: decoupled under ``'adamw'``, an L2 term
             added to the gradient under ``'adam'``. (default: ``0``)
         optimizer (str): ``'adamw'`` (decoupled decay) or ``'adam'`` (PyTorch's
@@ -103,6 +111,8 @@ class TrainConfig:
     batch_size: int = 1
     lr: float = 3e-4
     min_lr_ratio: float = 0.1
+    warmup: float = 0.0
+    every_increment: bool = False
     weight_decay: float = 0.0
     optimizer: str = "adamw"
     flush_denormal: bool = True
@@ -144,6 +154,10 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be an integer, got {value!r}"
     if name == "lr" and not (_is_number(value) and value > 0):
         return f"must be a number > 0, got {value!r}"
+    if name == "warmup" and not (_is_number(value) and 0 <= value < 1):
+        return f"must be a fraction of the schedule in [0, 1), got {value!r}"
+    if name == "every_increment" and not isinstance(value, bool):
+        return f"must be true or false, got {value!r}"
     if name == "min_lr_ratio" and not (_is_number(value) and 0 <= value <= 1):
         return f"must be a number in [0, 1], got {value!r}"
     if name in ("weight_decay", "noise_std") and not (_is_number(value) and value >= 0):
@@ -257,6 +271,8 @@ class Trainer:
                 raise ValueError(f"Trainer: the {name} set has {dataset.schema!r}, but the model was built for "
                                  f"{predictor.model.schema!r}")
         self.predictor = predictor.to(config.device)
+        if config.every_increment and hasattr(train_set, "use_every_increment"):
+            train_set.use_every_increment()          # the train set's items; evaluation keeps its target frame
         self.train_set, self.eval_set = train_set, eval_set
         self.config = config
         self.task = train_set.task
@@ -295,8 +311,11 @@ class Trainer:
 
     def lr(self) -> float:
         c = self.config
-        low = c.lr * c.min_lr_ratio
-        return low + (c.lr - low) * 0.5 * (1 + math.cos(math.pi * self.progress()))
+        low, progress = c.lr * c.min_lr_ratio, self.progress()
+        if progress < c.warmup:
+            return c.lr * max(progress / c.warmup, 1e-3)
+        rest = (progress - c.warmup) / (1 - c.warmup)
+        return low + (c.lr - low) * 0.5 * (1 + math.cos(math.pi * rest))
 
     # -- one step --------------------------------------------------------------------
     def _loss(self, data, generator: Optional[torch.Generator]):
