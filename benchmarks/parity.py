@@ -71,7 +71,8 @@ def ours(pickles: str, budget: float, out: str, seed: int) -> dict:
 
     config = load_config(None, [
         "data.source=paper", "data.scene=deforming_plate", f"data.root={pickles!r}", "data.task=longtime",
-        "train.batch_size=1", "train.lr=3e-4", "train.min_lr_ratio=0.1", "train.optimizer=adam",
+        "train.recipe=paper", "train.batch_size=1", "train.lr=3e-4", "train.min_lr_ratio=0.1",
+        "train.optimizer=adam",
         "train.weight_decay=1e-5", f"train.budget={budget}", "train.epochs=1000000", f"train.seed={seed}",
         "train.progress=false", f"out={out!r}"])
     result = run_training(config, log=lambda message: None)
@@ -310,8 +311,9 @@ def lockstep(pickles: str, reference: str, steps: int, seed: int, out: str) -> d
     statistics = statistics_differences(
         SceneNormalizer(train.schema, train.in_channels, train.out_channels).fit(train[i] for i in range(len(train))),
         predictor.normalizer)
-    trainer = Trainer(predictor, train, None, TrainConfig(lr=3e-4, min_lr_ratio=1.0, optimizer="adam",
-                                                          weight_decay=1e-5, epochs=1, progress=False))
+    trainer = Trainer(predictor, train, None, TrainConfig(recipe="paper", lr=3e-4, min_lr_ratio=1.0,
+                                                          optimizer="adam", weight_decay=1e-5, epochs=1,
+                                                          progress=False))
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-4, weight_decay=1e-5)
     their_items = theirs.script.DataLoader_Deforming_Plate_LongTime(data_path=pickles, mode="train")
     order = []

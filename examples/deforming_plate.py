@@ -31,7 +31,7 @@ predictor = build_predictor("unisoma", splits["train"], model)
 # training: the paper's recipe
 # optimizer='adam': the authors' Adam, with the weight decay coupled into the gradient
 # (AdamW's decoupled decay is this package's default)
-config = TrainConfig(epochs=1 if args.smoke else 200, batch_size=1, optimizer='adam',
+config = TrainConfig(recipe="paper", epochs=1 if args.smoke else 200, batch_size=1, optimizer='adam',
                      weight_decay=1e-5, min_lr_ratio=0.1, progress=not args.smoke)
 Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
 

@@ -32,7 +32,7 @@ if args.smoke:
 predictor = build_predictor("unisoma", splits["train"], model)
 
 # training: the paper's recipe
-config = TrainConfig(epochs=1 if args.smoke else 100, batch_size=2 if args.smoke else 104,
+config = TrainConfig(recipe="paper", epochs=1 if args.smoke else 100, batch_size=2 if args.smoke else 104,
                      min_lr_ratio=0.2, noise_std=1e-3, progress=not args.smoke)
 Trainer(predictor, splits["train"], splits["eval"], config, out_dir=args.out, log=print).train()
 

@@ -47,7 +47,7 @@ def test_missing_file_and_bad_override(tmp_path):
 
 
 BAD_TRAIN_VALUES = [("lr", -1), ("lr", 0), ("min_lr_ratio", 2), ("weight_decay", -1e-5), ("noise_std", -1.0),
-                    ("budget", -5), ("budget", 0), ("clip", 0), ("eval_items", 0), ("epochs", 2.5),
+                    ("budget", -5), ("budget", 0), ("clip", -1), ("eval_items", 0), ("epochs", 2.5),
                     ("bf16", 1), ("progress", "yes"), ("seed", 1.5), ("optimizer", "sgd"),
                     ("device", "gpu")]
 
@@ -63,6 +63,15 @@ def test_a_bad_training_value_is_refused_naming_its_key_in_the_config_and_the_ap
 def test_every_default_training_value_passes_its_own_check():
     defaults = TrainConfig()
     assert load_config(None)["train"] == {f: getattr(defaults, f) for f in load_config(None)["train"]}
+
+
+def test_a_recipe_fills_the_unset_training_values_of_a_config():
+    ours = load_config(None, ["train.recipe='small-data'", "train.lr=1e-3"])["train"]
+    assert (ours["batch_size"], ours["lr"], ours["warmup"], ours["clip"], ours["every_increment"]) == (
+        4, 1e-3, 0.05, 1.0, True)
+    assert load_config(None, ["train.recipe='small-data'", "train.clip=0"])["train"]["clip"] is None
+    with pytest.raises(ConfigError, match=r"'train.recipe' must be one of \['paper', 'small-data'\], got 'gpu'"):
+        load_config(None, ["train.recipe='gpu'"])
 
 
 def test_a_cuda_device_without_cuda_is_refused_before_anything_runs(monkeypatch):

@@ -1,16 +1,15 @@
 r"""report: runs grouped into experiments (seeds of one setting together, other settings
 apart and labelled), and runs on different data refused."""
-import copy
 import json
 
 import pytest
 
-from torch_unisoma.config import DEFAULTS
+from torch_unisoma.config import load_config
 from torch_unisoma.report import write_report
 
 
 def result(model="unisoma", seed=0, geometry=0.02, last=0.025, best_epoch=3, epochs=4, **changes):
-    config = copy.deepcopy(DEFAULTS)
+    config = load_config(None)           # as a run records it: the recipe's values filled in
     config["model"]["name"] = model
     config["train"]["seed"] = seed
     config["out"] = f"runs/{model}_{seed}_{'_'.join(map(str, changes.values()))}"

@@ -167,6 +167,9 @@ def validate_config(config: dict) -> dict:
         problem = train_setting_problem(f.name, train[f.name])
         if problem:
             raise ConfigError(f"config: 'train.{f.name}' {problem}")
+    # the recipe's values for what is unset, so that config.json records what the run used
+    settings = TrainConfig(**train)
+    config["train"] = {f.name: getattr(settings, f.name) for f in dataclasses.fields(TrainConfig)}
     for key in ("num_train", "num_eval", "num_test"):
         if not is_positive_int(data[key]):
             raise ConfigError(f"config: 'data.{key}' must be a positive integer, got {data[key]!r}")

@@ -283,7 +283,8 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_ma
              "PEEQ) has its relative L2 and its relative error at the node where it peaks. *geometry (paper)* "
              "is the paper's metric, the relative L2 of absolute positions, which the coordinates dominate: "
              "compare it with the paper's tables, not with a tolerance. `trivial` predicts no motion and the "
-             "training mean of every other quantity. *wall s* is the whole training loop (what `train.budget` counts), *s in steps* "
+             "training mean of every other quantity. *wall s* is the whole training loop (what `train.budget` "
+             "counts), *s in steps* "
              "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
              "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
     if isinstance(selection, dict):

@@ -95,3 +95,24 @@ def test_frame_files_in_order_with_a_hole_or_a_double_named(tmp_path, recwarn):
     (tmp_path / "plate_10.vtu").write_bytes((tmp_path / "plate_010.vtu").read_bytes())
     with pytest.raises(ValueError, match=r"'plate_010\.vtu' and 'plate_10\.vtu' .* are both frame 10"):
         read_frames("plate_{frame}.vtu", str(tmp_path))
+
+
+def test_float32_points_far_from_the_origin_are_warned_about(tmp_path):
+    import meshio
+    import numpy as np
+    import pytest
+
+    from torch_unisoma.io import read_mesh
+
+    grid = np.stack(np.meshgrid(*[np.arange(3.0)] * 3, indexing="ij"), -1).reshape(-1, 3) * 10.0
+    cells = [("vertex", np.arange(len(grid)).reshape(-1, 1))]
+    far = (grid + 1.0e7).astype(np.float32)               # 10 km in mm: float32 rounds to a millimetre
+    meshio.write(str(tmp_path / "far.vtu"), meshio.Mesh(far, cells))
+    with pytest.warns(UserWarning, match=r"far.vtu' stores its points as float32 at 1e\+07 from the origin, "
+                                         r"where they are rounded to 1"):
+        read_mesh(str(tmp_path / "far.vtu"))
+    meshio.write(str(tmp_path / "near.vtu"), meshio.Mesh(grid.astype(np.float32), cells))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_mesh(str(tmp_path / "near.vtu"))             # float32 near the origin is fine

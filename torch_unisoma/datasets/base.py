@@ -3,6 +3,7 @@ r"""The shared base of every dataset: samples of per-object arrays (see
 from __future__ import annotations
 
 import bisect
+import copy
 from typing import Callable, Optional
 
 import torch
@@ -91,16 +92,19 @@ class SceneDataset(Dataset):
             total += trajectory_length(sample) - 1
         self._starts, self._len = starts, total
 
-    def use_every_increment(self) -> "SceneDataset":
-        r"""Long-time items from every recorded frame, not only the target frame: frame 0
-        → frame :math:`k` for each :math:`k \geq 1` (the tools where they are at increment
-        :math:`k`, that increment's fields), so that a run of :math:`T` frames teaches
-        :math:`T - 1` loads rather than one. For training sets; a no-op for rollout items
-        and for samples stored as two frames. Returns the dataset."""
-        if self.task == "longtime" and not getattr(self, "_every_increment", False):
-            self._every_increment = True
-            self._index()
-        return self
+    def every_increment(self) -> "SceneDataset":
+        r"""This dataset with long-time items from every recorded frame, not only the
+        target frame: frame 0 → frame :math:`k` for each :math:`k \geq 1` (the tools where
+        they are at increment :math:`k`, that increment's fields), so that a run of
+        :math:`T` frames teaches :math:`T - 1` loads. A new dataset over the same samples
+        (this one is unchanged); itself for rollout items, for samples stored as two
+        frames and when it already is."""
+        if self.task != "longtime" or getattr(self, "_every_increment", False):
+            return self
+        other = copy.copy(self)
+        other._every_increment = True
+        other._index()
+        return other
 
     def _scene(self, i: int, t: int, target: int, sample: Optional[dict] = None) -> HeteroData:
         """Trajectory ``i`` at frame ``t`` with targets at ``target``: edges, then ``pre_transform``."""

@@ -78,8 +78,10 @@ def _series(spec: dict, folder: str, what: str, first: int, design: bool) -> tup
     r"""The frames of a solid from its input frame on (only that one for a design), their
     numbers, and the input frame's position in the whole series."""
     fields = [f for f in [spec["displacement"], *spec["targets"], *spec["inputs"]] if f]
-    with _file(osp.join(folder, spec["file"])):
+    with _file(osp.join(folder, spec["file"])), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         frames = read_frames(spec["file"], folder, what, spec["block"], spec["instance"], fields=fields)
+    _once_per_series(caught)
     numbers = frame_numbers(spec["file"], folder, len(frames))
     if first not in numbers:
         shown = f"{numbers[0]}..{numbers[-1]}" if len(numbers) > 1 else f"{numbers[0]}"
@@ -97,6 +99,17 @@ def _series(spec: dict, folder: str, what: str, first: int, design: bool) -> tup
                              f"but frame {first} has {len(base.used)}: every frame needs the same mesh")
         check_finite_points(frame.points[frame.used], frame.path, what)
     return frames, numbers, start
+
+
+def _once_per_series(caught: list) -> None:
+    r"""A reader's warnings about the frames of one series, each kind once (with how many
+    frames it concerns), not once per frame file."""
+    kinds: dict = {}
+    for w in caught:
+        kinds.setdefault((w.category, w.filename, w.lineno), []).append(w)
+    for (category, *_), found in kinds.items():
+        more = f" (and {len(found) - 1} more of its frames)" if len(found) > 1 else ""
+        warnings.warn(f"{found[0].message}{more}", category, stacklevel=4)
 
 
 def _field(frames: Sequence[SolidMesh], key: str, what: str) -> np.ndarray:

@@ -258,7 +258,8 @@ def exodus_frames(path: str, what: str = "read_frames", steps: Optional[slice] =
 def solid_mesh(mesh, path: str = "<meshio.Mesh>", what: str = "read_solid") -> SolidMesh:
     r"""A ``meshio.Mesh`` already in memory as a :class:`SolidMesh` (``path`` names it
     in errors), checked as :func:`read_mesh` checks a file."""
-    points = np.asarray(mesh.points, dtype=np.float64)
+    raw = np.asarray(mesh.points)
+    points = raw.astype(np.float64)
     if points.ndim != 2 or len(points) == 0:
         raise ValueError(f"{what}: {path!r} has no points")
     if points.shape[1] == 2:
@@ -273,7 +274,22 @@ def solid_mesh(mesh, path: str = "<meshio.Mesh>", what: str = "read_solid") -> S
     used = (np.unique(np.concatenate([c.reshape(-1) for _, c in cells])) if any(c.size for _, c in cells)
             else np.arange(len(points)))
     check_finite_points(points[used], path, what)
+    if raw.dtype in (np.float16, np.float32):
+        _warn_coarse_points(raw[used], path, what)
     return SolidMesh(path, points, cells, dict(mesh.point_data), dict(mesh.cell_data), used.astype(np.int64))
+
+
+def _warn_coarse_points(points: np.ndarray, path: str, what: str) -> None:
+    r"""A file that stores its points in float32 far from the origin has lost their
+    digits before we read them (ccx2paraview's VTU of a model at site coordinates: 10 km
+    in mm rounds to a millimetre); say so rather than learn on a coarsened mesh."""
+    far = float(np.abs(points).max())
+    extent = float(np.ptp(points.astype(np.float64), axis=0).max())
+    step = float(np.spacing(points.dtype.type(far)))
+    if extent > 0 and step > 1e-4 * extent:
+        warnings.warn(f"{what}: {path!r} stores its points as {points.dtype} at {far:.4g} from the origin, where "
+                      f"they are rounded to {step:.2g} (the solid spans {extent:.4g}): write them in float64, or "
+                      "about a nearer origin", UserWarning, stacklevel=3)
 
 
 def check_finite_points(points: np.ndarray, path: str, what: str) -> None:

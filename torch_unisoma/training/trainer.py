@@ -17,7 +17,9 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from . import distributed
+from ..data.validate import MESH_EDGE
 from ..utils.checks import is_positive_int
+from .augment import check_turnable, turn_about_z
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
 from .evaluate import evaluate, evaluate_rollout, metric_name
@@ -49,23 +51,49 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.signum = int(signum)
 
 
+# What a recipe sets where a setting is left unset (None). "paper" is the authors' GPU
+# recipe (1,000 scenes, 200 epochs); "small-data" is for what a user has: tens to hundreds
+# of runs and minutes to hours of CPU (benchmarks/RESULTS.md compares the two).
+RECIPES = {
+    "paper": {"batch_size": 1, "lr": 3e-4, "warmup": 0.0, "clip": None, "every_increment": False,
+              "augment": "none"},
+    "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": True,
+                   "augment": "none"},
+}
+
+
 @dataclass
 class TrainConfig:
-    r"""Training settings (the paper's by default).
+    r"""Training settings.
 
     Args:
+        recipe (str): what the unset settings below default to: ``'paper'`` (the
+            authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
+            only), for parity and the paper's tables, or ``'small-data'`` (tens to
+            hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
+            warmup, gradients clipped at norm 1, every increment of a run a sample;
+            ahead of the paper's on the CalculiX family, ``benchmarks/RESULTS.md``). A
+            setting given explicitly wins. (default: ``'paper'``, until the other is
+            measured on every benchmark problem)
         epochs (int): passes over the training split. (default: ``100``)
-        batch_size (int): scenes per step. (default: ``1``, the paper's)
-        lr (float): peak learning rate; cosine-annealed to ``lr * min_lr_ratio``. (default: ``3e-4``)
+        batch_size (int, optional): scenes per step. (default: the recipe's)
+        lr (float, optional): peak learning rate; cosine-annealed to
+            ``lr * min_lr_ratio``. (default: the recipe's)
         min_lr_ratio (float): (default: ``0.1``)
-        warmup (float): the fraction of the schedule (steps, or the budget's wall-clock)
-            over which the learning rate rises linearly from zero to ``lr`` before the
-            cosine; a higher peak ``lr`` needs it. (default: ``0``)
-        every_increment (bool): long-time training items from every recorded frame
-            of a run, not only its target frame (frame 0 → frame :math:`k` for every
-            :math:`k`; :meth:`~torch_unisoma.datasets.SceneDataset.use_every_increment`):
-            a run of :math:`T` frames teaches :math:`T - 1` loads. Evaluation keeps
-            the target frame. (default: ``False``)
+        warmup (float, optional): the fraction of the schedule (steps, or the budget's
+            wall-clock) over which the learning rate rises linearly from zero to ``lr``
+            before the cosine; a higher peak ``lr`` needs it. (default: the recipe's)
+        every_increment (bool, optional): long-time training items from every
+            recorded frame of a run, not only its target frame (frame 0 → frame
+            :math:`k` for every :math:`k`;
+            :meth:`~torch_unisoma.datasets.SceneDataset.every_increment`): a run of
+            :math:`T` frames teaches :math:`T - 1` loads. Evaluation keeps the target
+            frame. (default: the recipe's)
+        augment (str, optional): ``'rotate_z'`` turns each training scene as a whole
+            by a random angle about the vertical axis
+            (:func:`~torch_unisoma.training.augment.turn_about_z`: a rigid motion, so an
+            equally true sample), against overfitting a few runs; ``'none'``.
+            (default: the recipe's)
         weight_decay (float): weight decay: decoupled under ``'adamw'``, an L2 term
             added to the gradient under ``'adam'``. (default: ``0``)
         optimizer (str): ``'adamw'`` (decoupled decay) or ``'adam'`` (PyTorch's
@@ -78,7 +106,7 @@ class TrainConfig:
             where weights decayed towards zero would otherwise slow every kernel
             that touches them; results change only at float rounding.
             (default: ``True``)
-        clip (float, optional): gradient-norm clip. (default: ``None``)
+        clip (float, optional): gradient-norm clip; ``0`` for none. (default: the recipe's)
         bf16 (bool): bf16 autocast for forward and loss. (default: ``False``)
         noise_std (float): rollout training noise on the input positions, in
             normalised units. (default: ``1e-3``)
@@ -107,12 +135,14 @@ class TrainConfig:
             (default: ``None``)
     """
 
+    recipe: str = "paper"
     epochs: int = 100
-    batch_size: int = 1
-    lr: float = 3e-4
+    batch_size: Optional[int] = None
+    lr: Optional[float] = None
     min_lr_ratio: float = 0.1
-    warmup: float = 0.0
-    every_increment: bool = False
+    warmup: Optional[float] = None
+    every_increment: Optional[bool] = None
+    augment: Optional[str] = None
     weight_decay: float = 0.0
     optimizer: str = "adamw"
     flush_denormal: bool = True
@@ -130,6 +160,14 @@ class TrainConfig:
     select_on: Optional[list] = None
 
     def __post_init__(self) -> None:
+        if self.recipe not in RECIPES:
+            raise ValueError(f"TrainConfig: recipe must be one of {sorted(RECIPES)}, got {self.recipe!r}")
+        explicit_clip = self.clip is not None
+        for name, value in RECIPES[self.recipe].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        if explicit_clip and self.clip == 0:
+            self.clip = None                      # clip = 0: no clipping, whatever the recipe says
         for f in fields(self):
             problem = train_setting_problem(f.name, getattr(self, f.name))
             if problem:
@@ -146,6 +184,12 @@ def _is_number(value) -> bool:
 def train_setting_problem(name: str, value) -> Optional[str]:
     """What is wrong with ``value`` for the :class:`TrainConfig` field ``name``, or ``None``;
     the configuration's checks word their errors with it too."""
+    if name == "recipe" and value not in RECIPES:
+        return f"must be one of {sorted(RECIPES)}, got {value!r}"
+    if name in ("batch_size", "lr", "warmup", "every_increment", "augment") and value is None:
+        return None                               # unset: the recipe's
+    if name == "clip" and value == 0 and not isinstance(value, bool):
+        return None                               # no clipping
     if name in ("epochs", "batch_size", "eval_every") and not is_positive_int(value):
         return f"must be a positive integer, got {value!r}"
     if name == "eval_items" and value is not None and not is_positive_int(value):
@@ -154,6 +198,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be an integer, got {value!r}"
     if name == "lr" and not (_is_number(value) and value > 0):
         return f"must be a number > 0, got {value!r}"
+    if name == "augment" and value not in ("none", "rotate_z"):
+        return f"must be 'none' or 'rotate_z', got {value!r}"
     if name == "warmup" and not (_is_number(value) and 0 <= value < 1):
         return f"must be a fraction of the schedule in [0, 1), got {value!r}"
     if name == "every_increment" and not isinstance(value, bool):
@@ -271,8 +317,12 @@ class Trainer:
                 raise ValueError(f"Trainer: the {name} set has {dataset.schema!r}, but the model was built for "
                                  f"{predictor.model.schema!r}")
         self.predictor = predictor.to(config.device)
-        if config.every_increment and hasattr(train_set, "use_every_increment"):
-            train_set.use_every_increment()          # the train set's items; evaluation keeps its target frame
+        if config.augment == "rotate_z":
+            sample = train_set[0]
+            edges = sample[MESH_EDGE].edge_attr.size(1) if MESH_EDGE in sample.edge_types else None
+            check_turnable(train_set.quantities, getattr(train_set, "in_channels", {}), edges)
+        if config.every_increment and hasattr(train_set, "every_increment"):
+            train_set = train_set.every_increment()  # the training items only; evaluation keeps its target frame
         self.train_set, self.eval_set = train_set, eval_set
         self.config = config
         self.task = train_set.task
@@ -320,6 +370,8 @@ class Trainer:
     # -- one step --------------------------------------------------------------------
     def _loss(self, data, generator: Optional[torch.Generator]):
         norm = self.predictor.normalizer
+        if self.config.augment == "rotate_z":
+            data = turn_about_z(data, generator)
         store = data["deformable"]
         target = norm.targets(store.y, store.object_id)
         if self.task == "rollout" and self.config.noise_std > 0:

@@ -1,0 +1,65 @@
+r"""Recipes (what unset training settings default to), every increment as a sample,
+and scenes turned as a whole."""
+import pytest
+import torch
+from torch_geometric.loader import DataLoader
+
+from cae_runs import write_runs
+from torch_unisoma.datasets import FileRuns, Quantity
+from torch_unisoma.training import TrainConfig
+from torch_unisoma.training.augment import check_turnable, turn_about_z
+from torch_unisoma.training.trainer import RECIPES
+
+
+def test_a_recipe_fills_what_is_unset_and_an_explicit_setting_wins():
+    paper = TrainConfig(recipe="paper")
+    assert (paper.batch_size, paper.lr, paper.warmup, paper.clip, paper.every_increment) == (1, 3e-4, 0.0, None,
+                                                                                          False)
+    assert TrainConfig().recipe == "paper" and TrainConfig() == paper
+    ours = TrainConfig(recipe="small-data")
+    assert all(getattr(ours, k) == v for k, v in RECIPES["small-data"].items())
+    assert TrainConfig(recipe="paper", lr=1e-3).lr == 1e-3 and TrainConfig(recipe="small-data", lr=5e-4).batch_size == 4
+    assert TrainConfig(recipe="small-data", clip=0).clip is None      # 0: no clipping, whatever the recipe says
+    with pytest.raises(ValueError, match=r"recipe must be one of \['paper', 'small-data'\], got 'fast'"):
+        TrainConfig(recipe="fast")
+
+
+def test_every_increment_gives_an_item_per_recorded_frame_and_keeps_evaluation_on_the_target(tmp_path):
+    manifest = write_runs(str(tmp_path), 4, 4)
+    train = FileRuns(manifest, "train", progress=False)
+    targets = [item["deformable"].y.clone() for item in train]
+    assert len(train) == 2
+    every = train.every_increment()
+    assert len(every) == 2 * 3 and len(train) == 2              # frames 1, 2, 3 of each run; the original kept
+    assert any(torch.equal(every[k]["deformable"].y, targets[0]) for k in range(3))   # the target frame among them
+    assert every.every_increment() is every
+    assert FileRuns(manifest, "train", task="rollout", progress=False).every_increment().task == "rollout"
+
+
+def test_a_turned_scene_is_the_same_scene_moved_rigidly(tmp_path):
+    train = FileRuns(write_runs(str(tmp_path), 4, 3), "train", progress=False)
+    batch = next(iter(DataLoader(train, batch_size=2)))
+    turned = turn_about_z(batch, torch.Generator().manual_seed(1))
+    for kind in ("deformable", "rigid", "load"):
+        a, b = batch[kind].pos.double(), turned[kind].pos.double()
+        assert not torch.allclose(a, b)
+        torch.testing.assert_close(a[:, 2], b[:, 2])                           # about the vertical axis
+        one = batch[kind].batch == 0                                           # distances within a scene kept
+        torch.testing.assert_close(torch.cdist(a[one], a[one]), torch.cdist(b[one], b[one]), atol=1e-6, rtol=0)
+    y, z = batch["deformable"].y, turned["deformable"].y
+    torch.testing.assert_close(y[:, :3].norm(dim=1), z[:, :3].norm(dim=1), atol=1e-7, rtol=1e-5)
+    torch.testing.assert_close(y[:, 3:], z[:, 3:])                             # the scalar stress stays
+    torch.testing.assert_close(batch["load"].x[:, 3:].norm(dim=1), turned["load"].x[:, 3:].norm(dim=1))
+    assert torch.equal(batch["deformable"].y, y)                              # the batch itself untouched
+    # the two scenes of the batch turn by their own angles, each about its own centroid
+    first = batch["deformable"].batch == 0
+    for part in (first, ~first):
+        c = batch["deformable"].pos[part].double().mean(0)
+        torch.testing.assert_close(turned["deformable"].pos[part].double().mean(0), c, atol=1e-6, rtol=0)
+
+
+def test_a_tensor_target_cannot_be_turned():
+    quantities = (Quantity("displacement", (0, 1, 2)), Quantity("S", (3, 4, 5, 6, 7, 8)))
+    with pytest.raises(ValueError, match=r"target\(s\) \['S'\] have several components"):
+        check_turnable(quantities, {}, 1)
+    check_turnable((Quantity("displacement", (0, 1, 2)), Quantity("mises", (3,))), {}, 1)
