@@ -24,7 +24,7 @@ def scenes():
 
 def errors(pred, target, object_id, batch, scale=None):
     e = EngineeringErrors(["plate"], QUANTITIES)
-    e.update(pred, target, object_id, batch, 2, scale)
+    e.update(pred, target, object_id, batch, scale)
     return e.result()
 
 

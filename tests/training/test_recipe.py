@@ -61,5 +61,5 @@ def test_a_turned_scene_is_the_same_scene_moved_rigidly(tmp_path):
 def test_a_tensor_target_cannot_be_turned():
     quantities = (Quantity("displacement", (0, 1, 2)), Quantity("S", (3, 4, 5, 6, 7, 8)))
     with pytest.raises(ValueError, match=r"target\(s\) \['S'\] have several components"):
-        check_turnable(quantities, {}, 1)
-    check_turnable((Quantity("displacement", (0, 1, 2)), Quantity("mises", (3,))), {}, 1)
+        check_turnable(quantities, 1)
+    check_turnable((Quantity("displacement", (0, 1, 2)), Quantity("mises", (3,))), 1)

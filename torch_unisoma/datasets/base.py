@@ -54,6 +54,7 @@ class SceneDataset(Dataset):
     quantities: tuple[Quantity, ...]
     tasks: tuple[str, ...] = TASKS
     units: str = "scene units"      # the length unit that errors are reported in
+    _every_increment: bool = False  # long-time items from every frame (every_increment())
 
     def __init__(self, root: Optional[str], split: str, task: str, k: Optional[int] = 3,
                  transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
@@ -78,9 +79,9 @@ class SceneDataset(Dataset):
         """Call once ``self.samples`` is filled: applies ``pre_filter`` (and, for long-time
         items, builds and pre-transforms them once)."""
         if self.task == "longtime":
-            every = getattr(self, "_every_increment", False)
             items = [self._scene(i, 0, target) for i, sample in enumerate(self.samples)
-                     for target in (range(1, trajectory_length(sample)) if every else [self.target_frame(sample)])]
+                     for target in (range(1, trajectory_length(sample)) if self._every_increment
+                                    else [self.target_frame(sample)])]
             self._items = [item for item in items if self.pre_filter is None or self.pre_filter(item)]
             self._len = len(self._items)
             return
@@ -99,7 +100,7 @@ class SceneDataset(Dataset):
         :math:`T` frames teaches :math:`T - 1` loads. A new dataset over the same samples
         (this one is unchanged); itself for rollout items, for samples stored as two
         frames and when it already is."""
-        if self.task != "longtime" or getattr(self, "_every_increment", False):
+        if self.task != "longtime" or self._every_increment:
             return self
         other = copy.copy(self)
         other._every_increment = True

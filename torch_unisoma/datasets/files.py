@@ -216,8 +216,6 @@ class FileRuns(SceneDataset):
 
         self._refreshed = True
         settings = processing_key(self.manifest)
-        with self._writing():
-            os.makedirs(self.processed_dir, exist_ok=True)
         runs = self._read_index().get("runs", {})
         keys = {name: _run_key(folder, settings) for name, folder in zip(self._names, self._runs)}
         todo = [(name, folder) for name, folder in zip(self._names, self._runs)

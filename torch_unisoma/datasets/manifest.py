@@ -133,13 +133,19 @@ def _section(path: str, where: str, given: Any, defaults: dict) -> dict:
     return {**defaults, **given}
 
 
-def _solid(path: str, name: str, given: Any) -> dict:
-    where = f"solids.{name}"
-    spec = _section(path, where, given, _SOLID)
+def _object(path: str, where: str, given: Any, defaults: dict) -> dict:
+    r"""A ``[solids.NAME]`` or ``[tools.NAME]`` table: its keys known, its file given, every value checked."""
+    spec = _section(path, where, given, defaults)
     if spec["file"] is None:
         raise _fail(path, f"'{where}.file' is required")
-    for key in _SOLID:
+    for key in defaults:
         _check(path, f"{where}.{key}", spec[key], key)
+    return spec
+
+
+def _solid(path: str, name: str, given: Any) -> dict:
+    where = f"solids.{name}"
+    spec = _object(path, where, given, _SOLID)
     fields = [f for f in [spec["displacement"], *spec["targets"], *spec["inputs"]] if f]
     twice = sorted({f for f in fields if fields.count(f) > 1})
     if twice:
@@ -157,11 +163,7 @@ def per_frame_files(spec: dict) -> bool:
 
 def _tool(path: str, name: str, given: Any, schema: SceneSchema) -> dict:
     where = f"tools.{name}"
-    spec = _section(path, where, given, _TOOL)
-    if spec["file"] is None:
-        raise _fail(path, f"'{where}.file' is required")
-    for key in _TOOL:
-        _check(path, f"{where}.{key}", spec[key], key)
+    spec = _object(path, where, given, _TOOL)
     motions = [k for k in ("translation", "transform", "displacement") if spec[k] is not None]
     if len(motions) > 1:
         raise _fail(path, f"{where} gives {motions}; give one motion")

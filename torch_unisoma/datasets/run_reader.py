@@ -21,7 +21,7 @@ from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..data.validate import validate_scene
-from ..io.read import SolidMesh, check_finite_points, read_tool
+from ..io.read import SolidMesh, read_tool
 from ..io.series import frame_numbers, read_frames
 from .manifest import per_frame_files
 from .scenes import Quantity, scene_from_frames, trajectory_length
@@ -97,7 +97,6 @@ def _series(spec: dict, folder: str, what: str, first: int, design: bool) -> tup
         if len(frame.points) != len(base.points) or not np.array_equal(frame.used, base.used):
             raise ValueError(f"{what}: {frame.path!r} (frame {number}) has {len(frame.used)} points, "
                              f"but frame {first} has {len(base.used)}: every frame needs the same mesh")
-        check_finite_points(frame.points[frame.used], frame.path, what)
     return frames, numbers, start
 
 
@@ -188,10 +187,7 @@ def _read_tool(spec: dict, tool: str, folder: str, start: int) -> np.ndarray:
                                  fields=[spec["displacement"]] if spec["displacement"] else [])
         if start >= len(frames):
             raise ValueError(f"{what}: {spec['file']!r} gives {len(frames)} frame(s), none at the solids' input frame")
-        frames = frames[start:]
-        for frame in frames:
-            check_finite_points(frame.points[frame.used], frame.path, what)
-        return _positions(frames, spec["displacement"], what)
+        return _positions(frames[start:], spec["displacement"], what)
     path = osp.join(folder, spec["file"])
     with _file(path):
         surface = read_tool(path, spec["points"], seed=spec["seed"], what=what)

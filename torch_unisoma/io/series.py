@@ -32,7 +32,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .exodus import is_exodus
-from .read import SolidMesh, exodus_frames, read_mesh
+from .read import SolidMesh, check_finite_points, exodus_frames, read_mesh
 
 __all__ = ["read_frames", "frame_pattern_files", "frame_numbers"]
 
@@ -160,6 +160,7 @@ def _xdmf(path: str, what: str) -> list[SolidMesh]:
         points = np.concatenate([points, np.zeros((len(points), 1))], axis=1)
     blocks = [(c.type, np.asarray(c.data, dtype=np.int64)) for c in cells]
     used = (np.unique(np.concatenate([c.reshape(-1) for _, c in blocks])) if blocks else np.arange(len(points)))
+    check_finite_points(points[used], path, what)      # as read_mesh checks every other reader's points
     return [SolidMesh(path, points, blocks, dict(pd), dict(cd), used.astype(np.int64)) for pd, cd in frames]
 
 

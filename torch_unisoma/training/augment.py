@@ -26,7 +26,7 @@ from torch_geometric.data import HeteroData
 __all__ = ["turn_about_z", "check_turnable"]
 
 
-def check_turnable(quantities, in_channels: dict, edge_width: Optional[int]) -> None:
+def check_turnable(quantities, edge_width: Optional[int]) -> None:
     r"""A ``ValueError`` naming what a turn would get wrong: a target or input field with
     more than one component besides the displacement, or mesh edges with more than a length."""
     wide = [q.name for q in quantities[1:] if len(q.columns) > 1]

@@ -27,6 +27,9 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..ops import scatter_sum
+from .losses import group_index
+
 __all__ = ["ENGINEERING", "is_paper_metric", "EngineeringErrors", "unit_name"]
 
 ENGINEERING = ("displacement", "displacement_max", "displacement_peak")
@@ -53,10 +56,6 @@ def _amax(values: Tensor, group: Tensor, num_groups: int) -> Tensor:
         0, group, values, "amax", include_self=True)
 
 
-def _sum(values: Tensor, group: Tensor, num_groups: int) -> Tensor:
-    return torch.zeros(num_groups, dtype=values.dtype, device=values.device).index_add_(0, group, values)
-
-
 class EngineeringErrors:
     r"""Accumulates the errors above over batches of scenes (``update``), then gives them
     per solid (``result``); ``quantities`` are the dataset's (displacement first)."""
@@ -67,15 +66,15 @@ class EngineeringErrors:
 
     @torch.no_grad()
     def update(self, pred: Tensor, target: Tensor, object_id: Tensor, batch: Optional[Tensor],
-               num_scenes: int, scale: Optional[Tensor] = None) -> None:
+               scale: Optional[Tensor] = None) -> None:
         r"""``scale`` [B] (metres per data unit; ``None``: 1) turns lengths into the data's units."""
         num_objects = len(self.solids)
-        group = object_id if batch is None else batch * num_objects + object_id
-        groups = num_scenes * num_objects
+        group, groups = group_index(object_id, batch, num_objects)
+        num_scenes = groups // num_objects
         pred, target = pred.double(), target.double()
         error = (pred[:, :3] - target[:, :3]).norm(dim=1)
         true, predicted = target[:, :3].norm(dim=1), pred[:, :3].norm(dim=1)
-        columns = [_sum(error.square(), group, groups), _sum(true.square(), group, groups),
+        columns = [scatter_sum(error.square(), group, groups), scatter_sum(true.square(), group, groups),
                    _amax(error, group, groups), _amax(true, group, groups), _amax(predicted, group, groups)]
         if scale is not None:
             per_group = scale.double().to(pred.device).repeat_interleave(num_objects)

@@ -8,7 +8,7 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.loader import DataLoader
 
-from .engineering import EngineeringErrors, is_paper_metric
+from .engineering import ENGINEERING, EngineeringErrors, is_paper_metric
 from .losses import scene_metrics
 from ..utils.progress import progress_bar
 from .rollout import rollout_positions, rollout_rmse, rollout_steps
@@ -58,7 +58,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
         store = data["deformable"]
         rows.append(scene_metrics(pred, store.y, store.pos, store.object_id, getattr(store, "batch", None),
                                   dataset.schema.deformable, dataset.quantities).cpu())
-        engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None), data.num_graphs,
+        engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None),
                            getattr(data, "length_scale", None))
         count += data.num_graphs
         for i, q in enumerate(dataset.quantities):
@@ -72,7 +72,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
         out = {}
         for o, solid in enumerate(dataset.schema.deformable):
             mine = extra[solid]
-            row = {k: mine[k] for k in ("displacement", "displacement_max", "displacement_peak") if k in mine}
+            row = {k: mine[k] for k in ENGINEERING if k in mine}
             for i, q in enumerate(dataset.quantities):
                 if present[o, i]:
                     row[metric_name(q.name)] = float(values[o, i])

@@ -22,6 +22,7 @@ from ..utils.checks import is_positive_int
 from .augment import check_turnable, turn_about_z
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
+from .engineering import ENGINEERING
 from .evaluate import evaluate, evaluate_rollout, metric_name
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
@@ -320,7 +321,7 @@ class Trainer:
         if config.augment == "rotate_z":
             sample = train_set[0]
             edges = sample[MESH_EDGE].edge_attr.size(1) if MESH_EDGE in sample.edge_types else None
-            check_turnable(train_set.quantities, getattr(train_set, "in_channels", {}), edges)
+            check_turnable(train_set.quantities, edges)
         if config.every_increment and hasattr(train_set, "every_increment"):
             train_set = train_set.every_increment()  # the training items only; evaluation keeps its target frame
         self.train_set, self.eval_set = train_set, eval_set
@@ -563,9 +564,8 @@ class Trainer:
         if self.task == "rollout":
             raise ValueError(f"Trainer: select_on = {list(names)} applies to long-time runs; a rollout's "
                              "best.pt is chosen on its RMSE (unset train.select_on)")
-        known = (["displacement", "displacement_max", "displacement_peak"]
-                 + [n for q in self.quantities for n in (metric_name(q.name), f"{q.name}_at_peak")
-                    if n != "displacement_at_peak"])
+        known = list(ENGINEERING) + [n for q in self.quantities for n in (metric_name(q.name), f"{q.name}_at_peak")
+                                     if n != "displacement_at_peak"]
         unknown = [n for n in names if n not in known]
         if unknown:
             raise ValueError(f"Trainer: select_on names {unknown}, but the evaluation's quantities are {known}")
