@@ -8,7 +8,8 @@ from torch_geometric.data import Batch
 
 from helpers import IN_CHANNELS, STAMP, scene
 from torch_unisoma import SceneSchema, Unisoma
-from torch_unisoma.nn import ContactModule, EdgeAugmentedSlice, FFN, FastPath, UnisomaProcessor, fast
+from torch_unisoma.nn import ContactModule, EdgeAugmentedSlice, FFN, FastPath, UnisomaProcessor
+from torch_unisoma.nn.mlp import _row_blocks
 from torch_unisoma.nn.segment import Segments
 
 
@@ -82,9 +83,9 @@ def test_linear_encoder_slices_fast_equal_each_object_sliced_alone(sizes, stack_
     index = [torch.repeat_interleave(torch.arange(len(s)), torch.tensor(s)) for s in sizes]
     segments = [Segments.of(i, dim_size=len(s)) for i, s in zip(index, sizes)]
     if len(sizes) >= FastPath(stack_min_objects=stack_from).stack_min_objects:
-        fast_fn = lambda: fast.stacked_linear_slices(slices, encoders, parts, segments)
+        fast_fn = lambda: EdgeAugmentedSlice.stacked_linear_slices(slices, encoders, parts, segments)
     else:
-        fast_fn = lambda: torch.stack([fast.linear_slice(m, e, p, seg)
+        fast_fn = lambda: torch.stack([m.linear_slice(e, p, seg)
                                        for m, e, p, seg in zip(slices, encoders, parts, segments)])
     readable = lambda: torch.stack([m(e(p), i, dim_size=len(s))[0]
                                     for m, e, p, i, s in zip(slices, encoders, parts, index, sizes)])
@@ -97,7 +98,7 @@ def test_stacked_contacts_equal_each_contact_module_alone():
     contacts = [warmed(ContactModule(16, heads=4), seed=i) for i in range(3)]
     g_a = torch.randn(3, 2, 5, 16, requires_grad=True)
     g_b = torch.randn(3, 2, 5, 16, requires_grad=True)
-    assert_same_function(lambda: fast.stacked_contacts(contacts, g_a, g_b),
+    assert_same_function(lambda: ContactModule.stacked(contacts, g_a, g_b),
                          lambda: torch.stack([c(a, b) for c, a, b in zip(contacts, g_a, g_b)]),
                          [g_a, g_b], [p for c in contacts for p in c.parameters()])
 
@@ -127,8 +128,8 @@ def test_ffn_blocked_recomputation_equals_autograd(shape, block):
 
 def test_ffn_blocks_are_smaller_on_cpu_than_on_an_accelerator():
     width, path = 512, FastPath()
-    cpu = fast._row_blocks(100_000, width, path.ffn_block_elements)
-    gpu = fast._row_blocks(100_000, width, path.ffn_block_elements_accelerator)
+    cpu = _row_blocks(100_000, width, path.ffn_block_elements)
+    gpu = _row_blocks(100_000, width, path.ffn_block_elements_accelerator)
     for blocks in (cpu, gpu):   # the blocks tile the rows, in order
         assert blocks[0].start == 0 and blocks[-1].stop == 100_000
         assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:]))

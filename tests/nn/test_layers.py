@@ -164,12 +164,15 @@ def test_decoder_is_a_pyg_layer(fast):
 @pytest.mark.parametrize("use_edges", [False, True], ids=["points", "edges"])
 def test_slice_attention_is_a_pyg_layer(use_edges):
     torch.manual_seed(0)
-    layer = warm(SliceAttention(6, 5, hidden_channels=C, num_slices=M, heads=2, mlp_ratio=2, use_edges=use_edges))
+    # eval(): a BatchNorm shares its statistics across the graphs of a batch in training
+    layer = warm(SliceAttention(6, 5, hidden_channels=C, num_slices=M, heads=2, mlp_ratio=2,
+                                use_edges=use_edges)).eval()
     x, index, edge_index, edge_attr = instances(6)
     edges = (edge_index, edge_attr) if use_edges else ()
     out = layer(x, index, *edges)
     assert out.shape == (x.size(0), 5)
-    assert repr(layer) == f"SliceAttention(6, 5, hidden_channels={C}, num_slices={M}, heads=2, use_edges={use_edges})"
+    assert repr(layer) == (f"SliceAttention(6, 5, hidden_channels={C}, num_slices={M}, heads=2, use_edges={use_edges}, "
+                           f"residual=False, norm='batch_norm', init='scaled')")
     check_gradients(layer, (x, index, *edges))
     check_batch_matches_alone(lambda _: [layer(x, index, *edges)],
                               lambda s: [layer(*alone(s, 6)[:2], *(alone(s, 6)[2:] if use_edges else ()))],

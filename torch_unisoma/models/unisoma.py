@@ -224,13 +224,13 @@ class Unisoma(SchemaModel):
             return [slicer(encoder(inputs[o]), index[o], ptr=part.scene_ptr(o))[0]
                     for encoder, slicer, o in zip(encoders, slices, objects)]
         # the encoders are linear: folded into the slices, and from stack_min_objects
-        # objects all of them in one pass (torch_unisoma.nn.fast)
+        # objects all of them in one pass (EdgeAugmentedSlice.linear_slice, .stacked_linear_slices)
         segments = [Segments.of(index[o], part.scene_ptr(o)) for o in objects]
         with autocast_off(data[node_type].x.device.type):
             us = [float32(inputs[o]) for o in objects]
             if len(objects) >= self.fast.stack_min_objects:
-                return list(fast_path.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
-            return [fast_path.linear_slice(s, e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
+                return list(EdgeAugmentedSlice.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
+            return [s.linear_slice(e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
 
     def streams(self, num_points: int) -> bool:
         """Whether a deformable object of ``num_points`` points (over the batch) takes

@@ -5,6 +5,7 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
+from ..utils.checks import check_tokens
 from .init import reset_linear
 from .fast import FastOption
 from .mlp import FFN
@@ -54,6 +55,7 @@ class AdaptiveAllocation(nn.Module):
             self.ffn.reset_parameters()
 
     def forward(self, interactions: Sequence[Tensor]) -> Tensor:
+        check_tokens(self.__class__.__name__, self.lin_weight.weight.dtype, self.channels, interactions=interactions)
         stacked = interactions if torch.is_tensor(interactions) else torch.stack(list(interactions))  # [K, S, M, C]
         alpha = self.lin_weight(stacked).softmax(dim=0)            # [K, S, M, C]
         merged = (alpha * stacked).sum(dim=0)                      # [S, M, C]

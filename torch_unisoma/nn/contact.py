@@ -1,8 +1,11 @@
 from __future__ import annotations
 
+from typing import Sequence
+
 from torch import Tensor, nn
 
-from .attention import TokenAttention
+from ..utils.checks import check_tokens
+from .attention import TokenAttention, stacked_layer_norm
 
 __all__ = ["ContactModule"]
 
@@ -38,7 +41,16 @@ class ContactModule(nn.Module):
         self.attn.reset_parameters()
 
     def forward(self, g_a: Tensor, g_b: Tensor) -> Tensor:
+        check_tokens(self.__class__.__name__, self.norm_a.weight.dtype, self.attn.channels, g_a=g_a, g_b=g_b)
         return self.attn(self.norm_a(g_a) + self.norm_b(g_b))
+
+    @staticmethod
+    def stacked(contacts: Sequence["ContactModule"], g_a: Tensor, g_b: Tensor) -> Tensor:
+        """``contacts[k](g_a[k], g_b[k])`` for every k in one pass (the fast form of a
+        processor's contacts): [K, S, M, C] each -> [K, S, M, C]."""
+        z = (stacked_layer_norm([c.norm_a for c in contacts], g_a)
+             + stacked_layer_norm([c.norm_b for c in contacts], g_b))
+        return TokenAttention.stacked([c.attn for c in contacts], z)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.attn.channels}, heads={self.attn.heads})"

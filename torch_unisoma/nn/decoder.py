@@ -5,7 +5,7 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from ..utils.checks import check_positive_ints
+from ..utils.checks import check_dtypes, check_positive_ints
 from .fast import FastOption
 from .init import reset_placeholder
 from .mlp import FFN
@@ -61,12 +61,16 @@ class SliceDecoder(nn.Module):
 
     def forward(self, tokens: Tensor, weights: Tensor, x: Tensor, index: Optional[Tensor] = None,
                 ptr: Optional[Tensor] = None) -> Tensor:
-        if tokens.dim() != 3 or weights.shape != (x.size(0), tokens.size(1)) or x.size(-1) != self.channels:
-            raise ValueError(f"{self.__class__.__name__}: expected tokens [S, M, {self.channels}], weights [N, M] "
+        name = self.__class__.__name__
+        if (tokens.dim() != 3 or tokens.size(2) != self.channels or weights.shape != (x.size(0), tokens.size(1))
+                or x.dim() != 2 or x.size(-1) != self.channels):
+            raise ValueError(f"{name}: expected tokens [S, M, {self.channels}], weights [N, M] "
                              f"and x [N, {self.channels}], got {list(tokens.shape)}, {list(weights.shape)} and "
                              f"{list(x.shape)}")
-        points = Segments.of(index, ptr, tokens.size(0), name=f"{self.__class__.__name__}: index",
-                             num_rows=x.size(0))
+        # low-precision inputs are taken in float32 (see below); float64 beside float32 weights is refused
+        check_dtypes(name, self.placeholder.dtype, tokens=float32(tokens), weights=float32(weights), x=float32(x))
+        # the tokens say how many instances there are: the index is trusted (no host read)
+        points = Segments.of(index, ptr, tokens.size(0), name=f"{name}: index", num_rows=x.size(0))
         with autocast_off(x.device.type):  # the token product in float32, like the slice
             o = points.expand(float32(weights), float32(tokens)) + self.placeholder + float32(x)  # [N, C]
         o = o + self.ffn(o)                                                  # [N, C]

@@ -4,6 +4,7 @@ from typing import Sequence
 
 from torch import Tensor, nn
 
+from ..utils.checks import check_tokens
 from .allocation import AdaptiveAllocation
 from .attention import TokenAttention
 from .fast import FastOption
@@ -69,6 +70,8 @@ class DeformationModule(nn.Module):
             module.reset_parameters()
 
     def forward(self, loads: Sequence[Tensor], contacts: Sequence[Tensor], d: Tensor) -> Tensor:
+        check_tokens(self.__class__.__name__, self.norm_solid.weight.dtype, self.channels, d=d,
+                     loads=loads[:self.num_loads], contacts=contacts[:self.num_contacts])
         z = self.norm_solid(d)
         if self.num_loads:
             load = self.load_allocation(loads) if self.num_loads > 1 else loads[0]

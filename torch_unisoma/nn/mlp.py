@@ -1,12 +1,57 @@
 from __future__ import annotations
 
-from torch import Tensor, nn
+import torch
 import torch.nn.functional as F
+from torch import Tensor, nn
 
+from ..utils.checks import check_dtypes
 from . import fast as fast_path
 from .init import reset_linear
 
 __all__ = ["FFN"]
+
+
+def _row_blocks(rows: int, width: int, budget: int) -> list[slice]:
+    step = max(1, budget // max(1, width))
+    return [slice(start, min(start + step, rows)) for start in range(0, rows, step)]
+
+
+class _LinearGeluLinear(torch.autograd.Function):
+    r"""``lin2(gelu(lin1(x)))`` that keeps only ``x`` and the pre-activation for the
+    backward pass and recomputes the GELU there: one [N, hidden] tensor less held
+    per FFN (the largest activations of a Unisoma step), for one cheap elementwise op.
+    Both passes run over blocks of rows, so no [N, hidden] temporary besides the saved
+    pre-activation exists at any time; the weight gradients are summed over the blocks."""
+
+    @staticmethod
+    def forward(ctx, x, w1, b1, w2, b2, block_elements):
+        x2d = x.reshape(-1, x.size(-1))
+        h = F.linear(x2d, w1, b1)                                           # [N, H], saved
+        out = x2d.new_empty(x2d.size(0), w2.size(0))                        # [N, C_out]
+        for rows in _row_blocks(h.size(0), h.size(1), block_elements):
+            torch.addmm(b2, F.gelu(h[rows]), w2.t(), out=out[rows])
+        ctx.save_for_backward(x2d, h, w1, w2)
+        ctx.in_shape, ctx.block_elements = x.shape, block_elements
+        return out.view(*x.shape[:-1], w2.size(0))
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        x, h, w1, w2 = ctx.saved_tensors
+        grad_out = grad_out.reshape(-1, grad_out.size(-1))                  # [N, C_out]
+        grad_w1, grad_w2 = torch.zeros_like(w1), torch.zeros_like(w2)
+        grad_b1 = h.new_zeros(h.size(1))
+        # an encoder's input is data: no N x C_in product for a gradient nobody reads
+        grad_x = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
+        for rows in _row_blocks(h.size(0), h.size(1), ctx.block_elements):
+            g_out, h_rows = grad_out[rows], h[rows]
+            grad_w2.addmm_(g_out.t(), F.gelu(h_rows))
+            grad_h = torch.ops.aten.gelu_backward(g_out @ w2, h_rows)        # [n, H]
+            grad_w1.addmm_(grad_h.t(), x[rows])
+            grad_b1 += grad_h.sum(0)
+            if grad_x is not None:
+                torch.mm(grad_h, w1, out=grad_x[rows])
+        grad_x = grad_x.view(ctx.in_shape) if grad_x is not None else None
+        return grad_x, grad_w1, grad_b1, grad_w2, grad_out.sum(0), None
 
 
 class FFN(nn.Module):
@@ -21,7 +66,7 @@ class FFN(nn.Module):
         out_channels (int): output width.
         fast (bool or FastPath, optional): in training, recompute the GELU in the
             backward pass over blocks of rows instead of storing it (lower peak memory),
-            and pad rows under CPU autocast (:mod:`torch_unisoma.nn.fast`); the function
+            and pad rows under CPU autocast (:meth:`_fast_forward`); the function
             and its gradients are the same. (default: ``True``)
 
     Shapes:
@@ -42,8 +87,37 @@ class FFN(nn.Module):
         reset_linear(self.lin2)
 
     def forward(self, x: Tensor) -> Tensor:
+        if x.dim() == 0 or x.size(-1) != self.lin1.in_features:
+            raise ValueError(f"{self.__class__.__name__}: expected x of shape [*, {self.lin1.in_features}], "
+                             f"got {list(x.shape)}")
+        check_dtypes(self.__class__.__name__, self.lin1.weight.dtype, x=x)
         if self.fast is not None:
-            return fast_path.ffn(self, x, self.fast)
+            return self._fast_forward(x)
+        return self.lin2(F.gelu(self.lin1(x)))
+
+    def _fast_forward(self, x: Tensor) -> Tensor:
+        """The fast form: under CPU autocast, rows zero-padded to a multiple of
+        ``autocast_row_bucket`` (oneDNN builds a bf16 kernel per new shape); in training,
+        from ``ffn_min_elements`` hidden values, the GELU recomputed in backward over
+        blocks of rows (:class:`_LinearGeluLinear`)."""
+        fast = self.fast
+        if x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and x.dim() == 2:
+            n, pad = x.size(0), -x.size(0) % fast.autocast_row_bucket
+            if pad:
+                x = F.pad(x.to(torch.get_autocast_dtype("cpu")), (0, 0, 0, pad))
+                return self._blocked(x)[:n]
+        return self._blocked(x)
+
+    def _blocked(self, x: Tensor) -> Tensor:
+        # Under autocast the plain path lets autocast pick the dtypes of each product;
+        # a few rows (the token FFNs) save no memory worth the custom function's overhead.
+        rows = x.numel() // max(1, x.size(-1))
+        fast = self.fast
+        if (torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type)
+                and rows * self.lin1.out_features > fast.ffn_min_elements):
+            budget = fast.ffn_block_elements if x.device.type == "cpu" else fast.ffn_block_elements_accelerator
+            return _LinearGeluLinear.apply(x, self.lin1.weight, self.lin1.bias, self.lin2.weight, self.lin2.bias,
+                                           budget)
         return self.lin2(F.gelu(self.lin1(x)))
 
     def __repr__(self) -> str:

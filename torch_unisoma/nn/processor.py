@@ -4,6 +4,7 @@ from typing import Sequence
 
 from torch import Tensor, nn
 
+from ..utils.checks import check_tokens
 from . import fast as fast_path
 from .contact import ContactModule
 from .deformation import DeformationModule
@@ -66,11 +67,15 @@ class UnisomaProcessor(nn.Module):
     def forward(self, deformable: Sequence[Tensor], rigid: Sequence[Tensor], loads: Sequence[Tensor]) -> list[Tensor]:
         # a few tokens: under autocast this runs in float32 (see torch_unisoma.nn.precision)
         deformable, rigid, loads = ([float32(t) for t in ts] for ts in (deformable, rigid, loads))
+        if deformable:
+            dtype = self.deformations[0].norm_solid.weight.dtype
+            check_tokens(self.__class__.__name__, dtype, deformable[0].size(-1), deformable=deformable,
+                         rigid=rigid, loads=loads)
         with autocast_off(deformable[0].device.type):
             solids = deformable + rigid
             if self.fast is not None and len(self.contacts) >= self.fast.stack_min_contacts:
                 # [K, S, M, C]: the allocation stacks them anyway
-                constraints = fast_path.stacked_contacts(
+                constraints = ContactModule.stacked(
                     self.contacts, fast_path.stack(solids[a] for a, _ in self.contact_pairs),
                     fast_path.stack(solids[b] for _, b in self.contact_pairs))
             else:

@@ -1,17 +1,31 @@
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor, nn
 
-from ..utils.checks import check_positive_ints
+from ..utils.checks import check_dtypes, check_positive_ints
 from . import fast as fast_path
 from .init import reset_linear, reset_placeholder
 from .precision import in_float32
-from .segment import Segments
+from .segment import Segments, pad_segments
 
-__all__ = ["EdgeAugmentedSlice"]
+__all__ = ["EdgeAugmentedSlice", "TEMPERATURE_MIN", "TEMPERATURE_MAX", "TOKEN_EPS"]
+
+TEMPERATURE_MIN, TEMPERATURE_MAX = 0.01, 5.0     # the clamp of the slice temperatures
+TOKEN_EPS = 1e-5                                 # in a token's weighted mean: no division by zero
+
+
+def inverse_temperature(temperature: Tensor) -> Tensor:
+    return temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()
+
+
+def weighted_sums(w: Tensor, v: Tensor, points: Segments, weight: Tensor, bias: Tensor) -> tuple[Tensor, Tensor]:
+    """Per segment Σ_i w_im (W v_i + b) = (Σ_i w_im v_i) Wᵀ + (Σ_i w_im) b, and Σ_i w_im:
+    the map acts on the M sums, not the N points. [S, M, C] and [S, M, 1]."""
+    den = points.sum(w).unsqueeze(-1)                                                    # [S, M, 1]
+    return points.outer(w, v) @ weight.t() + den * bias, den
 
 
 class EdgeAugmentedSlice(nn.Module):
@@ -44,9 +58,13 @@ class EdgeAugmentedSlice(nn.Module):
             no edge parameters and takes no edges. (default: ``False``)
         edge_channels (int, optional): width of ``edge_attr`` (the paper: 1, the edge
             length). (default: ``1``)
-        fast (bool or FastPath, optional): compute by the exact rewrites of
-            :mod:`torch_unisoma.nn.fast` (no :math:`N \times C` feature tensor);
-            ``False`` computes the equations above as written. (default: ``True``)
+        fast (bool or FastPath, optional): compute by the exact rewrites below (no
+            :math:`N \times C` feature tensor: the chain
+            :math:`\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) / \tau`
+            folded into one :math:`C \to M` map, :math:`\mathbf{W}_f` on the :math:`M`
+            weighted sums instead of the :math:`N` points, the edge input summed before it is
+            widened); ``False`` computes the equations above as written; the tests hold
+            the two equal, forward and backward. (default: ``True``)
 
     Shapes:
         - **input:** ``x`` [N, C]; ``index`` [N] the instance of every point (``ptr``
@@ -107,10 +125,19 @@ class EdgeAugmentedSlice(nn.Module):
 
     def slice_weights(self, x: Tensor) -> Tensor:
         r"""The point weights :math:`w` [N, M] of ``x`` [N, C]."""
-        if self.fast is not None:
-            return fast_path.slice_weights(self, x)
-        tau = self.temperature.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)   # [M]
+        if self.fast is not None:                     # one folded C -> M map
+            weight, bias = self.folded_slice_map()
+            return torch.addmm(bias, x, weight.t()).softmax(dim=-1)
+        tau = self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)                     # [M]
         return (self.lin_slice(self.lin_x(x) + self.placeholder) / tau).softmax(dim=-1)  # [N, M]
+
+    def folded_slice_map(self) -> tuple[Tensor, Tensor]:
+        r""":math:`(\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) + \mathbf{b}_s) / \tau`
+        as one :math:`C \to M` map: weight [M, C], bias [M] (the fast form)."""
+        inv_tau = inverse_temperature(self.temperature)                                         # [M]
+        weight = (self.lin_slice.weight @ self.lin_x.weight) * inv_tau[:, None]                 # [M, C]
+        bias = (self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias) * inv_tau  # [M]
+        return weight, bias
 
     def point_sums(self, x: Tensor, points: Segments) -> tuple[Tensor, Tensor, Tensor]:
         r"""Step (1): per instance :math:`\sum_i w_{im} \mathbf{W}_f \mathbf{x}_i` [S, M, C] and
@@ -118,7 +145,9 @@ class EdgeAugmentedSlice(nn.Module):
         sets of points add up, which lets the low-memory mode take the points in blocks."""
         w = self.slice_weights(x)                                                     # [N, M]
         if self.fast is not None:
-            return (*fast_path.point_sums(self, w, x, points), w)
+            # Σ_i w_im x_i first, then W_f on the M sums; both factors are saved for
+            # backward by the layers that made them, so this stores nothing new
+            return (*weighted_sums(w, x, points, self.lin_fx.weight, self.lin_fx.bias), w)
         return points.outer(w, self.lin_fx(x)), points.sum(w).unsqueeze(-1), w      # [S, M, C], [S, M, 1]
 
     @staticmethod
@@ -132,8 +161,13 @@ class EdgeAugmentedSlice(nn.Module):
         [S, M, C] and :math:`\sum_e w^e_{em}` [S, M, 1], from ``w_pair`` [E, M], the sum
         :math:`w_p + w_q` of the point weights of both ends of every edge."""
         if self.fast is not None:
-            return fast_path.edge_sums(self, w_pair, edge_attr, edges)
-        tau_e = self.temperature_edge.clamp(fast_path.TEMPERATURE_MIN, fast_path.TEMPERATURE_MAX)  # [M]
+            # 1/tau_e folded into W_es, and the width-F edge input summed before W_e widens it:
+            # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_eᵀ + (Σ_e w_em)(b_e + p_e)
+            scaled = (self.lin_edge_slice.weight * inverse_temperature(self.temperature_edge)).t()
+            w_edge = torch.addmm(self.lin_edge_slice.bias, w_pair, scaled).softmax(-1)            # [E, M]
+            return weighted_sums(w_edge, edge_attr, edges, self.lin_edge.weight,
+                                 self.lin_edge.bias + self.placeholder_edge)
+        tau_e = self.temperature_edge.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)                 # [M]
         w_edge = self.lin_edge_slice(w_pair / tau_e).softmax(dim=-1)                           # [E, M]
         f_edge = self.lin_edge(edge_attr) + self.placeholder_edge                               # [E, C]
         return edges.outer(w_edge, f_edge), edges.sum(w_edge).unsqueeze(-1)
@@ -146,26 +180,30 @@ class EdgeAugmentedSlice(nn.Module):
     @staticmethod
     def tokens(num: Tensor, den: Tensor) -> Tensor:
         """Step (3): the weighted means [S, M, C]."""
-        return num / (den + fast_path.TOKEN_EPS)
+        return num / (den + TOKEN_EPS)
 
     @staticmethod
     def edge_weight(points: Segments, edges: Segments, x: Tensor) -> Tensor:
         r""":math:`\gamma_s = N_s / |E_s|` per instance (0 where it has no edges): [S, 1, 1]."""
-        n_points = torch.tensor(points.sizes, dtype=x.dtype, device=x.device)
-        n_edges = torch.tensor(edges.sizes, dtype=x.dtype, device=x.device)
+        n_points = points.counts(x.device).to(x.dtype)
+        n_edges = edges.counts(x.device).to(x.dtype)
         gamma = torch.where(n_edges > 0, n_points / n_edges.clamp(min=1), torch.zeros_like(n_points))
         return gamma[:, None, None]
 
     def segments(self, x: Tensor, index: Optional[Tensor], edge_index: Optional[Tensor],
                  edge_attr: Optional[Tensor], ptr: Optional[Tensor] = None,
                  dim_size: Optional[int] = None) -> tuple[Segments, Optional[Segments]]:
-        """Checks the inputs; the segments of the points and, with edges, of the edges."""
+        """Checks the inputs; the segments of the points and, with edges, of the edges.
+        Given ``ptr`` or ``dim_size``, nothing is read from the device (see
+        :mod:`torch_unisoma.nn.segment`); without them, the one host read of the index
+        also checks that no edge joins two instances."""
         name = self.__class__.__name__
         if x.dim() != 2 or x.size(1) != self.hidden_channels:
             raise ValueError(f"{name}: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
         if index is not None and index.shape != (x.size(0),):
             raise ValueError(f"{name}: expected index of shape [{x.size(0)}] (one instance id per point), "
                              f"got {list(index.shape)}")
+        check_dtypes(name, self.lin_x.weight.dtype, x=x, edge_attr=edge_attr)
         points = Segments.of(index, ptr, dim_size, name=f"{name}: index", num_rows=x.size(0))
         if not self.use_edges:
             if edge_index is not None:
@@ -174,15 +212,87 @@ class EdgeAugmentedSlice(nn.Module):
         if edge_index is None or edge_attr is None:
             raise ValueError(f"{name}: built with use_edges=True, so edge_index [2, E] and "
                              f"edge_attr [E, {self.edge_channels}] are required")
-        if edge_index.dim() != 2 or edge_index.size(0) != 2:
-            raise ValueError(f"{name}: expected edge_index of shape [2, E], got {list(edge_index.shape)}")
+        if edge_index.dim() != 2 or edge_index.size(0) != 2 or edge_index.dtype.is_floating_point:
+            raise ValueError(f"{name}: expected edge_index of shape [2, E] holding point ids (torch.long), "
+                             f"got {list(edge_index.shape)} of {edge_index.dtype}")
         if edge_attr.shape != (edge_index.size(1), self.edge_channels):
             raise ValueError(f"{name}: expected edge_attr of shape [{edge_index.size(1)}, {self.edge_channels}], "
                              f"got {list(edge_attr.shape)}")
+        if ptr is None and dim_size is None:
+            self._check_edges(edge_index, index, x.size(0))
         # an edge belongs to the instance of its target point (edges never join instances)
         edges = Segments.of(None if index is None else index[edge_index[1]], dim_size=points.num_segments,
                             name=f"{name}: edge_index", num_rows=edge_index.size(1))
         return points, edges
+
+    def _check_edges(self, edge_index: Tensor, index: Optional[Tensor], num_points: int) -> None:
+        """One host read: every edge joins two points of ``x``, both of one instance."""
+        if edge_index.numel() == 0:
+            return
+        inside = edge_index.clamp(0, num_points - 1)          # so that the read below cannot fail
+        crossing = (index[inside[0]] != index[inside[1]]) if index is not None else None
+        low, high = edge_index.min(), edge_index.max()
+        first = crossing.long().argmax() if crossing is not None else low.new_zeros(())
+        stats = torch.stack([low, high, crossing.any().long() if crossing is not None else low.new_zeros(()),
+                             first]).tolist()
+        name = self.__class__.__name__
+        if stats[0] < 0 or stats[1] >= num_points:
+            raise ValueError(f"{name}: edge_index holds point ids outside [0, {num_points}) "
+                             f"(got {stats[0]} to {stats[1]}): edges must be in the numbering of x")
+        if stats[2]:
+            e = stats[3]
+            p, q = edge_index[:, e].tolist()
+            raise ValueError(f"{name}: edge {e} ({p} -> {q}) joins instance {int(index[p])} to instance "
+                             f"{int(index[q])}: edges must stay within one instance (graph) of index")
+
+    # -- a linear encoder folded into the slice (rigids and loads: the fast form) ----------
+    def linear_slice(self, encoder: nn.Linear, u: Tensor, points: Segments) -> Tensor:
+        """Tokens [S, M, C] of ``self(encoder(u))``, the linear encoder folded into the slice map."""
+        weight, bias = self.folded_slice_map()
+        w = torch.addmm(weight @ encoder.bias + bias, u, (weight @ encoder.weight).t()).softmax(dim=-1)   # [N, M]
+        # W_f (W_e u + b_e) + b_f as one C_in -> C map
+        num, den = weighted_sums(w, u, points, self.lin_fx.weight @ encoder.weight,
+                                 self.lin_fx.weight @ encoder.bias + self.lin_fx.bias)           # [S, M, C]
+        return self.tokens(num, den)
+
+    @staticmethod
+    def stacked_linear_slices(slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear],
+                              inputs: Sequence[Tensor], points: Sequence[Segments]) -> Tensor:
+        r"""Tokens [K, S, M, C] of ``slices[k](encoders[k](u_k))`` for K objects of one kind
+        (the same S instances each), in one pass: each object's encoder and
+        :math:`\mathbf{W}_f` act on the :math:`M` weighted sums of its raw inputs, and all K
+        objects share each batched product (every (object, instance) segment zero-padded to
+        the longest). The weights stay in their own modules (stacked at run time), so the
+        ``state_dict`` keeps the authors' layout and autograd routes each gradient back."""
+        stack = fast_path.stack
+        K, S = len(slices), points[0].num_segments
+        M, C = slices[0].num_slices, slices[0].hidden_channels
+        u = torch.cat([p.sort(x) for p, x in zip(points, inputs)])
+        w_slice = stack(s.lin_slice.weight for s in slices)                                  # [K, M, C]
+        w_x = stack(s.lin_x.weight for s in slices)                                          # [K, C, C]
+        w_f = stack(s.lin_fx.weight for s in slices)                                         # [K, C, C]
+        w_e = stack(e.weight for e in encoders)                                              # [K, C, C_in]
+        b_e = stack(e.bias for e in encoders).unsqueeze(-1)                                  # [K, C, 1]
+        inv_tau = inverse_temperature(stack(s.temperature for s in slices))                  # [K, M]
+        # (1) maps: the slice logits (W_s (W_x (W_e u + b_e) + b_x + p) + b_s) / tau, and
+        # W_f (W_e u + b_e) + b_f, each as one C_in -> M or C_in -> C map per object
+        x_bias = w_x @ b_e + stack(s.lin_x.bias + s.placeholder for s in slices).unsqueeze(-1)    # [K, C, 1]
+        logit_w = (w_slice @ (w_x @ w_e)) * inv_tau.unsqueeze(-1)                                  # [K, M, C_in]
+        logit_b = ((w_slice @ x_bias).squeeze(-1) + stack(s.lin_slice.bias for s in slices)) * inv_tau  # [K, M]
+        feat_w = w_f @ w_e                                                                         # [K, C, C_in]
+        feat_b = (w_f @ b_e).squeeze(-1) + stack(s.lin_fx.bias for s in slices)                    # [K, C]
+        # (2) slice: every (object, instance) segment padded to the longest, padding weights zeroed
+        u_runs, mask = pad_segments(u, [n for p in points for n in p.sizes])                      # [K*S, L, C_in]
+        L, C_in = u_runs.size(1), u.size(1)
+        logits = torch.baddbmm(logit_b.unsqueeze(1), u_runs.view(K, S * L, C_in), logit_w.transpose(1, 2))
+        w = logits.softmax(dim=-1).view(K * S, L, M)                                               # [K*S, L, M]
+        if mask is not None:
+            w = w * mask
+        den = w.sum(1).view(K, S * M, 1)                                                           # [K, S*M, 1]
+        sums = (w.transpose(1, 2) @ u_runs).view(K, S * M, C_in)                                   # [K, S*M, C_in]
+        # (3) tokens: the feature map on the M weighted sums
+        num = torch.baddbmm(den * feat_b.unsqueeze(1), sums, feat_w.transpose(1, 2))              # [K, S*M, C]
+        return EdgeAugmentedSlice.tokens(num, den).view(K, S, M, C)
 
     def __repr__(self) -> str:
         edges = f", use_edges=True, edge_channels={self.edge_channels}" if self.use_edges else ""

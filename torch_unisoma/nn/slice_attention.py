@@ -1,11 +1,12 @@
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import torch
 from torch import Tensor, nn
 
-from ..utils.checks import check_positive_ints
+from ..utils.checks import check_dtypes, check_positive_ints
 from .attention import TokenAttention
 from .decoder import SliceDecoder
 from .fast import FastOption
@@ -13,6 +14,9 @@ from .init import reset_linear
 from .slice import EdgeAugmentedSlice
 
 __all__ = ["SliceAttention"]
+
+INITS = ("scaled", "authors")
+NORMS = ("batch_norm", "layer_norm", None)
 
 
 class SliceAttention(nn.Module):
@@ -29,11 +33,27 @@ class SliceAttention(nn.Module):
 
         \mathbf{z}_s &\leftarrow \mathrm{A}(\mathbf{z}_s) \quad (2)\ \text{attend}
 
-        \mathbf{y}_i &= \mathrm{Decoder}(\mathbf{z}_{s(i)}, w_i, \mathbf{h}_i) \quad (3)\ \text{deslice}
+        \mathbf{y}_i &= \mathrm{Norm}\big(\mathbf{x}_i + \mathrm{Decoder}(\mathbf{z}_{s(i)}, w_i, \mathbf{h}_i)\big)
+        \quad (3)\ \text{deslice}
 
     with :class:`EdgeAugmentedSlice`, :class:`TokenAttention` and :class:`SliceDecoder`.
     Each instance attends only within itself, so a batch gives every graph what it
     gets alone.
+
+    **Stacking.** As a conv's replacement it is built to stack, as PyG's own
+    transformer layer (:class:`torch_geometric.nn.conv.GPSConv`) is: a residual
+    :math:`\mathbf{x}_i +` where ``in_channels == out_channels`` (``residual=True``),
+    then a normalisation of the output (``norm="batch_norm"``, or ``"layer_norm"``, or
+    ``None``), and an initialisation that keeps the output's scale at the input's
+    (``init="scaled"``: every linear map :math:`\mathcal{N}(0, 1/\text{fan-in})`,
+    truncated at two standard deviations, zero bias, except the token attention's output
+    map, zero, so that the attention starts as the identity on the tokens). ``init="authors", norm=None,
+    residual=False`` is the layer as :class:`~torch_unisoma.models.Unisoma` uses its
+    stages (truncated normal, std 0.02): its output is about :math:`10^{-3}` of its
+    input at initialisation, and five of them stacked do not train. With
+    ``norm="batch_norm"`` the graphs of a batch share the norm's statistics in training
+    (as in any PyG model with a BatchNorm); in ``eval()`` a batch gives every graph what
+    it gets alone. What stacking measures is in ``benchmarks/RESULTS.md``.
 
     Args:
         in_channels (int): input width.
@@ -44,24 +64,40 @@ class SliceAttention(nn.Module):
         mlp_ratio (int, optional): decoder FFN hidden width over :math:`C`. (default: ``4``)
         use_edges (bool, optional): slice with the edges too (paper Eq. 1). (default: ``False``)
         edge_channels (int, optional): width of ``edge_attr``. (default: ``1``)
+        residual (bool, optional): add the input to the output where the widths are
+            equal. (default: ``True``)
+        norm (str, optional): the output's normalisation, ``"batch_norm"``,
+            ``"layer_norm"`` or ``None``. (default: ``"batch_norm"``)
+        init (str, optional): ``"scaled"`` or ``"authors"`` (see above). (default: ``"scaled"``)
         fast (bool or FastPath, optional): the exact rewrites of
             :mod:`torch_unisoma.nn.fast`. (default: ``True``)
 
     Shapes:
         - **input:** ``x`` [N, in_channels], ``index`` [N] (PyG's ``batch``; ``None``: one
-          instance), with edges ``edge_index`` [2, E] and ``edge_attr`` [E, edge_channels]
+          instance), with edges ``edge_index`` [2, E] and ``edge_attr`` [E, edge_channels];
+          ``ptr`` [S + 1] or ``dim_size`` S optional (given either, nothing is read back
+          from the device, and ``torch.compile(fullgraph=True)`` takes the layer)
         - **output:** [N, out_channels]
     """
 
     def __init__(self, in_channels: int, out_channels: int, hidden_channels: int = 128, num_slices: int = 32,
                  heads: int = 8, mlp_ratio: int = 4, use_edges: bool = False, edge_channels: int = 1,
+                 residual: bool = True, norm: Optional[str] = "batch_norm", init: str = "scaled",
                  fast: FastOption = True) -> None:
         super().__init__()
         check_positive_ints("SliceAttention", in_channels=in_channels, out_channels=out_channels,
                             hidden_channels=hidden_channels, num_slices=num_slices, heads=heads,
                             mlp_ratio=mlp_ratio)
+        if norm not in NORMS:
+            raise ValueError(f"SliceAttention: norm must be one of {NORMS}, got {norm!r}")
+        if init not in INITS:
+            raise ValueError(f"SliceAttention: init must be one of {INITS}, got {init!r}")
         self.in_channels = in_channels
         self.out_channels = out_channels
+        self.residual = bool(residual) and in_channels == out_channels
+        self.init = init
+        self.norm_name = norm
+        self.norm = {"batch_norm": nn.BatchNorm1d, "layer_norm": nn.LayerNorm}[norm](out_channels) if norm else None
         self.lin_in = nn.Linear(in_channels, hidden_channels)
         self.slice = EdgeAugmentedSlice(hidden_channels, num_slices, use_edges, edge_channels, fast=fast)
         self.attn = TokenAttention(hidden_channels, heads)
@@ -69,10 +105,23 @@ class SliceAttention(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
+        if self.norm is not None:
+            self.norm.reset_parameters()
         reset_linear(self.lin_in)
         self.slice.reset_parameters()
         self.attn.reset_parameters()
         self.decoder.reset_parameters()
+        if self.init == "scaled":
+            for module in self.modules():
+                if isinstance(module, nn.Linear):
+                    std = 1.0 / math.sqrt(module.in_features)
+                    nn.init.trunc_normal_(module.weight, std=std, a=-2 * std, b=2 * std)
+                    if module.bias is not None:
+                        nn.init.zeros_(module.bias)
+            # the token attention starts as the identity on the tokens (its residual alone):
+            # trained at a conv's learning rate (1e-2), attention that starts at full strength
+            # sharpens and stalls the pipeline, as measured in benchmarks/RESULTS.md
+            nn.init.zeros_(self.attn.lin_out.weight)
 
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
                 edge_attr: Optional[Tensor] = None, ptr: Optional[Tensor] = None,
@@ -81,19 +130,18 @@ class SliceAttention(nn.Module):
         h = self.lin_in(x)                                                              # [N, C]
         tokens, weights = self.slice(h, index, edge_index, edge_attr, ptr=ptr, dim_size=dim_size)  # [S, M, C], [N, M]
         tokens = self.attn(tokens)                                                      # [S, M, C]
-        return self.decoder(tokens, weights, h, index, ptr=ptr)                         # [N, out_channels]
+        out = self.decoder(tokens, weights, h, index, ptr=ptr)                          # [N, out_channels]
+        out = x + out if self.residual else out
+        return out if self.norm is None else self.norm(out)
 
     def _check(self, x: Tensor) -> None:
+        name = self.__class__.__name__
         if x.dim() != 2 or x.size(1) != self.in_channels:
-            raise ValueError(f"{self.__class__.__name__}: expected x of shape [N, {self.in_channels}], "
-                             f"got {list(x.shape)}")
-        weight = self.lin_in.weight
-        # float64 features from numpy meet float32 weights: say so rather than fail inside a matmul
-        if x.dtype != weight.dtype and not torch.is_autocast_enabled(x.device.type):
-            raise ValueError(f"{self.__class__.__name__}: x is {x.dtype}, the layer's weights are {weight.dtype}: "
-                             f"convert one of them (x.to({weight.dtype}) or layer.to({x.dtype}))")
+            raise ValueError(f"{name}: expected x of shape [N, {self.in_channels}], got {list(x.shape)}")
+        check_dtypes(name, self.lin_in.weight.dtype, x=x)
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, "
                 f"hidden_channels={self.slice.hidden_channels}, num_slices={self.slice.num_slices}, "
-                f"heads={self.attn.heads}, use_edges={self.slice.use_edges})")
+                f"heads={self.attn.heads}, use_edges={self.slice.use_edges}, residual={self.residual}, "
+                f"norm={self.norm_name!r}, init={self.init!r})")

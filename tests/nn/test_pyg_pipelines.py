@@ -1,0 +1,202 @@
+r"""The layers as a PyG user meets them: stacked as deep as a conv in PyG's GIN
+pipeline, inputs of the wrong dtype or edges across graphs named, a cost that does
+not grow with the number of graphs, and ``torch.compile(fullgraph=True)``."""
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch_geometric.data import Batch, Data
+from torch_geometric.nn import MLP, GINConv, global_add_pool
+
+from torch_unisoma.nn import (AdaptiveAllocation, ContactModule, DeformationModule, EdgeAugmentedSlice, FFN, FastPath,
+                              SliceAttention, SliceDecoder, TokenAttention, UnisomaProcessor)
+from torch_unisoma.ops import knn_graph
+
+
+# --- stacking: PyG's GIN example with SliceAttention in the conv's place -----------------
+def graph_set(num_graphs, seed=0):
+    """Graphs of 20-60 points; the label is a graph-level statistic of the features."""
+    g = torch.Generator().manual_seed(seed)
+    graphs = []
+    for _ in range(num_graphs):
+        n = int(torch.randint(20, 61, (1,), generator=g))
+        x = torch.randn(n, 8, generator=g)
+        y = int((x[:, 0] * x[:, 1]).mean() > 0)
+        graphs.append(Data(x=x, edge_index=knn_graph(torch.randn(n, 3, generator=g), 4), y=torch.tensor([y])))
+    return graphs
+
+
+class GIN(nn.Module):
+    """PyG's ``examples/gin.py`` model: five convs, ``relu``, add pooling, an MLP head."""
+
+    def __init__(self, conv: str, layers: int = 5, hidden: int = 32, **options) -> None:
+        super().__init__()
+        self.conv = conv
+        self.convs = nn.ModuleList(
+            GINConv(MLP([8 if i == 0 else hidden, hidden, hidden])) if conv == "gin" else
+            SliceAttention(8 if i == 0 else hidden, hidden, hidden_channels=hidden, num_slices=8, heads=4, **options)
+            for i in range(layers))
+        self.head = MLP([hidden, hidden, 2], norm=None, dropout=0.5)
+
+    def forward(self, data):
+        x = data.x
+        for conv in self.convs:
+            x = (conv(x, data.edge_index) if self.conv == "gin" else conv(x, data.batch, dim_size=data.num_graphs))
+            x = x.relu()
+        return self.head(global_add_pool(x, data.batch))
+
+
+def final_loss(conv, lr=3e-3, steps=100, **options) -> float:
+    graphs = graph_set(128)
+    g = torch.Generator().manual_seed(1)
+    torch.manual_seed(0)
+    model = GIN(conv, **options)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    losses = []
+    for _ in range(steps):
+        batch = Batch.from_data_list([graphs[i] for i in torch.randint(0, len(graphs), (32,), generator=g)])
+        loss = F.cross_entropy(model(batch), batch.y)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    return sum(losses[-10:]) / 10
+
+
+def test_five_stacked_layers_train_in_gins_pipeline_where_the_authors_form_does_not():
+    gin = final_loss("gin")
+    stacked = final_loss("slice_attention")
+    authors = final_loss("slice_attention", init="authors", norm=None, residual=False)
+    assert stacked <= 1.5 * gin, (stacked, gin)
+    assert authors > 0.6, authors           # chance is ln 2 = 0.69: the reason for the options
+
+
+def test_the_residual_keeps_the_input_and_the_scaled_init_its_scale():
+    torch.manual_seed(0)
+    x, index = torch.randn(400, 32), torch.repeat_interleave(torch.arange(10), 40)
+    same = SliceAttention(32, 32, hidden_channels=32, num_slices=8, heads=4, norm=None)
+    wider = SliceAttention(32, 48, hidden_channels=32, num_slices=8, heads=4, norm=None)
+    authors = SliceAttention(32, 32, hidden_channels=32, num_slices=8, heads=4, norm=None, residual=False,
+                             init="authors")
+    assert same.residual and not wider.residual
+    assert 0.3 < (same(x, index) - x).std() / x.std() < 3
+    assert 0.3 < wider(x, index).std() / x.std() < 3
+    assert authors(x, index).std() / x.std() < 0.05
+
+
+# --- typed inputs ---------------------------------------------------------------------------
+def f64(shape):
+    return torch.randn(*shape, dtype=torch.float64)
+
+
+TOKENS = [torch.randn(2, 4, 8) for _ in range(3)]
+DTYPE_CASES = [
+    ("slice edge_attr", lambda: EdgeAugmentedSlice(8, 4, use_edges=True),
+     lambda: (torch.randn(5, 8), None, torch.tensor([[0, 1], [1, 2]]), f64((2, 1))), "edge_attr is torch.float64"),
+    ("slice x", lambda: EdgeAugmentedSlice(8, 4), lambda: (f64((5, 8)),), "x is torch.float64"),
+    ("slice attention x", lambda: SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2),
+     lambda: (torch.randn(5, 6, dtype=torch.bfloat16),), "x is torch.bfloat16"),
+    ("slice attention edge_attr",
+     lambda: SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, use_edges=True),
+     lambda: (torch.randn(5, 6), None, torch.tensor([[0, 1], [1, 2]]), f64((2, 1))), "edge_attr is torch.float64"),
+    ("decoder tokens", lambda: SliceDecoder(8, 3),
+     lambda: (f64((1, 4, 8)), torch.rand(5, 4), torch.randn(5, 8)), "tokens is torch.float64"),
+    ("decoder weights", lambda: SliceDecoder(8, 3),
+     lambda: (torch.randn(1, 4, 8), f64((5, 4)), torch.randn(5, 8)), "weights is torch.float64"),
+    ("attention", lambda: TokenAttention(8, heads=2), lambda: (f64((2, 4, 8)),), "z is torch.float64"),
+    ("contact", lambda: ContactModule(8, heads=2), lambda: (TOKENS[0], f64((2, 4, 8))), "g_b is torch.float64"),
+    ("allocation", lambda: AdaptiveAllocation(8), lambda: ([TOKENS[0], f64((2, 4, 8))],),
+     r"interactions\[1\] is torch.float64"),
+    ("deformation", lambda: DeformationModule(8, heads=2, num_loads=1, num_contacts=1),
+     lambda: ([f64((2, 4, 8))], [TOKENS[1]], TOKENS[2]), r"loads\[0\] is torch.float64"),
+    ("processor", lambda: UnisomaProcessor(8, 1, [(0, 1)], 1, heads=2),
+     lambda: ([TOKENS[0]], [f64((2, 4, 8))], [TOKENS[2]]), r"rigid\[0\] is torch.float64"),
+    ("ffn", lambda: FFN(8, 16, 4), lambda: (f64((3, 8)),), "x is torch.float64"),
+]
+
+
+@pytest.mark.parametrize("make, args, match", [c[1:] for c in DTYPE_CASES], ids=[c[0] for c in DTYPE_CASES])
+def test_a_floating_input_of_another_dtype_than_the_weights_is_named(make, args, match):
+    with pytest.raises(ValueError, match=rf"{match}, the layer's weights are torch.float32"):
+        make()(*args())
+
+
+def test_under_autocast_low_precision_inputs_run_and_float64_is_named():
+    layer = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, use_edges=True).eval()
+    edge_index = torch.tensor([[0, 1, 2], [1, 2, 0]])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = layer(torch.randn(5, 6, dtype=torch.bfloat16), None, edge_index, torch.rand(3, 1))
+        assert torch.isfinite(out.float()).all()
+        with pytest.raises(ValueError, match="x is torch.float64, the layer's weights are torch.float32 under"):
+            layer(f64((5, 6)), None, edge_index, torch.rand(3, 1))
+        with pytest.raises(ValueError, match="edge_attr is torch.float64"):
+            layer(torch.randn(5, 6), None, edge_index, f64((3, 1)))
+
+
+def test_float64_layers_take_float64_inputs():
+    layer = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, use_edges=True).double().eval()
+    out = layer(f64((5, 6)), None, torch.tensor([[0, 1], [1, 2]]), f64((2, 1)))
+    assert out.dtype == torch.float64
+
+
+# --- edges that join graphs --------------------------------------------------------------
+def test_an_edge_joining_two_graphs_is_named():
+    layer = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, use_edges=True)
+    index = torch.tensor([0, 0, 0, 1, 1])
+    edge_index = torch.tensor([[0, 1, 2, 3], [1, 2, 3, 4]])           # edge 2 goes from graph 0 to graph 1
+    with pytest.raises(ValueError, match=r"edge 2 \(2 -> 3\) joins instance 0 to instance 1"):
+        layer(torch.randn(5, 6), index, edge_index, torch.rand(4, 1))
+    with pytest.raises(ValueError, match=r"point ids outside \[0, 5\)"):
+        layer(torch.randn(5, 6), index, torch.tensor([[0, 7], [1, 1]]), torch.rand(2, 1))
+
+
+# --- a cost that does not grow with the number of graphs -----------------------------------
+class CountOperators(TorchDispatchMode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += 1
+        return func(*args, **(kwargs or {}))
+
+
+def batch_of(num_graphs, channels=16, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    sizes = torch.randint(20, 61, (num_graphs,), generator=g)
+    index = torch.repeat_interleave(torch.arange(num_graphs), sizes)
+    pos = torch.randn(index.numel(), 3, generator=g)
+    edge_index = knn_graph(pos, 3, batch=index)
+    edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
+    return torch.randn(index.numel(), channels, generator=g, requires_grad=True), index, edge_index, edge_attr
+
+
+@pytest.mark.parametrize("use_edges", [False, True], ids=["points", "edges"])
+def test_a_step_takes_the_same_operators_for_8_graphs_as_for_256(use_edges):
+    # the FFN's blocked form goes by rows, not graphs (FastPath.ffn_min_elements): held off here
+    layer = SliceAttention(16, 16, hidden_channels=16, num_slices=4, heads=2, use_edges=use_edges,
+                           fast=FastPath(ffn_min_elements=1 << 40))
+    counts = []
+    for num_graphs in (8, 256):
+        x, index, edge_index, edge_attr = batch_of(num_graphs)
+        edges = (edge_index, edge_attr) if use_edges else ()
+        layer.zero_grad(set_to_none=True)      # the first gradient is a copy, later ones an add
+        counter = CountOperators()
+        with counter:
+            layer(x, index, *edges, dim_size=num_graphs).square().sum().backward()
+        counts.append(counter.count)
+    assert counts[0] == counts[1], counts
+
+
+@pytest.mark.parametrize("use_edges", [False, True], ids=["points", "edges"])
+def test_fullgraph_compile_takes_the_layer_given_dim_size(use_edges):
+    layer = SliceAttention(16, 16, hidden_channels=16, num_slices=4, heads=2, use_edges=use_edges)
+    x, index, edge_index, edge_attr = batch_of(6)
+    edges = (edge_index, edge_attr) if use_edges else ()
+    eager = layer(x, index, *edges)
+    grad_eager, = torch.autograd.grad(eager.square().sum(), x)
+    compiled = torch.compile(layer, fullgraph=True, backend="aot_eager")(x, index, *edges, dim_size=6)
+    torch.testing.assert_close(compiled, eager, atol=1e-5, rtol=1e-4)
+    grad_compiled, = torch.autograd.grad(compiled.square().sum(), x)
+    torch.testing.assert_close(grad_compiled, grad_eager, atol=1e-5, rtol=1e-4)
