@@ -10,7 +10,7 @@ exist, in a fresh process; CUDA: max allocated above what is allocated between s
     python benchmarks/speed.py                       # ours, fp32 and bf16, all scenes
     python benchmarks/speed.py --reference PATH      # also the authors' code, from a local clone
                                                      # (and both in one process, step by step in turn)
-    python benchmarks/speed.py --impls ours meshgraphnet graphsage --precisions fp32
+    python benchmarks/speed.py --impls ours meshgraphnet graphsage transolver --precisions fp32
     python benchmarks/speed.py --scenes plate grasp --device cuda --json out.json
     python benchmarks/speed.py --scenes unilateral --compile-modes default reduce-overhead
                                                      # also ours under torch.compile (reduce-overhead:
@@ -269,7 +269,8 @@ def main() -> None:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--reps", type=int, default=5, help="timed steps per run (median)")
     parser.add_argument("--rounds", type=int, default=3, help="runs of every configuration, interleaved (median)")
-    parser.add_argument("--impls", nargs="+", default=["ours"], choices=["ours", "meshgraphnet", "graphsage"],
+    parser.add_argument("--impls", nargs="+", default=["ours"],
+                        choices=["ours", "meshgraphnet", "graphsage", "transolver"],
                         help="ours = Unisoma; the baselines run on the same scenes")
     parser.add_argument("--compile-modes", nargs="+", default=[], choices=["default", "reduce-overhead", "max-autotune"],
                         help="also time ours under torch.compile in these modes (its first step compiles)")

@@ -1,7 +1,7 @@
 r"""torch_unisoma: Unisoma (ICML 2025) and baselines for multi-solid mechanics on PyG ``HeteroData``."""
 from . import compat, data, datasets, io, models, nn, ops, training, transforms
 from .data import SceneSchema, make_scene, random_scene, validate_scene
-from .models import GraphSAGE, MeshGraphNet, Unisoma
+from .models import GraphSAGE, MeshGraphNet, Transolver, Unisoma
 
 __version__ = "0.1.0.dev0"
 
@@ -13,6 +13,7 @@ __all__ = [
     "Unisoma",
     "MeshGraphNet",
     "GraphSAGE",
+    "Transolver",
     "compat",
     "data",
     "datasets",

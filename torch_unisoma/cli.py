@@ -131,7 +131,7 @@ def _per_step(values: list, most: int = 12) -> str:
 def _rollout(args: argparse.Namespace) -> int:
     import json
 
-    from .experiment import make_dataset
+    from .datasets import make_dataset
     from .training import TrivialPredictor, evaluate_rollout, predictor_from_checkpoint
 
     config = _config(args)
@@ -230,7 +230,7 @@ def _add_config_flags(p: argparse.ArgumentParser, training: bool) -> None:
                    + ("train.epochs=5" if training else "data.root='\"other/data\"'") + " (repeatable)")
     p.add_argument("--device", help="cpu, cuda or cuda:N (train.device; default cpu)")
     if training:
-        p.add_argument("--model", help="unisoma, meshgraphnet or graphsage (model.name)")
+        p.add_argument("--model", help="unisoma, meshgraphnet, graphsage or transolver (model.name)")
         p.add_argument("--epochs", type=int, help="train.epochs")
         p.add_argument("--budget", type=float, help="wall-clock seconds of the training loop (train.budget)")
         p.add_argument("--batch-size", dest="batch_size", type=int, help="scenes per step (train.batch_size)")

@@ -20,7 +20,7 @@ from torch_geometric.data import Batch, HeteroData
 
 from .data.scene import random_scene
 from .data.schema import SceneSchema
-from .datasets.scenes import Quantity
+from .data.quantity import Quantity
 from .models import MODELS
 from .training.losses import relative_l2_loss
 from .training.predictor import Predictor
@@ -39,6 +39,7 @@ SMALL_MODELS = {
     "unisoma": dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2),
     "meshgraphnet": dict(hidden_channels=16, num_layers=3),
     "graphsage": dict(hidden_channels=16, num_layers=3),
+    "transolver": dict(hidden_channels=16, num_layers=3, num_slices=4, heads=2),
 }
 BF16_TOLERANCE = 0.05       # relative L2 between bf16-autocast and float32 outputs
 GRAD_LIMIT = 1e4            # a finite gradient larger than this is a blow-up, reported as a failure

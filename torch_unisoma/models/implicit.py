@@ -22,7 +22,7 @@ from ..utils.checks import check_positive_ints
 from .base import SchemaModel
 from .inputs import check_node_inputs
 
-__all__ = ["ImplicitGraph", "ImplicitGraphModel", "build_implicit_graph", "implicit_node_channels"]
+__all__ = ["ImplicitGraph", "ImplicitGraphModel", "build_implicit_graph", "implicit_node_channels", "implicit_points"]
 
 
 class ImplicitGraph(NamedTuple):
@@ -46,6 +46,30 @@ def implicit_node_channels(schema: SceneSchema, in_channels: dict[str, int]) -> 
     """Width of a node of the implicit graph: the widest input plus one slot per object."""
     width = max(in_channels[node_type] for node_type, _ in _node_types(schema))
     return width + schema.num_deformable + schema.num_rigid + schema.num_loads
+
+
+def implicit_points(data: HeteroData, schema: SceneSchema, in_channels: dict[str, int],
+                    name: str = "implicit_points") -> tuple[Tensor, Tensor]:
+    r"""Every point of every object as one set: features [N, W + K] (each node type's ``x``
+    zero-padded to the widest, then a one-hot of its object: deformables, rigids, loads in
+    schema order) and the scene of every point [N], deformable points first."""
+    num_objects = schema.num_deformable + schema.num_rigid + schema.num_loads
+    width = implicit_node_channels(schema, in_channels) - num_objects
+    xs, scenes = [], []
+    for node_type, first_object in _node_types(schema):
+        store = data[node_type]
+        x, object_id = store.x, store.object_id
+        batch = getattr(store, "batch", None)
+        if x.size(0):   # an id past its type's objects would one-hot as another type's object, silently
+            low, high = torch.stack([object_id.min(), object_id.max()]).tolist()
+            if low < 0 or high >= schema.num_objects(node_type):
+                raise ValueError(f"{name}: data[{node_type!r}].object_id holds object ids outside "
+                                 f"[0, {schema.num_objects(node_type)}) (the schema's objects of this node type): "
+                                 f"{low if low < 0 else high}")
+        one_hot = torch.nn.functional.one_hot(object_id + first_object, num_objects).to(x.dtype)
+        xs.append(torch.cat([torch.nn.functional.pad(x, (0, width - x.size(1))), one_hot], dim=1))
+        scenes.append(batch if batch is not None else torch.zeros(x.size(0), dtype=torch.long, device=x.device))
+    return torch.cat(xs), torch.cat(scenes)
 
 
 def _solid_of_load(schema: SceneSchema) -> Tensor:
@@ -134,30 +158,18 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
     edge length, which keeps the graph the same when a scene is rescaled.
     """
     num_scenes = count_scenes(data)
-    num_objects = schema.num_deformable + schema.num_rigid + schema.num_loads
-    width = implicit_node_channels(schema, in_channels) - num_objects
+    features, scene = implicit_points(data, schema, in_channels, name)
     device = data["deformable"].x.device
-    xs, poss, scenes, solids, mesh = [], [], [], [], []
+    poss, solids, mesh = [], [], []
     offset = 0
     load_solid = _solid_of_load(schema).to(device)
     for node_type, first_object in _node_types(schema):
         store = data[node_type]
-        x, object_id = store.x, store.object_id
-        n = x.size(0)
+        object_id, n = store.object_id, store.x.size(0)
         batch = getattr(store, "batch", None)
-        scene = batch if batch is not None else torch.zeros(n, dtype=torch.long, device=device)
         # a load without pos: its first three features are its points (unnormalised scenes only)
-        pos = store.pos if "pos" in store else x[:, :3]
-        if n:   # an id past its type's objects would one-hot as another type's object, silently
-            low, high = torch.stack([object_id.min(), object_id.max()]).tolist()    # the graph syncs anyway
-            if low < 0 or high >= schema.num_objects(node_type):
-                raise ValueError(f"{name}: data[{node_type!r}].object_id holds object ids outside "
-                                 f"[0, {schema.num_objects(node_type)}) (the schema's objects of this node type): "
-                                 f"{low if low < 0 else high}")
-        one_hot = torch.nn.functional.one_hot(object_id + first_object, num_objects).to(x.dtype)
-        xs.append(torch.cat([torch.nn.functional.pad(x, (0, width - x.size(1))), one_hot], dim=1))
+        pos = store.pos if "pos" in store else store.x[:, :3]
         poss.append(pos)
-        scenes.append(scene)
         solids.append(load_solid[object_id] if node_type == "load" else object_id + first_object)
         if node_type == "deformable" and MESH_EDGE in data.edge_types:
             edge_index = data[MESH_EDGE].edge_index
@@ -165,7 +177,7 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
             edge_index = object_knn_graph(pos, object_id, batch, k, node_type)
         mesh.append(edge_index + offset)
         offset += n
-    pos, scene, solid = torch.cat(poss), torch.cat(scenes), torch.cat(solids)
+    pos, solid = torch.cat(poss), torch.cat(solids)
     mesh_index = torch.cat(mesh, dim=1)
     num_deformable_nodes = data["deformable"].x.size(0)
     if world_radius is None:
@@ -174,7 +186,7 @@ def build_implicit_graph(data: HeteroData, schema: SceneSchema, in_channels: dic
         r = pos.new_full((num_scenes,), float(world_radius))
     world_index = _world_edges(pos, solid, scene, num_deformable_nodes, schema.num_deformable, r,
                                max_world_neighbors)
-    return ImplicitGraph(torch.cat(xs), pos, mesh_index, world_index, num_deformable_nodes)
+    return ImplicitGraph(features, pos, mesh_index, world_index, num_deformable_nodes)
 
 
 class ImplicitGraphModel(SchemaModel):

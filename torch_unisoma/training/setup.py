@@ -16,7 +16,7 @@ __all__ = ["build_predictor", "predictor_for"]
 
 def predictor_for(model: str, schema, in_channels: Mapping[str, int], out_channels: int, scenes: Iterable,
                   model_kwargs: Optional[Mapping[str, Any]] = None, seed: int = 0, reduce=None) -> Predictor:
-    r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``) for ``schema``,
+    r"""``model`` (``'unisoma'``, ``'meshgraphnet'``, ``'graphsage'``, ``'transolver'``) for ``schema``,
     initialised from ``seed``, with a :class:`SceneNormalizer` fitted on ``scenes``
     (``reduce`` sums the statistics across processes)."""
     if model not in MODELS:
