@@ -18,7 +18,7 @@ Sections and keys (unknown keys are errors that name the key)::
     frames = 11                  # simulated: recorded frames; paper rollouts: frames per trajectory
     ood = false                  # simulated: split by material range
     [model]
-    name = "unisoma"             # or "meshgraphnet", "graphsage"; other keys are its constructor kwargs
+    name = "unisoma"             # or "meshgraphnet", "graphsage", "transolver"; other keys are its constructor kwargs
     [train]                      # the fields of torch_unisoma.training.TrainConfig
     epochs = 100
 
@@ -38,7 +38,7 @@ import sys
 from typing import Any, Mapping, Optional, Sequence
 
 from .models import MODELS
-from .training.trainer import TrainConfig, train_setting_problem
+from .training.train_config import TrainConfig, train_setting_problem
 from .utils.checks import is_positive_int
 
 __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "ConfigError"]

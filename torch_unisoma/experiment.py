@@ -14,30 +14,13 @@ from typing import Callable, Optional, Sequence
 import torch
 
 from .config import dumps, train_config
-from .datasets import PAPER_DATASETS, FileRuns, SimulatedScenes
+from .io import export_item
+from .datasets import make_dataset
 from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
                        predictor_from_checkpoint)
 from .utils.lock import run_lock
 
-__all__ = ["make_dataset", "run_training", "run_evaluation", "run_demo", "demo_overrides", "machine_info"]
-
-
-def make_dataset(config: dict, split: str, task: Optional[str] = None, progress: bool = True):
-    data = config["data"]
-    task = task or data["task"]
-    progress = progress and config["train"]["progress"]       # train.progress = false quiets every bar
-    if data["source"] == "simulated":
-        count = {"train": data["num_train"], "eval": data["num_eval"], "test": data["num_test"]}[split]
-        kwargs = {"frames": data["frames"]} if data["frames"] else {}
-        return SimulatedScenes(data["root"], data["scene"], split=split, task=task, num_samples=count,
-                               seed=data["seed"], ood=data["ood"], k=data["k"], progress=progress, **kwargs)
-    if data["source"] == "files":
-        return FileRuns(data["manifest"], split=split, task=task, k=data["k"], progress=progress,
-                        root=data["cache"])
-    if data["scene"] not in PAPER_DATASETS:
-        raise ValueError(f"config: 'data.scene' must be one of {sorted(PAPER_DATASETS)} for source 'paper', "
-                         f"got {data['scene']!r}")
-    return PAPER_DATASETS[data["scene"]](data["root"], split=split, task=task, k=data["k"], frames=data["frames"])
+__all__ = ["run_training", "run_evaluation", "run_demo", "demo_overrides", "machine_info"]
 
 
 def machine_info(device: str) -> dict:
@@ -159,7 +142,7 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     return out
 
 
-DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage")
+DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage", "transolver")
 DEMO_SEEDS = (0, 1, 2)
 
 
@@ -174,7 +157,6 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
     (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
     stopped (finished samples and runs are kept)."""
     from .config import load_config
-    from .export import export_item
     from .report import plot_error_maps, write_report
 
     base = copy.deepcopy(config) if config is not None else load_config(overrides=demo_overrides())

@@ -10,26 +10,14 @@ from typing import Callable, Optional, Sequence
 
 import torch
 
-from .experiment import make_dataset
+from .datasets import make_dataset
+from .io import export_item
 from .training import predictor_from_checkpoint
 from .training.checkpoint import check_mesh_edges
 from .transforms import ObjectKNNGraph
 from .utils.progress import progress_bar
 
-__all__ = ["export_item", "export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
-
-
-def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
-    r"""One item's prediction as VTU: a dataset that knows its original meshes
-    (:class:`~torch_unisoma.datasets.FileRuns`) writes onto them; others write their
-    scene points, with the simulated scenes' tetrahedra where the sample has them."""
-    from .io import export_scene
-
-    if hasattr(dataset, "export"):
-        return dataset.export(data, prediction, directory)
-    sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
-    return export_scene(data, dataset.schema, directory, prediction, dataset.quantities, stem=stem,
-                        tets=sample.get("tets"))
+__all__ = ["export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
 
 
 def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
@@ -138,7 +126,8 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     shows a bar of designs (on a terminal). Returns the paths written."""
     from .datasets.manifest import read_manifest
     from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
-    from .datasets.scenes import Quantity, scene_from_frames, trajectory_length
+    from .data.quantity import Quantity
+    from .datasets.scenes import scene_from_frames, trajectory_length
     from .io import export_scene
     from .io.write import default_quantities
     from .training.rollout import rollout_steps

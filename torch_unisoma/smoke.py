@@ -7,9 +7,9 @@ from typing import Callable, Optional
 import torch
 
 from .data import SceneSchema, random_scene
-from .datasets.scenes import Quantity
+from .data.quantity import Quantity
 from .training.setup import build_predictor
-from .training.trainer import TrainConfig, Trainer
+from .training import TrainConfig, Trainer
 from .transforms import ObjectKNNGraph
 
 __all__ = ["RandomScenes", "smoke_run", "loss_fell"]

@@ -8,7 +8,7 @@ from cae_runs import write_runs
 from torch_unisoma.datasets import FileRuns, Quantity
 from torch_unisoma.training import TrainConfig
 from torch_unisoma.training.augment import check_turnable, turn_about_z
-from torch_unisoma.training.trainer import RECIPES
+from torch_unisoma.training.train_config import RECIPES
 
 
 def test_a_recipe_fills_what_is_unset_and_an_explicit_setting_wins():

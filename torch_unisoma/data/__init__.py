@@ -1,6 +1,7 @@
 r"""The scene contract: :class:`SceneSchema`, :func:`validate_scene`, scene builders."""
+from .quantity import Quantity
 from .scene import make_scene, num_scenes, random_scene
 from .schema import SceneSchema
 from .validate import MESH_EDGE, validate_scene
 
-__all__ = ["SceneSchema", "validate_scene", "make_scene", "random_scene", "MESH_EDGE", "num_scenes"]
+__all__ = ["SceneSchema", "Quantity", "validate_scene", "make_scene", "random_scene", "MESH_EDGE", "num_scenes"]

@@ -1,10 +1,11 @@
 r"""Datasets of multi-solid scenes in the scene contract, each with its ``.schema``."""
 from .base import SceneDataset
 from .files import FileRuns
+from .from_config import make_dataset
 from .manifest import read_manifest
 from .paper import (BilateralStamping, CavityExtruding, CavityGrasping, DeformingPlate, PaperDataset, RiceGrip,
                     TissueManipulation, UnilateralStamping)
-from .scenes import Quantity
+from ..data.quantity import Quantity
 from .simulated import SimulatedScenes
 
 PAPER_DATASETS = {
@@ -31,5 +32,6 @@ __all__ = [
     "SimulatedScenes",
     "FileRuns",
     "read_manifest",
+    "make_dataset",
     "PAPER_DATASETS",
 ]

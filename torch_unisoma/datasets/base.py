@@ -11,7 +11,8 @@ from torch_geometric.data import Dataset, HeteroData
 
 from ..data.schema import SceneSchema
 from ..transforms.knn import ObjectKNNGraph
-from .scenes import Quantity, scene_from_frames, trajectory_length
+from ..data.quantity import Quantity
+from .scenes import scene_from_frames, trajectory_length
 
 __all__ = ["SceneDataset", "load_processed"]
 

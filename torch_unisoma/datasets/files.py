@@ -79,7 +79,7 @@ from ..utils.atomic import atomic_path
 from .base import SPLITS, SceneDataset, load_processed
 from .manifest import processing_key, read_manifest, run_folders, split_runs
 from .run_reader import original_meshes, read_run, target_frame, with_file_frame
-from .scenes import Quantity
+from ..data.quantity import Quantity
 
 __all__ = ["FileRuns"]
 

@@ -21,7 +21,7 @@ import torch
 
 from ..data.schema import SceneSchema
 from .base import SceneDataset, load_processed
-from .scenes import Quantity
+from ..data.quantity import Quantity
 from ..utils.atomic import atomic_path
 
 __all__ = [

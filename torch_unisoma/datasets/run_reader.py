@@ -24,7 +24,8 @@ from ..data.validate import validate_scene
 from ..io.read import SolidMesh, read_tool
 from ..io.series import frame_numbers, read_frames
 from .manifest import per_frame_files
-from .scenes import Quantity, scene_from_frames, trajectory_length
+from ..data.quantity import Quantity
+from .scenes import scene_from_frames, trajectory_length
 
 __all__ = ["read_run", "target_frame", "with_file_frame", "original_meshes"]
 

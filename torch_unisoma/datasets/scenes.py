@@ -18,26 +18,18 @@ One *sample* is a dict of float32 tensors:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
+from ..data.quantity import Quantity
 from ..data.scene import make_scene
 from ..data.schema import SceneSchema
 from ..transforms.knn import ObjectKNNGraph
 
-__all__ = ["Quantity", "scene_from_frames", "trajectory_length"]
-
-
-@dataclass(frozen=True)
-class Quantity:
-    """A named group of target columns, e.g. ``Quantity('displacement', (0, 1, 2))``."""
-
-    name: str
-    columns: tuple[int, ...]
+__all__ = ["scene_from_frames", "trajectory_length"]
 
 
 def trajectory_length(sample: dict) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from .base import SceneDataset, load_processed
-from .scenes import Quantity
+from ..data.quantity import Quantity
 from .simulation.families import FAMILIES, tool_points
 from .simulation.mujoco_run import run_scene  # imports MuJoCo on the first run only
 from ..utils.atomic import atomic_path

@@ -21,10 +21,10 @@ from torch import Tensor
 from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
-from ..datasets.scenes import Quantity
+from ..data.quantity import Quantity
 from ..utils.atomic import atomic_path
 
-__all__ = ["write_vtu", "write_pvd", "export_scene", "safe_name", "default_quantities"]
+__all__ = ["write_vtu", "write_pvd", "export_scene", "export_item", "safe_name", "default_quantities"]
 
 
 def safe_name(name: str) -> str:
@@ -224,3 +224,14 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                     f"<vtkMultiBlockDataSet>{blocks}</vtkMultiBlockDataSet></VTKFile>\n")
         written.append(vtm)
     return written
+
+
+def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
+    r"""One item's prediction as VTU: a dataset that knows its original meshes
+    (:class:`~torch_unisoma.datasets.FileRuns`) writes onto them; others write their
+    scene points, with the simulated scenes' tetrahedra where the sample has them."""
+    if hasattr(dataset, "export"):
+        return dataset.export(data, prediction, directory)
+    sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
+    return export_scene(data, dataset.schema, directory, prediction, dataset.quantities, stem=stem,
+                        tets=sample.get("tets"))

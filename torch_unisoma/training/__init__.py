@@ -6,7 +6,8 @@ from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
 from .rollout import rollout, rollout_rmse, rollout_steps
 from .setup import build_predictor, predictor_for
-from .trainer import NonFiniteLossError, TrainConfig, Trainer, TrainingInterrupted
+from .train_config import TrainConfig
+from .trainer import NonFiniteLossError, Trainer, TrainingInterrupted
 
 __all__ = [
     "SceneNormalizer",

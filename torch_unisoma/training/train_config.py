@@ -1,0 +1,205 @@
+r"""Training settings: :class:`TrainConfig`, the recipes its unset settings default to,
+and the check of every setting (which the configuration file's checks word their errors
+with too)."""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, fields
+from typing import Optional
+
+import torch
+
+from ..utils.checks import is_positive_int
+
+__all__ = ["TrainConfig", "RECIPES", "OPTIMIZERS", "train_setting_problem"]
+
+
+# What a recipe sets where a setting is left unset (None). "paper" is the authors' GPU
+# recipe (1,000 scenes, 200 epochs); "small-data" is for what a user has: tens to hundreds
+# of runs and minutes to hours of CPU (benchmarks/RESULTS.md compares the two).
+RECIPES = {
+    "paper": {"batch_size": 1, "lr": 3e-4, "warmup": 0.0, "clip": None, "every_increment": False,
+              "augment": "none"},
+    "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": True,
+                   "augment": "none"},
+}
+
+
+@dataclass
+class TrainConfig:
+    r"""Training settings.
+
+    Args:
+        recipe (str): what the unset settings below default to: ``'paper'`` (the
+            authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
+            only), for parity and the paper's tables, or ``'small-data'`` (tens to
+            hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
+            warmup, gradients clipped at norm 1, every increment of a run a sample;
+            ahead of the paper's on the CalculiX family, ``benchmarks/RESULTS.md``). A
+            setting given explicitly wins. (default: ``'paper'``, until the other is
+            measured on every benchmark problem)
+        epochs (int): passes over the training split. (default: ``100``)
+        batch_size (int, optional): scenes per step. (default: the recipe's)
+        lr (float, optional): peak learning rate; cosine-annealed to
+            ``lr * min_lr_ratio``. (default: the recipe's)
+        min_lr_ratio (float): (default: ``0.1``)
+        warmup (float, optional): the fraction of the schedule (steps, or the budget's
+            wall-clock) over which the learning rate rises linearly from zero to ``lr``
+            before the cosine; a higher peak ``lr`` needs it. (default: the recipe's)
+        every_increment (bool, optional): long-time training items from every
+            recorded frame of a run, not only its target frame (frame 0 → frame
+            :math:`k` for every :math:`k`;
+            :meth:`~torch_unisoma.datasets.SceneDataset.every_increment`): a run of
+            :math:`T` frames teaches :math:`T - 1` loads. Evaluation keeps the target
+            frame. (default: the recipe's)
+        augment (str, optional): ``'rotate_z'`` turns each training scene as a whole
+            by a random angle about the vertical axis
+            (:func:`~torch_unisoma.training.augment.turn_about_z`: a rigid motion, so an
+            equally true sample), against overfitting a few runs; ``'none'``.
+            (default: the recipe's)
+        weight_decay (float): weight decay: decoupled under ``'adamw'``, an L2 term
+            added to the gradient under ``'adam'``. (default: ``0``)
+        optimizer (str): ``'adamw'`` (decoupled decay) or ``'adam'`` (PyTorch's
+            Adam, decay coupled into the gradient: the authors' optimizer). The two
+            differ once ``weight_decay > 0``; with the authors' ``1e-5`` coupled
+            decay their trained attention query/key weights shrink towards zero
+            (to 1e-13 and below), which AdamW's decoupled decay does not do.
+            (default: ``'adamw'``)
+        flush_denormal (bool): on CPU, flush denormal floats to zero while training,
+            where weights decayed towards zero would otherwise slow every kernel
+            that touches them; results change only at float rounding.
+            (default: ``True``)
+        clip (float, optional): gradient-norm clip; ``0`` for none. (default: the recipe's)
+        bf16 (bool): bf16 autocast for forward and loss. (default: ``False``)
+        noise_std (float): rollout training noise on the input positions, in
+            normalised units. (default: ``1e-3``)
+        seed (int): data order, noise and initialisation. (default: ``0``)
+        eval_every (int): epochs between evaluations. (default: ``1``)
+        eval_items (int, optional): evaluate on at most this many items. (default: ``None``)
+        checkpoint_every (float, optional): wall-clock seconds between saves of
+            ``last.pt`` within an epoch, so that a run killed without warning (out of
+            memory, a lost machine) loses at most this much; ``None``: at epoch ends
+            only. Ctrl-C and SIGTERM always save the step reached. (default: ``600``)
+        budget (float, optional): wall-clock seconds of the whole training loop
+            (data loading, evaluation and checkpoints included: the time you
+            wait); the schedule then follows the elapsed fraction of the budget.
+            (default: ``None``)
+        device (str): (default: ``'cpu'``)
+        progress (bool): show a progress bar (rank 0 only). (default: ``True``)
+        balance_points (bool): under ``torchrun``, split each global batch across
+            ranks by points instead of by count. (default: ``False``)
+        select_on (list[str], optional): the quantities ``best.pt`` is chosen on, as
+            the evaluation names them (``'displacement'``, ``'displacement_max'``,
+            ``'geometry'``, a target field such as ``'stress'`` or ``'stress_at_peak'``;
+            see :mod:`~torch_unisoma.training.engineering`): the validation error is then
+            the mean over solids of these quantities' errors. ``None``: the paper's
+            metrics (the evaluation's error). Long-time runs only; a rollout is chosen
+            on its RMSE.
+            (default: ``None``)
+    """
+
+    recipe: str = "paper"
+    epochs: int = 100
+    batch_size: Optional[int] = None
+    lr: Optional[float] = None
+    min_lr_ratio: float = 0.1
+    warmup: Optional[float] = None
+    every_increment: Optional[bool] = None
+    augment: Optional[str] = None
+    weight_decay: float = 0.0
+    optimizer: str = "adamw"
+    flush_denormal: bool = True
+    clip: Optional[float] = None
+    bf16: bool = False
+    noise_std: float = 1e-3
+    seed: int = 0
+    eval_every: int = 1
+    eval_items: Optional[int] = None
+    checkpoint_every: Optional[float] = 600.0
+    budget: Optional[float] = None
+    device: str = "cpu"
+    progress: bool = True
+    balance_points: bool = False
+    select_on: Optional[list] = None
+
+    def __post_init__(self) -> None:
+        if self.recipe not in RECIPES:
+            raise ValueError(f"TrainConfig: recipe must be one of {sorted(RECIPES)}, got {self.recipe!r}")
+        explicit_clip = self.clip is not None
+        for name, value in RECIPES[self.recipe].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        if explicit_clip and self.clip == 0:
+            self.clip = None                      # clip = 0: no clipping, whatever the recipe says
+        for f in fields(self):
+            problem = train_setting_problem(f.name, getattr(self, f.name))
+            if problem:
+                raise ValueError(f"TrainConfig: {f.name} {problem}")
+
+
+OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def train_setting_problem(name: str, value) -> Optional[str]:
+    """What is wrong with ``value`` for the :class:`TrainConfig` field ``name``, or ``None``;
+    the configuration's checks word their errors with it too."""
+    if name == "recipe" and value not in RECIPES:
+        return f"must be one of {sorted(RECIPES)}, got {value!r}"
+    if name in ("batch_size", "lr", "warmup", "every_increment", "augment") and value is None:
+        return None                               # unset: the recipe's
+    if name == "clip" and value == 0 and not isinstance(value, bool):
+        return None                               # no clipping
+    if name in ("epochs", "batch_size", "eval_every") and not is_positive_int(value):
+        return f"must be a positive integer, got {value!r}"
+    if name == "eval_items" and value is not None and not is_positive_int(value):
+        return f"must be a positive integer or None (unset), got {value!r}"
+    if name == "seed" and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+        return f"must be an integer, got {value!r}"
+    if name == "lr" and not (_is_number(value) and value > 0):
+        return f"must be a number > 0, got {value!r}"
+    if name == "augment" and value not in ("none", "rotate_z"):
+        return f"must be 'none' or 'rotate_z', got {value!r}"
+    if name == "warmup" and not (_is_number(value) and 0 <= value < 1):
+        return f"must be a fraction of the schedule in [0, 1), got {value!r}"
+    if name == "every_increment" and not isinstance(value, bool):
+        return f"must be true or false, got {value!r}"
+    if name == "min_lr_ratio" and not (_is_number(value) and 0 <= value <= 1):
+        return f"must be a number in [0, 1], got {value!r}"
+    if name in ("weight_decay", "noise_std") and not (_is_number(value) and value >= 0):
+        return f"must be a number >= 0, got {value!r}"
+    if name == "clip" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a gradient norm > 0 or None (unset), got {value!r}"
+    if name == "checkpoint_every" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a number of seconds > 0 or None (unset), got {value!r}"
+    if name == "budget" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a number of seconds > 0 or None (unset), got {value!r}"
+    if name == "optimizer" and value not in OPTIMIZERS:
+        return f"must be one of {sorted(OPTIMIZERS)}, got {value!r}"
+    if name in ("flush_denormal", "bf16", "progress", "balance_points") and not isinstance(value, bool):
+        return f"must be true or false, got {value!r}"
+    if name == "device":
+        return _device_problem(value)
+    if name == "select_on" and value is not None and not (
+            isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value)):
+        return f"must be a list of quantity names (e.g. [\"geometry\"]) or None (unset), got {value!r}"
+    return None
+
+
+def _device_problem(value) -> Optional[str]:
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError):
+        return f"must be a device name such as 'cpu', 'cuda' or 'cuda:1', got {value!r}"
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            return (f"is {value!r}, but CUDA is not available here (torch {torch.__version__}"
+                    f"{', built without CUDA' if torch.version.cuda is None else ', no GPU visible'}); use 'cpu'")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            return f"is {value!r}, but this machine has {torch.cuda.device_count()} CUDA device(s)"
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        return f"is {value!r}, but MPS is not available here; use 'cpu'"
+    return None
