@@ -1,5 +1,5 @@
 # Two entry points, both self-installing into a git-ignored .venv/ (created or reused):
-#   make demo   the main job: simulate scenes, train Unisoma, MeshGraphNet, GraphSAGE, write runs/demo/report.md
+#   make demo   the main job: simulate scenes, train Unisoma, MeshGraphNet, GraphSAGE, Transolver, write runs/demo/report.md
 #   make test   the test suite
 #   make test-slow  its slow tier (the fuzzing of own runs), which CI runs after it
 PYTHON ?= python3

@@ -180,11 +180,14 @@ def test_demo_writes_the_whole_report(tmp_path):
                  "--set", "data.frames=5", "--set", "train.progress=false"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert [m["model"] for m in report["models"] if m["checkpoint"] != "last"] == [
-        "unisoma", "meshgraphnet", "graphsage", "trivial"]
+        "unisoma", "meshgraphnet", "graphsage", "transolver", "trivial"]
     unisoma = report["models"][0]
     assert unisoma["seeds"] == [0, 1] and len(unisoma["curves"]) == 2 and unisoma["metrics_std"] is not None
     assert (out / "unisoma" / "seed1" / "best.pt").exists()
-    assert " ± " in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert " ± " in text and "Budget: " in text         # kept to, or the overruns named
+    # the demo evaluates on a wall-clock schedule: a point each sixth of the budget
+    assert report["models"][0]["curves"][0] and unisoma["budget"] == 1
     for name in ("report.md", "error_vs_time.png", "validation_curves.png", "error_map.png",
                  "vtu/unisoma/test000_plate.vtu",
                  "vtu/graphsage/test002.vtm"):

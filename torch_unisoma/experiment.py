@@ -107,7 +107,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     best = os.path.join(out, "best.pt")
     result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))
     # best.pt from the final evaluation holds the final weights: no second test pass
-    last = result if state.best_epoch == state.epoch else run_evaluation(config, os.path.join(out, "last.pt"))
+    final = state.best_step == state.step if state.best_step is not None else state.best_epoch == state.epoch
+    last = result if final else run_evaluation(config, os.path.join(out, "last.pt"))
     kept = ("metrics", "error", "median_metrics") + (("rollout",) if "rollout" in last else ())
     result["last"] = {k: last[k] for k in kept}
     with open(os.path.join(out, "result.json"), "w") as f:
@@ -144,6 +145,8 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
 
 DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage", "transolver")
 DEMO_SEEDS = (0, 1, 2)
+DEMO_POINTS = 6           # evaluations within a run's budget
+DEMO_EVAL_ITEMS = 8       # validation scenes each of them scores (the test split scores all)
 
 
 def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict] = None,
@@ -170,6 +173,12 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
             cfg["out"] = os.path.join(out, name, f"seed{seed}")
             cfg["train"]["seed"] = int(seed)
             cfg["train"]["budget"] = float(budget)
+            # a point on the curves every sixth of the budget, on a fixed subset of the
+            # validation split, for models whose epochs outlast the budget as well
+            if cfg["train"]["eval_interval"] is None:
+                cfg["train"]["eval_interval"] = float(budget) / DEMO_POINTS
+            if cfg["train"]["eval_items"] is None:
+                cfg["train"]["eval_items"] = DEMO_EVAL_ITEMS
             cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
             done = os.path.join(cfg["out"], "result.json")
             if os.path.exists(done):                   # a finished run of an interrupted demo

@@ -140,7 +140,9 @@ def _rows(results: Sequence[dict]) -> list[dict]:
         base = {"model": first["model"], "label": label, "params": first.get("params"),
                 "selection": first.get("selection"),
                 "seeds": [r.get("seed") for r in runs] if len(runs) > 1 else None,
-                "clocks": _merge_clocks([r.get("clocks") for r in runs]), "units": first.get("units")}
+                "clocks": _merge_clocks([r.get("clocks") for r in runs]), "units": first.get("units"),
+                "budget": ((first.get("config") or {}).get("train") or {}).get("budget"),
+                "wall_max": max((r.get("wall_seconds") or 0.0 for r in runs), default=None)}
         for key in ("wall_seconds", "train_seconds", "step_ms", "infer_ms"):
             values = [r.get(key) for r in runs]
             base[key] = None if any(v is None for v in values) else _mean_std(values)[0]
@@ -192,6 +194,21 @@ def convergence(curve: list[dict]) -> dict:
         out = verdict([(c["wall_seconds"], c["error"]) for c in curve if c.get("wall_seconds") is not None])
         out["of"] = "validation error"
     return out
+
+
+def _budget_lines(rows: list[dict]) -> list[str]:
+    r"""Which runs kept to their wall-clock budget (evaluation included), naming the overruns:
+    a run checks the budget between steps, so one step or one evaluation may pass it."""
+    budgeted = [r for r in rows if r.get("budget") and r.get("wall_max") is not None and r["checkpoint"] == "best"]
+    if not budgeted:
+        return []
+    over = [r for r in budgeted if r["wall_max"] > 1.05 * r["budget"]]
+    if not over:
+        return [f"Budget: every run kept to its {budgeted[0]['budget']:g} s of wall-clock (within 5 %), "
+                "evaluation included.", ""]
+    named = "; ".join(f"{r['label']} ran up to {r['wall_max']:.3g} s of its {r['budget']:g} s" for r in over)
+    return [f"Budget: {named} (a run checks its budget between steps and evaluations, so one long step "
+            "or evaluation passes it); the others kept to theirs within 5 %.", ""]
 
 
 def _comparable(rows: list[dict]) -> tuple[Optional[bool], list[str]]:
@@ -295,6 +312,7 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_ma
     if seeds:
         lines += [f"Every number is the mean ± standard deviation over seeds {seeds} (training seed: "
                   "initialisation, data order); every seed's curve is plotted.", ""]
+    lines += _budget_lines(rows)
     if comparable:
         lines += ["Timings: no run was starved by other work on the machine, so the timings are comparable.", ""]
     elif comparable is None:

@@ -359,3 +359,23 @@ def test_resuming_with_another_selection_rule_chooses_best_afresh(press, tmp_pat
     state = other.train()
     geometry = state.curve[-1]["metrics"]["plate"]["geometry"]
     assert state.best_epoch == 3 and state.curve[-1]["error"] == pytest.approx(geometry, rel=1e-12)
+
+
+def test_eval_interval_draws_the_curve_within_an_epoch_and_best_pt_knows_its_step(press, tmp_path):
+    train, evaluation = press
+    config = TrainConfig(epochs=1, eval_interval=1e-6, eval_items=2, **CONFIG)   # after every step
+    trainer = Trainer(small(train), train, evaluation, config, out_dir=str(tmp_path))
+    state = trainer.train()
+    steps = [point["step"] for point in state.curve]
+    assert state.step == trainer.steps_per_epoch > 1
+    assert steps == list(range(1, state.step + 1))    # after each step; the last one is the epoch's end
+    assert state.best_step in steps and state.best_epoch == 1
+    saved = torch.load(tmp_path / "best.pt", weights_only=False)["progress"]["state"]
+    assert saved["step"] == state.best_step
+    plain = Trainer(small(train), train, evaluation, TrainConfig(epochs=2, **CONFIG)).train()
+    assert [point["step"] for point in plain.curve] == [plain.step // 2, plain.step]
+
+
+def test_eval_interval_must_be_a_positive_number_of_seconds():
+    with pytest.raises(ValueError, match="eval_interval must be a number of seconds > 0"):
+        TrainConfig(eval_interval=0)

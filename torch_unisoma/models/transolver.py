@@ -8,6 +8,7 @@ from torch_geometric.data import HeteroData
 from ..data.scene import num_scenes
 from ..data.schema import SceneSchema
 from ..nn import FFN, SliceAttention
+from ..nn.init import reset_linear, scaled_linear
 from ..utils.checks import check_positive_ints
 from .base import SchemaModel
 from .implicit import implicit_node_channels, implicit_points
@@ -109,11 +110,17 @@ class Transolver(SchemaModel):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        self.encoder.reset_parameters()
+        # the encoder at the scale of its input (as SliceAttention's "scaled" init): at the
+        # authors' std 0.02 its output is so small that the first LayerNorm divides by ~0
+        # and multiplies every gradient through it
+        for lin in (self.encoder.lin1, self.encoder.lin2):
+            scaled_linear(lin)
         for block in self.processor:
             block.reset_parameters()
-        for module in self.decoder:
-            module.reset_parameters()
+        # the head starts small (the authors' truncated normal, std 0.02), so that the first
+        # relative-L2 losses of a solid that barely moves are not blown up by a full-scale output
+        self.decoder[0].reset_parameters()
+        reset_linear(self.decoder[1])
 
     def forward(self, data: HeteroData) -> Tensor:
         check_node_inputs(data, self.in_channels, "Transolver", need_pos=False, dtype=next(self.parameters()).dtype)

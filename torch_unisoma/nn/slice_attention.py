@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import math
 from typing import Optional
 
 import torch
@@ -10,7 +9,7 @@ from ..utils.checks import check_dtypes, check_positive_ints
 from .attention import TokenAttention
 from .decoder import SliceDecoder
 from .fast import FastOption
-from .init import reset_linear
+from .init import reset_linear, scaled_linear
 from .slice import EdgeAugmentedSlice
 
 __all__ = ["SliceAttention"]
@@ -114,10 +113,7 @@ class SliceAttention(nn.Module):
         if self.init == "scaled":
             for module in self.modules():
                 if isinstance(module, nn.Linear):
-                    std = 1.0 / math.sqrt(module.in_features)
-                    nn.init.trunc_normal_(module.weight, std=std, a=-2 * std, b=2 * std)
-                    if module.bias is not None:
-                        nn.init.zeros_(module.bias)
+                    scaled_linear(module)
             # the token attention starts as the identity on the tokens (its residual alone):
             # trained at a conv's learning rate (1e-2), attention that starts at full strength
             # sharpens and stalls the pipeline, as measured in benchmarks/RESULTS.md

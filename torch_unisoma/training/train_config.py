@@ -75,6 +75,11 @@ class TrainConfig:
             normalised units. (default: ``1e-3``)
         seed (int): data order, noise and initialisation. (default: ``0``)
         eval_every (int): epochs between evaluations. (default: ``1``)
+        eval_interval (float, optional): also evaluate within an epoch, at the first step
+            after this many seconds of wall-clock since the last evaluation, so that a
+            model whose epochs outlast the budget still draws its curve (give
+            ``eval_items`` too, so that each evaluation stays short: the budget counts it).
+            ``None``: at epoch ends only. (default: ``None``)
         eval_items (int, optional): evaluate on at most this many items. (default: ``None``)
         checkpoint_every (float, optional): wall-clock seconds between saves of
             ``last.pt`` within an epoch, so that a run killed without warning (out of
@@ -114,6 +119,7 @@ class TrainConfig:
     noise_std: float = 1e-3
     seed: int = 0
     eval_every: int = 1
+    eval_interval: Optional[float] = None
     eval_items: Optional[int] = None
     checkpoint_every: Optional[float] = 600.0
     budget: Optional[float] = None
@@ -174,6 +180,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
     if name == "clip" and value is not None and not (_is_number(value) and value > 0):
         return f"must be a gradient norm > 0 or None (unset), got {value!r}"
     if name == "checkpoint_every" and value is not None and not (_is_number(value) and value > 0):
+        return f"must be a number of seconds > 0 or None (unset), got {value!r}"
+    if name == "eval_interval" and value is not None and not (_is_number(value) and value > 0):
         return f"must be a number of seconds > 0 or None (unset), got {value!r}"
     if name == "budget" and value is not None and not (_is_number(value) and value > 0):
         return f"must be a number of seconds > 0 or None (unset), got {value!r}"

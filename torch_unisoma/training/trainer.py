@@ -95,7 +95,8 @@ class TrainState:
     gpu_utilisation: list = field(default_factory=list)   # percent, sampled at epoch ends (CUDA with NVML)
     best: float = math.inf         # the lowest smoothed validation error
     smoothed: Optional[float] = None
-    best_epoch: int = 0
+    best_epoch: int = 0            # the epoch best.pt was taken in (1-based; within it, with eval_interval)
+    best_step: Optional[int] = None    # the step best.pt was taken at (None: checkpoints of before)
     curve: list = field(default_factory=list)       # per evaluation: {step, seconds, wall_seconds, error, metrics}
     history: list = field(default_factory=list)     # per epoch: mean train loss
 
@@ -285,6 +286,7 @@ class Trainer:
                    disable=None if c.progress and self.main else True,
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
         saved_at = self.clock.wall()
+        self._evaluated_at = self.clock.wall()
         while self.state.epoch < c.epochs and not self._out_of_budget():
             epoch = self.state.epoch
             self.predictor.train()
@@ -309,6 +311,11 @@ class Trainer:
                 speed = self.state.step / max(self.state.seconds, 1e-9)
                 bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:#.4g}, lr {self.lr():.2e}, "
                                     f"{speed:.1f} steps/s", refresh=False)
+                if (c.eval_interval and self.main and self.eval_set is not None
+                        and self.clock.wall() - self._evaluated_at >= c.eval_interval
+                        and b + 1 < len(batches) and not self._out_of_budget()):   # the epoch's end evaluates
+                    self._evaluate(f"epoch {epoch + 1}, step {self.state.step}", losses)
+                    saved_at = self.clock.wall()
                 if c.checkpoint_every and self.clock.wall() - saved_at >= c.checkpoint_every:
                     self.clock.update()
                     self._save("last.pt")
@@ -321,18 +328,7 @@ class Trainer:
             self.state.history.append(sum(losses) / max(len(losses), 1))
             last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
             if self.main and self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
-                error, metrics = self.evaluate_error()
-                s = self.state
-                s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
-                s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
-                                "error": error, "smoothed": s.smoothed, "metrics": metrics})
-                self.log(f"epoch {s.epoch}: train loss {s.history[-1]:#.4g}, eval error {error:#.4g} "
-                         f"(smoothed {s.smoothed:#.4g}){_displacement_words(metrics, self.eval_set)}, "
-                         f"{_seconds(s.wall_seconds)} wall, {_seconds(s.seconds)} in steps")
-                if s.smoothed < s.best:
-                    s.best, s.best_epoch = s.smoothed, s.epoch
-                    self.clock.update()
-                    self._save("best.pt")
+                self._evaluate(f"epoch {self.state.epoch}", [self.state.history[-1]])
             self.clock.update()
             self._save("last.pt")
             saved_at = self.clock.wall()
@@ -340,6 +336,23 @@ class Trainer:
         bar.close()
         self.clock.update()
         return self.state
+
+    def _evaluate(self, when: str, losses: Sequence[float]) -> None:
+        """One evaluation: a point of the curve, the log line, and best.pt if it is the best."""
+        error, metrics = self.evaluate_error()
+        s = self.state
+        s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
+        s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
+                        "error": error, "smoothed": s.smoothed, "metrics": metrics})
+        loss = sum(losses) / max(len(losses), 1)
+        self.log(f"{when}: train loss {loss:#.4g}, eval error {error:#.4g} "
+                 f"(smoothed {s.smoothed:#.4g}){_displacement_words(metrics, self.eval_set)}, "
+                 f"{_seconds(self.clock.wall())} wall, {_seconds(s.seconds)} in steps")
+        self._evaluated_at = self.clock.wall()
+        if s.smoothed < s.best:
+            s.best, s.best_epoch, s.best_step = s.smoothed, s.epoch + (1 if s.batch else 0), s.step
+            self.clock.update()
+            self._save("best.pt")
 
     def _agree(self) -> None:
         """Every rank must stop at the same step: under a budget they all take rank 0's
@@ -423,6 +436,7 @@ class Trainer:
         if before != self.config.select_on:
             # the smoothed curve and its minimum were of other quantities: choose afresh from here
             self.state.best, self.state.smoothed, self.state.best_epoch = math.inf, None, 0
+            self.state.best_step = None
             self.log(f"select_on is {self.config.select_on} where the run had {before}: best.pt is chosen "
                      "afresh from the next evaluation on")
         return self
