@@ -1,13 +1,11 @@
 r"""The layers as a PyG user meets them: stacked as deep as a conv in PyG's GIN
 pipeline, inputs of the wrong dtype or edges across graphs named, a cost that does
 not grow with the number of graphs, and ``torch.compile(fullgraph=True)``."""
+import importlib.util
+import pathlib
+
 import pytest
 import torch
-import torch.nn.functional as F
-from torch import nn
-from torch.utils._python_dispatch import TorchDispatchMode
-from torch_geometric.data import Batch, Data
-from torch_geometric.nn import MLP, GINConv, global_add_pool
 
 from torch_unisoma.nn import (AdaptiveAllocation, ContactModule, DeformationModule, EdgeAugmentedSlice, FFN, FastPath,
                               SliceAttention, SliceDecoder, TokenAttention, UnisomaProcessor)
@@ -15,59 +13,24 @@ from torch_unisoma.ops import knn_graph
 
 
 # --- stacking: PyG's GIN example with SliceAttention in the conv's place -----------------
-def graph_set(num_graphs, seed=0):
-    """Graphs of 20-60 points; the label is a graph-level statistic of the features."""
-    g = torch.Generator().manual_seed(seed)
-    graphs = []
-    for _ in range(num_graphs):
-        n = int(torch.randint(20, 61, (1,), generator=g))
-        x = torch.randn(n, 8, generator=g)
-        y = int((x[:, 0] * x[:, 1]).mean() > 0)
-        graphs.append(Data(x=x, edge_index=knn_graph(torch.randn(n, 3, generator=g), 4), y=torch.tensor([y])))
-    return graphs
+def _benchmark(name: str):
+    """A module of ``benchmarks/``: the suite trains the very pipelines the benchmark reports."""
+    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-class GIN(nn.Module):
-    """PyG's ``examples/gin.py`` model: five convs, ``relu``, add pooling, an MLP head."""
-
-    def __init__(self, conv: str, layers: int = 5, hidden: int = 32, **options) -> None:
-        super().__init__()
-        self.conv = conv
-        self.convs = nn.ModuleList(
-            GINConv(MLP([8 if i == 0 else hidden, hidden, hidden])) if conv == "gin" else
-            SliceAttention(8 if i == 0 else hidden, hidden, hidden_channels=hidden, num_slices=8, heads=4, **options)
-            for i in range(layers))
-        self.head = MLP([hidden, hidden, 2], norm=None, dropout=0.5)
-
-    def forward(self, data):
-        x = data.x
-        for conv in self.convs:
-            x = (conv(x, data.edge_index) if self.conv == "gin" else conv(x, data.batch, dim_size=data.num_graphs))
-            x = x.relu()
-        return self.head(global_add_pool(x, data.batch))
-
-
-def final_loss(conv, lr=3e-3, steps=100, **options) -> float:
-    graphs = graph_set(128)
-    g = torch.Generator().manual_seed(1)
-    torch.manual_seed(0)
-    model = GIN(conv, **options)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    losses = []
-    for _ in range(steps):
-        batch = Batch.from_data_list([graphs[i] for i in torch.randint(0, len(graphs), (32,), generator=g)])
-        loss = F.cross_entropy(model(batch), batch.y)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        losses.append(loss.item())
-    return sum(losses[-10:]) / 10
+pipelines = _benchmark("pyg_pipelines")
+many_graphs = _benchmark("many_graphs")
 
 
 def test_five_stacked_layers_train_in_gins_pipeline_where_the_authors_form_does_not():
-    gin = final_loss("gin")
-    stacked = final_loss("slice_attention")
-    authors = final_loss("slice_attention", init="authors", norm=None, residual=False)
+    # PyG's examples/gin.py model (5 convs, add pooling, an MLP head), 100 steps at lr 3e-3
+    gin = pipelines.train("gin", "conv", 3e-3, seed=0, steps=100)["final"]
+    stacked = pipelines.train("gin", "slice_attention", 3e-3, seed=0, steps=100)["final"]
+    authors = pipelines.train("gin", "slice_attention", 3e-3, seed=0, steps=100, **pipelines.AUTHORS)["final"]
     assert stacked <= 1.5 * gin, (stacked, gin)
     assert authors > 0.6, authors           # chance is ln 2 = 0.69: the reason for the options
 
@@ -152,16 +115,6 @@ def test_an_edge_joining_two_graphs_is_named():
 
 
 # --- a cost that does not grow with the number of graphs -----------------------------------
-class CountOperators(TorchDispatchMode):
-    def __init__(self) -> None:
-        super().__init__()
-        self.count = 0
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        self.count += 1
-        return func(*args, **(kwargs or {}))
-
-
 def batch_of(num_graphs, channels=16, seed=0):
     g = torch.Generator().manual_seed(seed)
     sizes = torch.randint(20, 61, (num_graphs,), generator=g)
@@ -182,7 +135,7 @@ def test_a_step_takes_the_same_operators_for_8_graphs_as_for_256(use_edges):
         x, index, edge_index, edge_attr = batch_of(num_graphs)
         edges = (edge_index, edge_attr) if use_edges else ()
         layer.zero_grad(set_to_none=True)      # the first gradient is a copy, later ones an add
-        counter = CountOperators()
+        counter = many_graphs.OperatorCount()
         with counter:
             layer(x, index, *edges, dim_size=num_graphs).square().sum().backward()
         counts.append(counter.count)
