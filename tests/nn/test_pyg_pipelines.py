@@ -115,14 +115,9 @@ def test_an_edge_joining_two_graphs_is_named():
 
 
 # --- a cost that does not grow with the number of graphs -----------------------------------
-def batch_of(num_graphs, channels=16, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    sizes = torch.randint(20, 61, (num_graphs,), generator=g)
-    index = torch.repeat_interleave(torch.arange(num_graphs), sizes)
-    pos = torch.randn(index.numel(), 3, generator=g)
-    edge_index = knn_graph(pos, 3, batch=index)
-    edge_attr = (pos[edge_index[0]] - pos[edge_index[1]]).norm(dim=-1, keepdim=True)
-    return torch.randn(index.numel(), channels, generator=g, requires_grad=True), index, edge_index, edge_attr
+def batch_of(num_graphs, channels=16):
+    """x, index, edge_index, edge_attr of graphs of 20-60 points (the benchmark's batch)."""
+    return many_graphs.batch(num_graphs, channels, one_graph=False)
 
 
 @pytest.mark.parametrize("use_edges", [False, True], ids=["points", "edges"])
