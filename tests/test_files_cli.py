@@ -158,6 +158,28 @@ def test_predict_a_new_design_as_the_same_run_with_results_is_predicted(tmp_path
     assert np.abs(new[-1].point_data["prediction_displacement"]).max() > 0
 
 
+def test_a_design_folder_with_its_results_is_scored_as_evaluate_scores_that_run(tmp_path, capsys):
+    manifest = write_runs(str(tmp_path / "runs"), 4, 3)
+    cfg = config(tmp_path, manifest)
+    assert main(["train", "--config", cfg]) == 0
+    best = str(tmp_path / "run" / "best.pt")
+    # the test split is run_003 alone: evaluate scores it, predict scores its folder
+    assert main(["evaluate", "--config", cfg, "--checkpoint", best, "--json", str(tmp_path / "m.json")]) == 0
+    evaluated = json.loads((tmp_path / "m.json").read_text())["metrics"]["plate"]
+    capsys.readouterr()
+    assert main(["predict", "--config", cfg, "--checkpoint", best, str(tmp_path / "runs" / "run_003"),
+                 str(design_of(tmp_path / "runs" / "run_002", tmp_path / "designs" / "run_002")),
+                 "--vtu", str(tmp_path / "new")]) == 0
+    out = capsys.readouterr().out
+    scored = json.loads((tmp_path / "new" / "errors.json").read_text())
+    assert scored["units"] == "mm" and list(scored["designs"]) == ["run_003"]    # the true design has no results
+    plate = scored["designs"]["run_003"]["plate"]
+    for key in ("displacement", "displacement_max", "displacement_peak"):
+        assert plate[key] == pytest.approx(evaluated[key], rel=1e-5), key
+    assert "design 'run_003' has results: plate displacement" in out and " mm, peak " in out
+    assert "run_002" not in out.split("predicted")[0]
+
+
 def test_a_design_without_its_tool_motion_or_its_folder_is_one_error_line(tmp_path, capsys):
     manifest = write_runs(str(tmp_path / "runs"), 4, 3)
     cfg = config(tmp_path, manifest)

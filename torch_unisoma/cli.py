@@ -166,7 +166,8 @@ def _rollout(args: argparse.Namespace) -> int:
 def _predict(args: argparse.Namespace) -> int:
     from .export import predict_designs
 
-    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task, progress=True)
+    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task, progress=True,
+                              log=print)
     kind = ".pvd" if any(p.endswith(".pvd") for p in written) else ".vtm"      # a rollout, or one frame
     print(f"{len(args.runs)} design(s) predicted into {args.vtu} (open the {kind} files in ParaView)")
     return 0

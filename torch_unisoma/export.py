@@ -4,6 +4,7 @@ series (:func:`export_rollouts`), and new designs of your own runs without resul
 (:func:`predict_designs`); your own runs' go onto their original meshes."""
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from typing import Callable, Optional, Sequence
@@ -14,7 +15,9 @@ from .datasets import make_dataset
 from .io import export_item
 from .training import predictor_from_checkpoint
 from .training.checkpoint import check_mesh_edges
+from .training.engineering import unit_name
 from .transforms import ObjectKNNGraph
+from .utils.atomic import atomic_path
 from .utils.progress import progress_bar
 
 __all__ = ["export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
@@ -113,7 +116,8 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
 
 
 def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], directory: str,
-                    task: Optional[str] = None, progress: bool = False) -> list[str]:
+                    task: Optional[str] = None, progress: bool = False,
+                    log: Optional[Callable[[str], None]] = None) -> list[str]:
     r"""Predicts new designs: run folders laid out as the manifest of ``config``
     (``data.source = "files"``) says, without results. Each solid is read at its
     input frame, the tools along their motion (:func:`~torch_unisoma.datasets.run_reader.read_run`
@@ -123,7 +127,13 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     task, else the manifest's first). A design whose inputs lie more than 6 standard
     deviations of the training runs from their mean (a tool pressed far deeper, a
     solid far larger) is warned about, naming the object and channel. ``progress``
-    shows a bar of designs (on a terminal). Returns the paths written."""
+    shows a bar of designs (on a terminal).
+
+    A design folder that has its results after all (a run kept back from training, or
+    one solved since) is also scored, long-time task: the engineer's errors of its
+    prediction (:mod:`~torch_unisoma.training.engineering`: displacement relative L2, the
+    largest nodal error in the files' units, peak errors) go to ``errors.json`` in
+    ``directory`` and, one line a design, to ``log``. Returns the paths written."""
     from .datasets.manifest import read_manifest
     from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
     from .data.quantity import Quantity
@@ -151,7 +161,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     width = predictor.normalizer.out_channels
     quantities = tuple(Quantity(n, tuple(c)) for n, c in saved) if saved else default_quantities(width)
     knn = ObjectKNNGraph(config["data"]["k"]) if config["data"]["k"] else None
-    written = []
+    written, errors = [], {}
     for folder in progress_bar(folders, progress, "predicting", "design"):
         name = os.path.basename(os.path.normpath(folder))
         item = read_run(manifest, name, folder, design=True)
@@ -178,10 +188,47 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
             warn_if_far([data])
             prediction = predictor.predict(data.to(device)).cpu()
             written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
+            known = _known_errors(manifest, name, folder, data, prediction, quantities)
+            if known is not None:
+                errors[name] = known
+                if log is not None:
+                    log(_error_line(name, known, unit_name(float(manifest["runs"]["length_scale"]))))
             continue
         # no edges here: the rollout builds them from its own positions at every step
         steps = [scene(t, t + 1) for t in range(trajectory_length(sample) - 1)]
         warn_if_far(steps)          # the tools' path; the solids' later positions are the model's own
         written += _write_rollout(directory, name, schema, lambda t: scene(t, t),
                                   rollout_steps(predictor, steps, knn, device), quantities, meshes=meshes)
+    if errors:
+        path = os.path.join(directory, "errors.json")
+        with atomic_path(path) as tmp, open(tmp, "w") as f:
+            json.dump({"units": unit_name(float(manifest["runs"]["length_scale"])), "designs": errors}, f, indent=2)
+        written.append(path)
     return written
+
+
+def _known_errors(manifest: dict, name: str, folder: str, design, prediction, quantities) -> Optional[dict]:
+    r"""The engineer's errors of ``prediction`` against the folder's own results, per solid, or
+    ``None`` where the folder has no results to compare with (a true new design)."""
+    from .datasets.run_reader import read_run, target_frame, with_file_frame
+    from .datasets.scenes import scene_from_frames
+    from .training.engineering import EngineeringErrors
+
+    try:
+        sample = read_run(manifest, name, folder)["sample"]
+    except (ValueError, FileNotFoundError, ImportError):       # no results: nothing to score against
+        return None
+    schema = manifest["schema"]
+    truth = with_file_frame(scene_from_frames(schema, sample, 0, target_frame(manifest, sample)), sample, manifest)
+    store = truth["deformable"]
+    if store.num_nodes != design["deformable"].num_nodes or store.y.size(1) != prediction.size(1):
+        return None                                             # another mesh than the design's
+    errors = EngineeringErrors(schema.deformable, quantities)
+    errors.update(prediction, store.y, store.object_id, None, truth.length_scale)
+    return errors.result()[0]
+
+
+def _error_line(name: str, errors: dict, units: str) -> str:
+    parts = [f"{solid} displacement {e['displacement']:.3g} (relative L2), max {e['displacement_max']:.3g} {units}, "
+             f"peak {100 * e['displacement_peak']:.1f} % off" for solid, e in errors.items() if "displacement" in e]
+    return f"design {name!r} has results: " + ("; ".join(parts) or "no solid moves")
