@@ -87,8 +87,9 @@ translation = "punch.csv"
 """
 
 
-def design(rng: np.random.Generator) -> dict:
-    r"""One run's parameters: block size, punch shape, size, place and depth, material."""
+def design(rng: np.random.Generator, mesh=MESH) -> dict:
+    r"""One run's parameters: block size, punch shape, size, place and depth, material, and
+    the elements along x, y, z."""
     size = [float(rng.uniform(30, 50)), float(rng.uniform(30, 50)), float(rng.uniform(15, 25))]
     half = float(rng.uniform(4, 9))
     margin = half + 3
@@ -97,13 +98,13 @@ def design(rng: np.random.Generator) -> dict:
     low, high = MATERIALS[material][2]
     return {"size": size, "shape": str(rng.choice(["square", "round"])), "half": half, "centre": centre,
             "depth": float(rng.uniform(0.3, 1.2)), "material": material,
-            "yield": float(rng.uniform(low, high))}
+            "yield": float(rng.uniform(low, high)), "mesh": [int(n) for n in mesh]}
 
 
-def block_mesh(size) -> tuple[np.ndarray, np.ndarray]:
+def block_mesh(size, mesh=MESH) -> tuple[np.ndarray, np.ndarray]:
     r"""Local node coordinates [P, 3] (mm) and C3D8 connectivity [C, 8] (0-based)."""
-    nx, ny, nz = MESH
-    axes = [np.linspace(0, s, n + 1) for s, n in zip(size, MESH)]
+    nx, ny, nz = mesh
+    axes = [np.linspace(0, s, n + 1) for s, n in zip(size, mesh)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     index = np.arange(len(grid)).reshape(nx + 1, ny + 1, nz + 1)
     cells = []
@@ -131,7 +132,7 @@ def _set(name: str, nodes) -> list[str]:
 def deck(p: dict) -> str:
     r"""The CalculiX input: the block at the site, the punch's nodes, two steps (an unloaded
     increment, then the indentation in ``INCREMENTS`` equal increments)."""
-    local, cells = block_mesh(p["size"])
+    local, cells = block_mesh(p["size"], p.get("mesh", MESH))
     points = local                 # about the block's corner: see the module docstring
     e, nu, _, hardening = MATERIALS[p["material"]]
     lines = ["*HEADING", f"block indented by a {p['shape']} punch", "*NODE"]
@@ -208,13 +209,13 @@ def solve(folder: str, p: dict) -> float:
     subprocess.run([converter, "job.frd", "vtu"], cwd=folder, check=True, capture_output=True)
     frames = sorted((int(m.group(1)), name) for name in os.listdir(folder)
                     if (m := re.fullmatch(r"job\.(\d+)\.vtu", name)))
-    num_cells = int(np.prod(MESH))
+    num_cells = int(np.prod(p.get("mesh", MESH)))
     with open(os.path.join(folder, "job.dat")) as f:
         stresses = element_mises(f.read(), num_cells)
     if len(stresses) != len(frames) or len(frames) != INCREMENTS + 1:
         raise RuntimeError(f"{folder}: {len(frames)} frames from ccx2paraview, {len(stresses)} in job.dat, "
                            f"expected {INCREMENTS + 1}")
-    local, _ = block_mesh(p["size"])
+    local, _ = block_mesh(p["size"], p.get("mesh", MESH))
     for (_, name), s in zip(frames, stresses):
         path = os.path.join(folder, name)
         mesh = meshio.read(path)
@@ -241,12 +242,14 @@ def _one(args) -> tuple[str, float]:
     return folder, solve(folder, p)
 
 
-def write_family(out: str, runs: int, seed: int = 0, workers: int = 2) -> str:
-    r"""``runs`` runs under ``out`` and their manifest; returns the manifest's path."""
+def write_family(out: str, runs: int, seed: int = 0, workers: int = 2, mesh=MESH, slim: bool = False) -> str:
+    r"""``runs`` runs under ``out`` and their manifest; returns the manifest's path. ``slim``
+    keeps only what the manifest reads (the VTU files, the punch and its motion): the
+    tests' tiny copy (``tests/fixtures/fe_indent_tiny``)."""
     if shutil.which("ccx") is None:
         raise SystemExit("CalculiX is not installed: apt-get install calculix-ccx")
     rng = np.random.default_rng(seed)
-    jobs = [(os.path.join(out, f"run_{i:03d}"), design(rng)) for i in range(runs)]
+    jobs = [(os.path.join(out, f"run_{i:03d}"), design(rng, mesh)) for i in range(runs)]
     os.makedirs(out, exist_ok=True)
     start, solver = time.perf_counter(), 0.0
     with futures.ProcessPoolExecutor(workers) as pool:
@@ -254,6 +257,11 @@ def write_family(out: str, runs: int, seed: int = 0, workers: int = 2) -> str:
             solver += seconds
             if k % 10 == 0 or k == runs:
                 print(f"{k}/{runs} runs ({time.perf_counter() - start:.0f} s)", flush=True)
+    if slim:
+        for folder, _ in jobs:
+            for name in os.listdir(folder):
+                if not (name.endswith(".vtu") or name in ("punch.stl", "punch.csv", "design.json")):
+                    os.remove(os.path.join(folder, name))
     path = os.path.join(out, "runs.toml")
     with open(path, "w") as f:
         f.write(MANIFEST)
@@ -270,8 +278,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--mesh", type=int, nargs=3, default=list(MESH), metavar=("NX", "NY", "NZ"),
+                        help="elements along x, y, z")
+    parser.add_argument("--slim", action="store_true", help="keep only the files the manifest reads")
     args = parser.parse_args()
-    print(write_family(args.out, args.runs, args.seed, args.workers))
+    print(write_family(args.out, args.runs, args.seed, args.workers, tuple(args.mesh), args.slim))
 
 
 if __name__ == "__main__":

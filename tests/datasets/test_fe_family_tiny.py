@@ -1,0 +1,50 @@
+r"""A tiny copy of the CalculiX family (``benchmarks/fe_family.py --runs 4 --mesh 6 6 3
+--slim``): files as CalculiX and ccx2paraview write them, trained on, evaluated and
+written back through the manifest with no Python of the user's."""
+import json
+import pathlib
+
+import meshio
+import numpy as np
+
+from torch_unisoma.cli import main
+from torch_unisoma.datasets import FileRuns
+
+FAMILY = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "fe_indent_tiny"
+
+
+def config(tmp_path) -> str:
+    path = tmp_path / "run.toml"
+    path.write_text(f'out = "{tmp_path / "run"}"\n[data]\nsource = "files"\nmanifest = "{FAMILY / "runs.toml"}"\n'
+                    f'cache = "{tmp_path / "processed"}"\n'
+                    '[model]\nname = "unisoma"\nhidden_channels = 16\nnum_slices = 4\nheads = 2\n'
+                    '[train]\nrecipe = "small-data"\nepochs = 3\nprogress = false\n')
+    return str(path)
+
+
+def test_the_calculix_runs_read_in_millimetres_at_the_site_with_the_element_stress(tmp_path):
+    runs = FileRuns(str(FAMILY / "runs.toml"), split="train", progress=False, root=str(tmp_path))
+    assert len(runs) == 2 and runs.units == "mm"
+    item = runs[0]
+    assert item["deformable"].y.shape == (196, 4)                 # U (3) and MISES, on the 7 x 7 x 4 nodes
+    # displacement in metres inside, the deepest indentation about a millimetre
+    assert 1e-4 < float(item["deformable"].y[:, :3].norm(dim=1).max()) < 5e-3
+    assert float(item["deformable"].y[:, 3].abs().max()) > 0          # the von Mises stress, from cell data
+
+
+def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path, capsys):
+    cfg = config(tmp_path)
+    assert main(["train", "--config", cfg]) == 0
+    best = str(tmp_path / "run" / "best.pt")
+    assert main(["evaluate", "--config", cfg, "--checkpoint", best, "--json", str(tmp_path / "m.json"),
+                 "--vtu", str(tmp_path / "vtu")]) == 0
+    result = json.loads((tmp_path / "m.json").read_text())
+    block = result["metrics"]["block"]
+    assert result["units"] == "mm" and 0 < block["displacement_max"] < 10      # in mm, for a ~1 mm indentation
+    # the test run's prediction onto its own hexahedra: run_<n>_frame<target>_block.vtu
+    vtu = next(p for p in sorted((tmp_path / "vtu").iterdir()) if p.name.endswith("_block.vtu"))
+    mesh = meshio.read(str(vtu))
+    original = meshio.read(str(FAMILY / vtu.name.split("_frame")[0] / "job.7.vtu"))
+    assert mesh.cells[0].type == "hexahedron" and len(mesh.cells[0].data) == 6 * 6 * 3
+    np.testing.assert_array_equal(mesh.points, original.points)           # the site's coordinates, exactly
+    assert "prediction_MISES" in mesh.cell_data and "prediction_displacement" in mesh.point_data
