@@ -75,12 +75,10 @@ class Segments:
                                   or index.dtype == torch.bool):
             raise ValueError(f"{name} must hold integer instance ids (torch.long), got {index.dtype}")
         if ptr is not None:
-            rows = index.numel() if index is not None else (num_rows if num_rows is not None else None)
             if ptr.device.type == "cpu":                  # free to read: the sizes on the host
-                sizes = (ptr[1:] - ptr[:-1]).tolist()
-                return cls(sizes, index=index)
+                return cls((ptr[1:] - ptr[:-1]).tolist(), index=index)
             return cls(index=index, counts=ptr[1:] - ptr[:-1], num_segments=ptr.numel() - 1,
-                       num_rows=rows if rows is not None else index.numel(), sorted=True)
+                       num_rows=index.numel() if index is not None else num_rows, sorted=True)
         if index is None:
             return cls([num_rows])
         if dim_size is not None:                          # trusted: no host read
@@ -89,14 +87,14 @@ class Segments:
             return cls(index=index, counts=counts, num_segments=dim_size, num_rows=index.numel())
         if index.numel() == 0:
             return cls([])
-        # one host read: the largest id, whether any is negative, and whether the index is sorted
-        stats = torch.stack([index.max(), index.min(), (index[1:] < index[:-1]).any().long()]).tolist()
-        if stats[1] < 0:
-            raise ValueError(f"{name} must hold non-negative instance ids, got {stats[1]}")
-        counts = torch.bincount(index, minlength=stats[0] + 1)
-        sizes = counts.tolist()
-        perm = torch.argsort(index, stable=True) if stats[2] else None
-        return cls(sizes, perm, index=index, counts=counts)
+        try:
+            counts = torch.bincount(index)                # [max id + 1]
+        except RuntimeError:                              # a negative id
+            raise ValueError(f"{name} must hold non-negative instance ids, got {int(index.min())}") from None
+        # one host read: the counts, and whether the index is sorted
+        stats = torch.cat([counts, (index[1:] < index[:-1]).any().view(1).long()]).tolist()
+        perm = torch.argsort(index, stable=True) if stats[-1] else None
+        return cls(stats[:-1], perm, index=index, counts=counts)
 
     # -- what is known of the segments ------------------------------------------------------
     @property
@@ -108,9 +106,9 @@ class Segments:
 
     def counts(self, device) -> Tensor:
         """Rows per instance [S], on ``device``."""
-        if self._counts is None or self._counts.device != torch.device(device):
+        if self._counts is None:
             self._counts = torch.tensor(self._sizes, dtype=torch.long, device=device)
-        return self._counts
+        return self._counts.to(device)
 
     def index(self, device) -> Tensor:
         """The instance of every row [N], in the caller's order."""
@@ -120,9 +118,15 @@ class Segments:
                                                   output_size=self.num_rows)
         return self._index
 
+    def _order(self, device) -> Tensor:
+        """A stable sort of the index (computed once), for rows not in index order."""
+        if self.perm is None:
+            self.perm = torch.argsort(self.index(device), stable=True)
+        return self.perm
+
     def _equal_sorted(self) -> bool:
         """Sorted rows of instances of one size, known on the host: every product is a view."""
-        return self._sizes is not None and self.perm is None and min(self._sizes) == max(self._sizes)
+        return self._sizes is not None and self.sorted is True and min(self._sizes) == max(self._sizes)
 
     def _layout(self, device) -> tuple[int, int, Tensor, Tensor, bool]:
         r"""The block layout: rows per block ``B``, blocks ``nb``, every row's place in the
@@ -130,19 +134,19 @@ class Segments:
         key = str(device)
         if key not in self._layouts:
             S, N = self.num_segments, self.num_rows
-            per_block = max(1, -(-N // S))                                  # ceil(N / S)
-            if self._sizes is not None and S * max(self._sizes) <= 2 * N + S:
-                per_block = max(1, max(self._sizes))                       # one block per instance
+            # sizes known and none far above the mean: one block per instance, block s is instance s
+            identity = self._sizes is not None and S * max(self._sizes) <= 2 * N + S
+            per_block = max(1, max(self._sizes) if identity else -(-N // S))     # else ceil(N / S)
             counts, index = self.counts(device), self.index(device)
             start = counts.cumsum(0) - counts                               # [S] first row, in index order
             if self.sorted:
                 rank = torch.arange(N, device=device) - start[index]        # [N] row within its instance
             else:
-                order = torch.argsort(index, stable=True) if self.perm is None else self.perm
+                order = self._order(device)
                 sorted_rank = torch.empty_like(order).scatter_(0, order, torch.arange(N, device=device))
                 rank = sorted_rank - start[index]
-            if self._sizes is not None and per_block >= max(self._sizes):   # block s is instance s
-                num_blocks, block_of, identity = S, torch.arange(S, device=device), True
+            if identity:
+                num_blocks, block_of = S, torch.arange(S, device=device)
                 pos = index * per_block + rank                              # [N] place in the padded rows
             else:
                 blocks = (counts + per_block - 1) // per_block              # [S] blocks per instance
@@ -151,7 +155,6 @@ class Segments:
                 num_blocks = (N + S * (per_block - 1)) // per_block         # an upper bound, known statically
                 block_of = torch.searchsorted(blocks.cumsum(0), torch.arange(num_blocks, device=device), right=True)
                 block_of = block_of.clamp_(max=S - 1)                       # blocks past the end hold zeros
-                identity = False
             self._layouts[key] = (per_block, num_blocks, pos, block_of, identity)
         return self._layouts[key]
 
@@ -166,9 +169,7 @@ class Segments:
         """Rows of ``x`` in index order."""
         if self.sorted:
             return x
-        if self.perm is None:
-            self.perm = torch.argsort(self.index(x.device), stable=True)
-        return x.index_select(0, self.perm)
+        return x.index_select(0, self._order(x.device))
 
     def unsort(self, x: Tensor) -> Tensor:
         """Inverse of :meth:`sort`."""

@@ -195,8 +195,8 @@ class EdgeAugmentedSlice(nn.Module):
                  dim_size: Optional[int] = None) -> tuple[Segments, Optional[Segments]]:
         """Checks the inputs; the segments of the points and, with edges, of the edges.
         Given ``ptr`` or ``dim_size``, nothing is read from the device (see
-        :mod:`torch_unisoma.nn.segment`); without them, the one host read of the index
-        also checks that no edge joins two instances."""
+        :mod:`torch_unisoma.nn.segment`); without them, one host read checks the index and
+        another that every edge stays within one instance."""
         name = self.__class__.__name__
         if x.dim() != 2 or x.size(1) != self.hidden_channels:
             raise ValueError(f"{name}: expected x of shape [N, {self.hidden_channels}], got {list(x.shape)}")
@@ -229,17 +229,17 @@ class EdgeAugmentedSlice(nn.Module):
         """One host read: every edge joins two points of ``x``, both of one instance."""
         if edge_index.numel() == 0:
             return
-        inside = edge_index.clamp(0, num_points - 1)          # so that the read below cannot fail
-        crossing = (index[inside[0]] != index[inside[1]]) if index is not None else None
-        low, high = edge_index.min(), edge_index.max()
-        first = crossing.long().argmax() if crossing is not None else low.new_zeros(())
-        stats = torch.stack([low, high, crossing.any().long() if crossing is not None else low.new_zeros(()),
-                             first]).tolist()
+        parts = [edge_index.min(), edge_index.max()]
+        if index is not None:                                  # one instance: no edge can cross
+            inside = edge_index.clamp(0, num_points - 1)       # so that the read below cannot fail
+            crossing = (index[inside[0]] != index[inside[1]]).long()
+            parts += [crossing.amax(), crossing.argmax()]
+        stats = torch.stack(parts).tolist()
         name = self.__class__.__name__
         if stats[0] < 0 or stats[1] >= num_points:
             raise ValueError(f"{name}: edge_index holds point ids outside [0, {num_points}) "
                              f"(got {stats[0]} to {stats[1]}): edges must be in the numbering of x")
-        if stats[2]:
+        if index is not None and stats[2]:
             e = stats[3]
             p, q = edge_index[:, e].tolist()
             raise ValueError(f"{name}: edge {e} ({p} -> {q}) joins instance {int(index[p])} to instance "
