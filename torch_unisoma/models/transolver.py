@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
@@ -37,7 +38,8 @@ class TransolverBlock(nn.Module):
         mlp_ratio (int): MLP hidden width over :math:`C` (the slice decoder's too).
 
     Shapes:
-        - **input:** ``h`` [N, C], ``index`` [N] the scene of every point, ``dim_size`` S
+        - **input:** ``h`` [N, C], ``index`` [N] the scene of every point (sorted), ``ptr``
+          [S + 1] its CSR pointer
         - **output:** [N, C]
     """
 
@@ -56,8 +58,8 @@ class TransolverBlock(nn.Module):
         self.norm2.reset_parameters()
         self.mlp.reset_parameters()
 
-    def forward(self, h: Tensor, index: Tensor, dim_size: int) -> Tensor:
-        h = h + self.attn(self.norm1(h), index, dim_size=dim_size)
+    def forward(self, h: Tensor, index: Tensor, ptr: Tensor) -> Tensor:
+        h = h + self.attn(self.norm1(h), index, ptr=ptr)
         return h + self.mlp(self.norm2(h))
 
 
@@ -125,7 +127,14 @@ class Transolver(SchemaModel):
     def forward(self, data: HeteroData) -> Tensor:
         check_node_inputs(data, self.in_channels, "Transolver", need_pos=False, dtype=next(self.parameters()).dtype)
         x, scene = implicit_points(data, self.schema, self.in_channels, name="Transolver.forward")
-        h, S = self.encoder(x), num_scenes(data)
+        # the points by scene, once: every block's segment sums then take the sorted path,
+        # and the CPU ptr gives them the sizes without a read per block
+        order = torch.argsort(scene, stable=True)
+        counts = torch.bincount(scene, minlength=num_scenes(data)).cpu()
+        ptr = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+        index = scene[order]
+        h = self.encoder(x[order])
         for block in self.processor:
-            h = block(h, scene, S)
-        return self.decoder(h[:data["deformable"].x.size(0)])
+            h = block(h, index, ptr)
+        rank = torch.empty_like(order).scatter_(0, order, torch.arange(order.numel(), device=order.device))
+        return self.decoder(h.index_select(0, rank[:data["deformable"].x.size(0)]))
