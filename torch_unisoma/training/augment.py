@@ -23,6 +23,8 @@ from typing import Optional
 import torch
 from torch_geometric.data import HeteroData
 
+from ..data.scene import num_scenes
+
 __all__ = ["turn_about_z", "check_turnable"]
 
 
@@ -47,15 +49,15 @@ def turn_about_z(data: HeteroData, generator: Optional[torch.Generator] = None) 
     about the vertical axis through its deformable points' centroid; new stores and
     tensors, the original untouched."""
     store = data["deformable"]
-    num_scenes = int(store.batch.max()) + 1 if getattr(store, "batch", None) is not None and store.batch.numel() else 1
-    angle = torch.rand(num_scenes, generator=generator) * (2 * math.pi)
+    count_scenes = num_scenes(data)             # a batch's num_graphs: no read of the device
+    angle = torch.rand(count_scenes, generator=generator) * (2 * math.pi)
     angle = angle.to(store.pos.device, torch.float64)
     scene = lambda s: getattr(s, "batch", None) if getattr(s, "batch", None) is not None \
         else torch.zeros(s.pos.size(0), dtype=torch.long, device=s.pos.device)  # noqa: E731
     index = scene(store)
-    count = torch.zeros(num_scenes, dtype=torch.float64, device=store.pos.device).index_add_(
+    count = torch.zeros(count_scenes, dtype=torch.float64, device=store.pos.device).index_add_(
         0, index, torch.ones_like(index, dtype=torch.float64))
-    centre = torch.zeros(num_scenes, 3, dtype=torch.float64, device=store.pos.device).index_add_(
+    centre = torch.zeros(count_scenes, 3, dtype=torch.float64, device=store.pos.device).index_add_(
         0, index, store.pos.double()) / count.clamp(min=1)[:, None]
     out = copy.copy(data)
     for kind in ("deformable", "rigid", "load"):
