@@ -3,6 +3,7 @@ apart and labelled), and runs on different data refused."""
 import json
 
 import pytest
+import torch
 
 from torch_unisoma.config import load_config
 from torch_unisoma.report import write_report
@@ -100,3 +101,47 @@ def test_the_report_states_how_each_run_chose_its_best_checkpoint(tmp_path):
     text = (tmp_path / "report.md").read_text()
     assert "Checkpoints, by run:\n- unisoma (select_on=None): best.pt: the lowest validation error (the paper" in text
     assert "- unisoma (select_on=['geometry']): best.pt: the lowest validation error of geometry (mean" in text
+
+
+def scene_with_displacement(u, length_scale=None):
+    from torch_geometric.data import HeteroData
+
+    from torch_unisoma.data.validate import MESH_EDGE
+
+    data = HeteroData()
+    n = u.size(0)
+    data["deformable"].pos = torch.stack([torch.arange(n, dtype=torch.float32), torch.zeros(n), torch.zeros(n)], 1)
+    data["deformable"].y = torch.cat([u, torch.rand(n, 1)], dim=1)          # displacement, then a stress
+    data[MESH_EDGE].edge_index = torch.tensor([[0, 1], [1, 2]])
+    if length_scale is not None:
+        data.length_scale = length_scale
+    return data
+
+
+def test_error_map_panels_are_deformed_shapes_coloured_in_the_data_units():
+    from torch_unisoma.report import error_map_panels
+
+    u = torch.tensor([[0.0, 0.0, -2e-3], [0.0, 0.0, -1e-3], [0.0, 0.0, 0.0]])     # metres: the scene's units
+    data = scene_with_displacement(u, length_scale=1e-3)                        # files in mm
+    guess = torch.cat([u + torch.tensor([[0.0, 0.0, 5e-4], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), torch.zeros(3, 1)], 1)
+    target, model = error_map_panels(data, {"unisoma": guess})
+    assert target["name"].startswith("solver") and model["name"] == "unisoma"
+    assert target["colour"].tolist() == pytest.approx([2.0, 1.0, 0.0])           # |u| in mm
+    assert model["colour"].tolist() == pytest.approx([0.5, 0.0, 0.0])            # |error| in mm
+    # 2 mm on a 2 m long solid is invisible: both panels exaggerate it by one round factor
+    factor = target["factor"]
+    assert factor == model["factor"] == 100
+    assert torch.allclose(target["points"], data["deformable"].pos + factor * u)
+    assert torch.allclose(model["points"], data["deformable"].pos + factor * guess[:, :3])
+
+
+def test_error_map_draws_a_visible_displacement_as_it_is_and_without_length_scale_in_scene_units(tmp_path):
+    from torch_unisoma.report import error_map_panels, plot_error_maps
+
+    u = torch.tensor([[0.0, 0.0, -0.5], [0.0, 0.0, -0.2], [0.0, 0.0, 0.0]])
+    data = scene_with_displacement(u)
+    target, model = error_map_panels(data, {"m": torch.zeros(3, 4)})
+    assert target["factor"] == 1 and torch.allclose(model["points"], data["deformable"].pos)
+    assert model["colour"].tolist() == pytest.approx([0.5, 0.2, 0.0])
+    path = plot_error_maps([data, data], {"m": [torch.zeros(3, 4)] * 2}, None, str(tmp_path / "map.png"), units="m")
+    assert (tmp_path / "map.png").stat().st_size > 1000 and path.endswith("map.png")

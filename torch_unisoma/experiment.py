@@ -79,14 +79,17 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     if not main:
         return {"rank": rank}
     from .training.clock import starvation
+    from .training.threads import mean_threads
     from .training.trainer import selection_rule
 
     clocks = {"wall_seconds": state.wall_seconds, "train_seconds": state.seconds, "cpu_seconds": state.cpu_seconds,
               "others_seconds": state.others_seconds, "threads": state.threads, "cpus": state.cpus,
               "load_start": state.load_start, "load_end": state.load_end,
               "gpu_utilisation": (sum(state.gpu_utilisation) / len(state.gpu_utilisation)
-                                  if state.gpu_utilisation else None)}
-    clocks.update(starvation(state.wall_seconds, state.cpu_seconds, state.others_seconds, state.threads,
+                                  if state.gpu_utilisation else None),
+              "thread_changes": list(state.thread_changes)}
+    asked = mean_threads(state.threads, state.thread_changes, state.wall_seconds)   # the governor's fewer threads
+    clocks.update(starvation(state.wall_seconds, state.cpu_seconds, state.others_seconds, asked,
                              state.cpus, device.split(":")[0]))
     result = {
         "model": config["model"]["name"],
@@ -199,7 +202,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
         predictions[name] = [predictor.predict(s.to(device)).cpu() for s in scenes]
         for i, s in enumerate(scenes):
             export_item(test_set, s.cpu(), predictions[name][i], os.path.join(out, "vtu", name), f"test{i:03d}")
-    plot_error_maps(scenes, predictions, test_set.schema, os.path.join(out, "error_map.png"))
+    plot_error_maps(scenes, predictions, test_set.schema, os.path.join(out, "error_map.png"), units=test_set.units)
     log(f"report written to {os.path.join(out, 'report.md')}")
     return report
 

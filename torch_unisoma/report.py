@@ -23,8 +23,10 @@ import torch
 
 from .training.convergence import verdict
 from .training.engineering import is_paper_metric
+from .training.threads import describe_change
+from .data.validate import MESH_EDGE
 
-__all__ = ["write_report", "plot_error_maps", "convergence"]
+__all__ = ["write_report", "plot_error_maps", "error_map_panels", "convergence"]
 
 
 def _plt():
@@ -79,6 +81,7 @@ def _merge_clocks(runs: list[Optional[dict]]) -> Optional[dict]:
     out["starved"] = any(c.get("starved") for c in runs)
     out["starved_reason"] = "; ".join(f"seed {i}: {c['starved_reason']}" for i, c in enumerate(runs)
                                       if c.get("starved"))
+    out["thread_changes"] = [c.get("thread_changes") or [] for c in runs]     # per run, in seed order
     return out
 
 
@@ -211,6 +214,22 @@ def _budget_lines(rows: list[dict]) -> list[str]:
             "or evaluation passes it); the others kept to theirs within 5 %.", ""]
 
 
+def _thread_lines(rows: list[dict]) -> list[str]:
+    r"""What ``train.threads = 'auto'`` did where other work took cores (nothing on a quiet machine)."""
+    said = []
+    for r in rows:
+        if r["checkpoint"] != "best":
+            continue
+        cpus = (r.get("clocks") or {}).get("cpus") or 0
+        for i, changes in enumerate((r.get("clocks") or {}).get("thread_changes") or []):
+            if changes:
+                said.append(f"{r['label']}, run {i + 1}: " + ", then ".join(describe_change(c, cpus) for c in changes))
+    if not said:
+        return []
+    return ["Threads: other work took cores while these ran, so they trained on fewer threads (and back): "
+            + "; ".join(said) + ".", ""]
+
+
 def _comparable(rows: list[dict]) -> tuple[Optional[bool], list[str]]:
     r"""Whether the runs' timings can be compared (``None``: a run did not record its clocks)."""
     trained = [r for r in rows if r.get("checkpoint") == "best"]
@@ -313,6 +332,7 @@ def _markdown(rows: list[dict], dataset: str, machine: dict, selection, error_ma
         lines += [f"Every number is the mean ± standard deviation over seeds {seeds} (training seed: "
                   "initialisation, data order); every seed's curve is plotted.", ""]
     lines += _budget_lines(rows)
+    lines += _thread_lines(rows)
     if comparable:
         lines += ["Timings: no run was starved by other work on the machine, so the timings are comparable.", ""]
     elif comparable is None:
@@ -473,28 +493,79 @@ def _mean_error(metrics: dict) -> float:
     return sum(values) / len(values)
 
 
+def _exaggeration(pos: torch.Tensor, displacements: Sequence[torch.Tensor]) -> float:
+    r"""The factor that draws the largest displacement at a tenth of the solid's extent,
+    as ParaView's *Warp By Vector* would be set to make a small deformation visible;
+    1 where it is visible already (or there is none)."""
+    extent = float((pos.amax(0) - pos.amin(0)).norm()) if len(pos) else 0.0
+    largest = max((float(u.norm(dim=1).max()) for u in displacements if len(u)), default=0.0)
+    if largest <= 0 or extent <= 0 or largest >= 0.1 * extent:
+        return 1.0
+    factor = 0.1 * extent / largest
+    return float(f"{factor:.1g}")               # a round number that reads in a title
+
+
+def _wireframe(ax, points: torch.Tensor, edges: Optional[torch.Tensor]) -> None:
+    if edges is None or edges.numel() == 0:
+        return
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    segments = torch.stack([points[edges[0]], points[edges[1]]], dim=1).numpy()
+    ax.add_collection3d(Line3DCollection(segments, colors="0.6", linewidths=0.3, alpha=0.5))
+
+
+def error_map_panels(data, predictions: dict[str, torch.Tensor], columns: Sequence[int] = (0, 1, 2)) -> list[dict]:
+    r"""The panels of one scene's row in :func:`plot_error_maps`: the solver's deformed
+    solids, then each model's, as ``{"name", "points", "colour", "factor"}``. ``points``
+    are the deformed positions (the displacement times ``factor``, the same for every
+    panel of the row); ``colour`` is the size of the displacement for the target and of
+    the displacement error for a model, in the data's units (the scene's metres over its
+    ``length_scale``)."""
+    store = data["deformable"]
+    cols = list(columns)
+    scale = float(getattr(data, "length_scale", None) or 1.0)        # metres per data unit
+    pos = store.pos.detach().cpu()
+    truth = store.y[:, cols].detach().cpu()
+    guesses = {m: p[:, cols].detach().cpu() for m, p in predictions.items()}
+    factor = _exaggeration(pos, [truth, *guesses.values()])
+    panels = [{"name": "solver (target)", "points": pos + factor * truth, "colour": truth.norm(dim=1) / scale,
+               "factor": factor}]
+    panels += [{"name": m, "points": pos + factor * u, "colour": (u - truth).norm(dim=1) / scale, "factor": factor}
+               for m, u in guesses.items()]
+    return panels
+
+
 def plot_error_maps(scenes: Sequence, predictions: dict[str, Sequence[torch.Tensor]], schema, path: str,
-                    columns: Sequence[int] = (0, 1, 2)) -> str:
-    r"""The paper's Figure 5 at a glance: for each test scene (rows) and model
-    (columns), the deformable points at their true final positions, coloured by
-    the norm of the displacement error (one colour scale per scene)."""
+                    columns: Sequence[int] = (0, 1, 2), units: Optional[str] = None) -> str:
+    r"""The paper's Figure 5 at a glance, in the data's units. One row per test scene: first
+    the solver's deformed solids coloured by the size of their displacement, then each
+    model's predicted deformed solids coloured by the size of its displacement error, on
+    one colour scale for the models of a row so that they compare
+    (:func:`error_map_panels`). The solids are drawn at their deformed positions with
+    their mesh edges; where the displacement is too small to see it is exaggerated, by the
+    factor in the titles, the same for target and predictions. ``units`` names the data's
+    length unit (:attr:`SceneDataset.units`)."""
     plt = _plt()
     models = list(predictions)
-    fig = plt.figure(figsize=(3.2 * len(models), 3.0 * len(scenes)))
+    label = units or "scene units"
+    fig = plt.figure(figsize=(3.2 * (len(models) + 1), 3.0 * len(scenes)))
     for i, data in enumerate(scenes):
-        store = data["deformable"]
-        final = (store.pos + store.y[:, :3]).cpu()
-        errors = {m: (predictions[m][i][:, list(columns)].cpu() - store.y[:, list(columns)].cpu()).norm(dim=1)
-                  for m in models}
-        vmax = max(float(e.max()) for e in errors.values()) or 1.0
-        for j, m in enumerate(models):
-            ax = fig.add_subplot(len(scenes), len(models), i * len(models) + j + 1, projection="3d")
-            sc = ax.scatter(final[:, 0], final[:, 1], final[:, 2], c=errors[m], cmap="viridis", vmin=0,
-                            vmax=vmax, s=4)
-            ax.set_title(f"{m}, scene {i}", fontsize=9)
+        panels = error_map_panels(data, {m: predictions[m][i] for m in models}, columns)
+        edges = data[MESH_EDGE].edge_index.cpu() if MESH_EDGE in data.edge_types else None
+        vmax = max((float(p["colour"].max()) for p in panels[1:] if len(p["colour"])), default=0.0) or 1.0
+        for j, panel in enumerate(panels):
+            ax = fig.add_subplot(len(scenes), len(panels), i * len(panels) + j + 1, projection="3d")
+            shape, colour = panel["points"], panel["colour"].numpy()
+            _wireframe(ax, shape, edges)
+            top = vmax if j else (float(colour.max()) if len(colour) else 0.0) or 1.0
+            sc = ax.scatter(shape[:, 0], shape[:, 1], shape[:, 2], c=colour, cmap="viridis", vmin=0, vmax=top, s=4)
+            exaggerated = f", displacement ×{panel['factor']:g}" if panel["factor"] != 1 else ""
+            ax.set_title(f"{panel['name']}, scene {i}{exaggerated}", fontsize=8)
             ax.set_axis_off()
-            if j == len(models) - 1:
-                fig.colorbar(sc, ax=ax, shrink=0.6, label="|displacement error|")
+            if j == 0:
+                fig.colorbar(sc, ax=ax, shrink=0.6, label=f"|displacement| [{label}]")
+            elif j == len(panels) - 1:
+                fig.colorbar(sc, ax=ax, shrink=0.6, label=f"|displacement error| [{label}]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
