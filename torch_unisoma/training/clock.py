@@ -102,5 +102,5 @@ def starvation(wall_seconds: float, cpu_seconds: float, others_seconds: float, t
     if others >= OTHERS_SHARE_LIMIT:
         reasons.append(f"other processes used {others:.0%} of the machine's CPU time while it ran")
     if device == "cpu" and own < OWN_SHARE_LIMIT:
-        reasons.append(f"it got {own:.0%} of the CPU time its {threads} threads asked for")
+        reasons.append(f"it got {own:.0%} of the CPU time its {threads:.3g} threads asked for")
     return {"cpu_share": own, "others_share": others, "starved": bool(reasons), "starved_reason": "; ".join(reasons)}

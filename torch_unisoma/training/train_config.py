@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass, fields
-from typing import Optional
+from typing import Optional, Union
 
 import torch
 
@@ -90,6 +90,11 @@ class TrainConfig:
             wait); the schedule then follows the elapsed fraction of the budget.
             (default: ``None``)
         device (str): (default: ``'cpu'``)
+        threads (int or str): CPU threads: ``'auto'`` starts with PyTorch's count and,
+            on CPU, drops to the cores other processes leave free (and back) as it goes
+            (:class:`~torch_unisoma.training.threads.ThreadGovernor`; the run's
+            ``clocks`` and the report say what it did); a number fixes the count.
+            (default: ``'auto'``)
         progress (bool): show a progress bar (rank 0 only). (default: ``True``)
         balance_points (bool): under ``torchrun``, split each global batch across
             ranks by points instead of by count. (default: ``False``)
@@ -124,6 +129,7 @@ class TrainConfig:
     checkpoint_every: Optional[float] = 600.0
     budget: Optional[float] = None
     device: str = "cpu"
+    threads: Union[int, str] = "auto"
     progress: bool = True
     balance_points: bool = False
     select_on: Optional[list] = None
@@ -191,6 +197,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be true or false, got {value!r}"
     if name == "device":
         return _device_problem(value)
+    if name == "threads" and value != "auto" and not is_positive_int(value):
+        return f"must be 'auto' or a positive number of threads, got {value!r}"
     if name == "select_on" and value is not None and not (
             isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value)):
         return f"must be a list of quantity names (e.g. [\"geometry\"]) or None (unset), got {value!r}"

@@ -20,6 +20,7 @@ from ..data.validate import MESH_EDGE
 from .augment import check_turnable, turn_about_z
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
+from .threads import ThreadGovernor
 from .engineering import ENGINEERING
 from .evaluate import evaluate, evaluate_rollout, metric_name
 from .losses import mse_loss, relative_l2_loss
@@ -93,6 +94,7 @@ class TrainState:
     load_start: Optional[float] = None
     load_end: Optional[float] = None
     gpu_utilisation: list = field(default_factory=list)   # percent, sampled at epoch ends (CUDA with NVML)
+    thread_changes: list = field(default_factory=list)    # train.threads = 'auto': what the governor did
     best: float = math.inf         # the lowest smoothed validation error
     smoothed: Optional[float] = None
     best_epoch: int = 0            # the epoch best.pt was taken in (1-based; within it, with eval_interval)
@@ -239,10 +241,14 @@ class Trainer:
         # it is switched on for the loop and back off (torch's default) after it
         flush = self.config.flush_denormal and self.config.device == "cpu" and torch.set_flush_denormal(True)
         restore = self._catch_signals()
+        threads = torch.get_num_threads()          # the thread count is process-wide too: put back after
+        if self.config.threads != "auto":
+            torch.set_num_threads(int(self.config.threads))
         try:
             return self._train()
         finally:
             restore()
+            torch.set_num_threads(threads)
             if flush:
                 torch.set_flush_denormal(False)
 
@@ -279,6 +285,7 @@ class Trainer:
         c = self.config
         device = c.device
         self.clock = RunClock(self.state, c.device)
+        governor = ThreadGovernor(log=self.log) if c.threads == "auto" and device == "cpu" else None
         # one bar for the run: steps when epoch-bound, wall-clock seconds under a budget
         total = c.budget if c.budget else c.epochs * self.steps_per_epoch
         bar = tqdm(total=total, initial=min(total, self.state.wall_seconds if c.budget else self.state.step),
@@ -305,6 +312,9 @@ class Trainer:
                 self.state.seconds += time.perf_counter() - start
                 self._agree()
                 self.state.step += 1
+                change = governor.step(self.clock.wall(), self.state.step) if governor is not None else None
+                if change:
+                    self.state.thread_changes.append(change)
                 self.state.batch = b + 1
                 losses.append(loss)
                 bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
