@@ -152,10 +152,22 @@ def test_a_wall_clock_budget_stops_training(press):
     train, evaluation = press
     state = Trainer(small(train), train, evaluation, TrainConfig(epochs=10**6, budget=0.5, **CONFIG)).train()
     # the budget is wall-clock (evaluation and checkpoints included); steps take only part of it
-    assert 0.5 <= state.wall_seconds < 5 and state.seconds < state.wall_seconds
+    assert 0.2 <= state.wall_seconds < 5 and state.seconds < state.wall_seconds and state.step > 1
     assert state.cpu_seconds > 0 and state.threads >= 1 and state.cpus >= 1
     assert [set(c) >= {"step", "seconds", "wall_seconds", "error", "smoothed", "metrics"} for c in state.curve]
     assert "plate" in state.curve[-1]["metrics"]
+
+
+def test_a_run_stops_before_the_step_that_would_pass_its_budget(press):
+    import time
+
+    train, evaluation = press
+    trainer = Trainer(small(train), train, evaluation, TrainConfig(epochs=10**6, budget=1.0, **CONFIG))
+    step = trainer.step
+    trainer.step = lambda *a, **k: (time.sleep(0.3), step(*a, **k))[1]       # a step of 0.3 s
+    state = trainer.train()
+    # steps end at about 0.3, 0.6 and 0.9 s: a fourth would end past 1 s, so it is not begun
+    assert 2 <= state.step <= 3 and state.curve
 
 
 def test_best_is_chosen_on_the_smoothed_validation_curve(press, monkeypatch):

@@ -19,9 +19,9 @@ __all__ = ["TrainConfig", "RECIPES", "OPTIMIZERS", "train_setting_problem"]
 # of runs and minutes to hours of CPU (benchmarks/RESULTS.md compares the two).
 RECIPES = {
     "paper": {"batch_size": 1, "lr": 3e-4, "warmup": 0.0, "clip": None, "every_increment": False,
-              "augment": "none"},
+              "augment": "none", "ema": 0.0},
     "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": True,
-                   "augment": "none"},
+                   "augment": "none", "ema": 0.0},
 }
 
 
@@ -57,6 +57,10 @@ class TrainConfig:
             (:func:`~torch_unisoma.training.augment.turn_about_z`: a rigid motion, so an
             equally true sample), against overfitting a few runs; ``'none'``.
             (default: the recipe's)
+        ema (float, optional): evaluate, and keep in ``best.pt`` and ``last.pt``, an
+            exponential moving average of the weights with this decay per step (about
+            ``1 / (1 - ema)`` steps of memory; :class:`~torch_unisoma.training.ema.WeightAverage`);
+            ``0`` for the weights themselves. (default: the recipe's)
         weight_decay (float): weight decay: decoupled under ``'adamw'``, an L2 term
             added to the gradient under ``'adam'``. (default: ``0``)
         optimizer (str): ``'adamw'`` (decoupled decay) or ``'adam'`` (PyTorch's
@@ -116,6 +120,7 @@ class TrainConfig:
     warmup: Optional[float] = None
     every_increment: Optional[bool] = None
     augment: Optional[str] = None
+    ema: Optional[float] = None
     weight_decay: float = 0.0
     optimizer: str = "adamw"
     flush_denormal: bool = True
@@ -161,7 +166,7 @@ def train_setting_problem(name: str, value) -> Optional[str]:
     the configuration's checks word their errors with it too."""
     if name == "recipe" and value not in RECIPES:
         return f"must be one of {sorted(RECIPES)}, got {value!r}"
-    if name in ("batch_size", "lr", "warmup", "every_increment", "augment") and value is None:
+    if name in ("batch_size", "lr", "warmup", "every_increment", "augment", "ema") and value is None:
         return None                               # unset: the recipe's
     if name == "clip" and value == 0 and not isinstance(value, bool):
         return None                               # no clipping
@@ -179,6 +184,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be a fraction of the schedule in [0, 1), got {value!r}"
     if name == "every_increment" and not isinstance(value, bool):
         return f"must be true or false, got {value!r}"
+    if name == "ema" and not (_is_number(value) and 0 <= value < 1):
+        return f"must be a decay in [0, 1) (0: no average), got {value!r}"
     if name == "min_lr_ratio" and not (_is_number(value) and 0 <= value <= 1):
         return f"must be a number in [0, 1], got {value!r}"
     if name in ("weight_decay", "noise_std") and not (_is_number(value) and value >= 0):

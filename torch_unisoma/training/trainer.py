@@ -3,6 +3,7 @@ schedule, optional clipping and bf16 autocast, evaluation every ``eval_every``
 epochs, best and last checkpoints, resume, and a wall-clock budget."""
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
@@ -20,11 +21,12 @@ from ..data.validate import MESH_EDGE
 from .augment import check_turnable, turn_about_z
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
-from .threads import ThreadGovernor
+from .ema import WeightAverage
 from .engineering import ENGINEERING
 from .evaluate import evaluate, evaluate_rollout, metric_name
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
+from .threads import ThreadGovernor
 from .train_config import OPTIMIZERS, TrainConfig
 
 __all__ = ["TrainConfig", "Trainer", "NonFiniteLossError", "TrainingInterrupted", "SELECTION_RULE"]
@@ -143,6 +145,8 @@ class Trainer:
         self.out_dir = out_dir
         self.log = log or (lambda message: None)
         self.state = TrainState()
+        # wall-clock of the last step and the last evaluation, and their sum as the ranks agreed it
+        self._step_wall = self._eval_wall = self._ahead = 0.0
         self.rank, self.world_size = distributed.world()
         self.main = self.rank == 0
         self.sampler = distributed.GlobalBatchSampler(
@@ -158,6 +162,7 @@ class Trainer:
         fused = config.device.startswith("cuda") or config.device == "cpu"
         self.optimizer = OPTIMIZERS[config.optimizer](params, lr=config.lr, weight_decay=config.weight_decay,
                                                       fused=fused)
+        self.average = WeightAverage(self.predictor, config.ema) if config.ema else None
         self.steps_per_epoch = len(self.sampler)
         if config.select_on:
             self._check_select_on(config.select_on)
@@ -223,6 +228,8 @@ class Trainer:
         if self.config.clip:
             torch.nn.utils.clip_grad_norm_(self.predictor.parameters(), self.config.clip)
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update(self.predictor)
         return float(loss.detach())
 
     def _scenes(self, data) -> str:
@@ -305,11 +312,13 @@ class Trainer:
             for b, data in enumerate(loader, start=first):
                 if self._out_of_budget() or self._stopping():
                     break
+                began = self.clock.wall()
                 start = time.perf_counter()
                 loss = self.step(data.to(device), self._noise(epoch, b), batch=b)
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
                 self.state.seconds += time.perf_counter() - start
+                self._step_wall = self.clock.wall() - began
                 self._agree()
                 self.state.step += 1
                 change = governor.step(self.clock.wall(), self.state.step) if governor is not None else None
@@ -349,7 +358,10 @@ class Trainer:
 
     def _evaluate(self, when: str, losses: Sequence[float]) -> None:
         """One evaluation: a point of the curve, the log line, and best.pt if it is the best."""
-        error, metrics = self.evaluate_error()
+        began = self.clock.wall()
+        with self._averaged():
+            error, metrics = self.evaluate_error()
+        self._eval_wall = self.clock.wall() - began
         s = self.state
         s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
         s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
@@ -368,12 +380,15 @@ class Trainer:
         """Every rank must stop at the same step: under a budget they all take rank 0's
         wall-clock, and a signal that reached any rank stops them all."""
         seconds = self.clock.wall()
+        ahead = self._step_wall + self._eval_wall        # what the next step and an evaluation would take
         if self.world_size == 1:
-            self.state.wall_seconds = seconds
+            self.state.wall_seconds, self._ahead = seconds, ahead
             return
-        value = torch.tensor([seconds if self.main else 0.0, float(self._signal is not None)], dtype=torch.float64)
+        value = torch.tensor([seconds if self.main else 0.0, float(self._signal is not None),
+                              ahead if self.main else 0.0], dtype=torch.float64)
         value = distributed.all_reduce_sum(value)
         self.state.wall_seconds = float(value[0]) if self.config.budget else seconds
+        self._ahead = float(value[2])                   # rank 0's, which evaluates: every rank stops together
         self._stop_agreed = bool(value[1] > 0)
 
     def _save_interrupted(self, batches: int) -> None:
@@ -389,7 +404,10 @@ class Trainer:
                if self.out_dir else "no out_dir, so nothing was saved"), self._signum)
 
     def _out_of_budget(self) -> bool:
-        return bool(self.config.budget) and self.state.wall_seconds >= self.config.budget
+        r"""Whether the budget is spent, or would be by the next step and the evaluation
+        that closes the run (as long as the last ones took): a run stops before the step
+        that would pass its budget, rather than after it."""
+        return bool(self.config.budget) and self.state.wall_seconds + self._ahead >= self.config.budget
 
     def _check_select_on(self, names: Sequence[str]) -> None:
         if self.task == "rollout":
@@ -429,15 +447,32 @@ class Trainer:
         edges = {"k": mesh_edges_k(self.train_set)} if hasattr(self.train_set, "mesh_edges") else {}
         # and which targets your own files store on cells, so that predictions of new designs go there too
         cells = {"cell_fields": self.train_set.cell_fields} if hasattr(self.train_set, "cell_fields") else {}
-        save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
-                        config=asdict(self.config), task=self.task, quantities=quantities, **edges, **cells)
+        # with train.ema the checkpoint's weights are the average (what evaluation scored), and
+        # the optimizer's own weights go beside it, for resuming
+        trained = {} if self.average is None else {
+            "trained_state_dict": {k: v.clone() for k, v in self.predictor.state_dict().items()},
+            "average": self.average.state_dict()}
+        with self._averaged():
+            save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
+                            config=asdict(self.config), task=self.task, quantities=quantities, **edges, **cells,
+                            **trained)
+
+    def _averaged(self):
+        """The predictor with the averaged weights in place (train.ema), or as it is."""
+        return contextlib.nullcontext() if self.average is None else self.average.applied(self.predictor)
 
     def resume(self, path: Optional[str] = None) -> "Trainer":
         """Loads weights, normaliser, optimizer and progress from ``path`` (default ``out_dir/last.pt``)."""
         path = path or self._path("last.pt")
         payload = load_checkpoint(path, map_location=self.config.device)
         check_same_model(payload, self.predictor.model, path)
-        self.predictor.load_state_dict(payload["state_dict"])
+        progress = payload["progress"]
+        self.predictor.load_state_dict(progress.get("trained_state_dict", payload["state_dict"]))
+        if self.average is not None:
+            if "average" in progress:
+                self.average.load_state_dict(progress["average"])
+            else:                                     # a run without the average: it starts from here
+                self.average = WeightAverage(self.predictor, self.config.ema)
         self.optimizer.load_state_dict(payload["optimizer"])
         self.state = TrainState(**payload["progress"]["state"])
         within = f" (epoch {self.state.epoch + 1}, batch {self.state.batch})" if self.state.batch else ""
