@@ -145,3 +145,17 @@ def test_error_map_draws_a_visible_displacement_as_it_is_and_without_length_scal
     assert model["colour"].tolist() == pytest.approx([0.5, 0.2, 0.0])
     path = plot_error_maps([data, data], {"m": [torch.zeros(3, 4)] * 2}, None, str(tmp_path / "map.png"), units="m")
     assert (tmp_path / "map.png").stat().st_size > 1000 and path.endswith("map.png")
+
+
+def test_the_report_says_when_a_run_trained_on_fewer_threads(tmp_path):
+    quiet = {"cpu_share": 0.97, "others_share": 0.01, "starved": False, "starved_reason": "", "cpus": 2,
+             "thread_changes": []}
+    busy = dict(quiet, thread_changes=[{"wall_seconds": 12.0, "step": 150, "threads": 1, "before": 2,
+                                        "others_cores": 1.93}])
+    runs = [dict(result(seed=0), clocks=quiet), dict(result(seed=1), clocks=busy)]
+    write_report(runs, str(tmp_path), "test data", {"platform": "test"})
+    text = (tmp_path / "report.md").read_text()
+    assert ("Threads: other work took cores while these ran, so they trained on fewer threads (and back): "
+            "unisoma, run 2: threads 2 → 1 at 12 s (step 150): other processes used 1.9 of 2 cores.") in text
+    write_report([dict(result(seed=0), clocks=quiet)], str(tmp_path), "test data", {"platform": "test"})
+    assert "Threads:" not in (tmp_path / "report.md").read_text()

@@ -402,19 +402,25 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
         f.write(_markdown(rows, dataset, machine, selection, error_map))
     plt = _plt()
     trained = [r for r in rows if r["curve"]]
-    ylabel = "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error"
+    # the displacement's own error where every evaluation has it (long-time runs), else the evaluation's error
+    by_displacement = bool(trained) and all(_displacement_error(c.get("metrics")) is not None
+                                            for r in trained for c in r["curve"])
+    value = (lambda c: _displacement_error(c["metrics"])) if by_displacement else (lambda c: c["error"])
+    ylabel = ("validation displacement error (relative L2, mean over solids)" if by_displacement else
+              "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error")
     for key, xlabel, name in (("wall_seconds", "wall-clock of training (s)", "error_vs_time.png"),
                               ("step", "training steps", "error_vs_steps.png")):
         fig, ax = plt.subplots(figsize=(6, 4))
         for i, r in enumerate(trained):
             for k, curve in enumerate(r.get("curves") or [r["curve"]]):
-                points = [(c[key], c["error"]) for c in curve if c.get(key) is not None]
-                if points:
+                points = [(c[key], value(c)) for c in curve if c.get(key) is not None]
+                if points:            # each seed its own line, told apart by its line style
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", alpha=0.8,
-                            label=r["label"] if k == 0 else None)
+                            ls=("-", "--", ":", "-.")[k % 4], label=r["label"] if k == 0 else None)
         trivial = next((r for r in rows if r["model"] == "trivial"), None)
         if trivial is not None and trained:
-            ax.axhline(_mean_error(trivial["metrics"]), color="grey", ls="--", label="trivial (test)")
+            level = _displacement_error(trivial["metrics"]) if by_displacement else _mean_error(trivial["metrics"])
+            ax.axhline(level, color="grey", ls="--", label="trivial (test)")
         _finish(plt, fig, ax, xlabel, ylabel, os.path.join(out_dir, name))
     _plot_quantities(plt, trained, os.path.join(out_dir, "validation_curves.png"))
     if any("rollout" in r for r in rows):
@@ -485,6 +491,12 @@ def _finish(plt, fig, ax, xlabel: str, ylabel: str, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _displacement_error(metrics: Optional[dict]) -> Optional[float]:
+    r"""The displacement's relative L2, averaged over the solids that have it (``None`` if none has)."""
+    values = [m["displacement"] for m in (metrics or {}).values() if "displacement" in m]
+    return sum(values) / len(values) if values else None
 
 
 def _mean_error(metrics: dict) -> float:
