@@ -60,3 +60,21 @@ def test_relative_l2_of_a_batch_is_the_mean_over_its_scenes():
     by_hand = sum((p[m] - s["deformable"].y[m]).norm() / s["deformable"].y[m].norm()
                   for m in (s["deformable"].object_id == o for o in range(2)))
     torch.testing.assert_close(alone[0], by_hand)
+
+
+def test_a_quantity_a_solid_has_none_of_gets_no_loss_term_nor_gradient():
+    both = (Quantity("displacement", (0, 1, 2)), Quantity("peeq", (3,)))
+    object_id = torch.tensor([0, 0, 0, 1, 1, 1])
+    physical = torch.rand(6, 4) + 0.1
+    physical[3:, 3] = 0.0                                       # solid 1 is elastic: no PEEQ
+    target = physical - 0.5                                     # what normalisation makes of it
+    target[3:, 3] = 0.0
+    pred = torch.randn(6, 4, requires_grad=True)
+    with_zero = relative_l2_loss(pred, target, object_id, None, 2, both)
+    without = relative_l2_loss(pred, target, object_id, None, 2, both, physical=physical)
+    assert with_zero > 50 * without                             # the output over the floor, without it
+    alone = sum(relative_l2_loss(pred, target, object_id, None, 2, [q]) for q in both[:1])
+    present = relative_l2_loss(pred[:3], target[:3], object_id[:3], None, 1, both[1:])
+    torch.testing.assert_close(without, alone + present)
+    without.backward()
+    assert pred.grad[3:, 3].abs().max() == 0 and pred.grad[:3, 3].abs().max() > 0

@@ -63,3 +63,17 @@ def test_a_tensor_target_cannot_be_turned():
     with pytest.raises(ValueError, match=r"target\(s\) \['S'\] have several components"):
         check_turnable(quantities, 1)
     check_turnable((Quantity("displacement", (0, 1, 2)), Quantity("mises", (3,))), 1)
+
+
+def test_every_increment_leaves_out_the_frames_before_a_solid_has_moved(tmp_path):
+    train = FileRuns(write_runs(str(tmp_path), 4, 4), "train", progress=False)
+    target = train.target_frame(train.samples[0])
+    assert len(train.every_increment()) == 2 * 3
+    for sample in train.samples:          # the tools not yet touching at frame 1: nothing moved
+        for frames in sample["deformable"]:
+            frames[1] = frames[0]
+    every = train.every_increment()
+    assert len(every) == 2 * 2                                   # frames 2 and 3 of each run
+    for item in every:
+        assert item["deformable"].y[:, :3].abs().amax() > 0     # no item of a frame that has not moved
+    assert train._loaded_frames(train.samples[0])[-1] == target

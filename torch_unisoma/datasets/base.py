@@ -18,6 +18,8 @@ __all__ = ["SceneDataset", "load_processed"]
 
 SPLITS = ("train", "eval", "test")
 TASKS = ("longtime", "rollout")
+# every_increment: a frame is a sample once every solid has moved this share of its target-frame displacement
+INCREMENT_MIN = 0.05
 
 
 def load_processed(path: str):
@@ -81,7 +83,7 @@ class SceneDataset(Dataset):
         items, builds and pre-transforms them once)."""
         if self.task == "longtime":
             items = [self._scene(i, 0, target) for i, sample in enumerate(self.samples)
-                     for target in (range(1, trajectory_length(sample)) if self._every_increment
+                     for target in (self._loaded_frames(sample) if self._every_increment
                                     else [self.target_frame(sample)])]
             self._items = [item for item in items if self.pre_filter is None or self.pre_filter(item)]
             self._len = len(self._items)
@@ -98,7 +100,8 @@ class SceneDataset(Dataset):
         r"""This dataset with long-time items from every recorded frame, not only the
         target frame: frame 0 → frame :math:`k` for each :math:`k \geq 1` (the tools where
         they are at increment :math:`k`, that increment's fields), so that a run of
-        :math:`T` frames teaches :math:`T - 1` loads. A new dataset over the same samples
+        :math:`T` frames teaches up to :math:`T - 1` loads; frames at which a solid has not
+        yet moved are left out (:meth:`_loaded_frames`). A new dataset over the same samples
         (this one is unchanged); itself for rollout items, for samples stored as two
         frames and when it already is."""
         if self.task != "longtime" or self._every_increment:
@@ -107,6 +110,20 @@ class SceneDataset(Dataset):
         other._every_increment = True
         other._index()
         return other
+
+    def _loaded_frames(self, sample: dict) -> list[int]:
+        r"""The frames :math:`k \geq 1` that :meth:`every_increment` makes items of: those at
+        which every solid that the target frame moves has moved at least
+        ``INCREMENT_MIN`` of that (L2 over its points). A frame before the tools touch a
+        solid teaches nothing, and its displacement of zero would make the relative L2
+        loss a division by the loss floor (a training loss in the hundreds, which
+        drowns every other item)."""
+        target = self.target_frame(sample)
+        frames = sample["deformable"]
+        final = [float((f[target] - f[0]).norm()) for f in frames]
+        return [k for k in range(1, trajectory_length(sample))
+                if k == target or all(float((f[k] - f[0]).norm()) >= INCREMENT_MIN * top
+                                      for f, top in zip(frames, final) if top > 0)]
 
     def _scene(self, i: int, t: int, target: int, sample: Optional[dict] = None) -> HeteroData:
         """Trajectory ``i`` at frame ``t`` with targets at ``target``: edges, then ``pre_transform``."""

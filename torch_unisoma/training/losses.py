@@ -8,8 +8,8 @@ from torch import Tensor
 
 from ..ops import scatter_sum
 
-__all__ = ["group_index", "relative_l2_per_group", "relative_l2_loss", "mse_loss", "scene_metrics",
-           "absolute_targets"]
+__all__ = ["group_index", "relative_l2_per_group", "relative_l2_loss", "present_quantities", "mse_loss",
+           "scene_metrics", "absolute_targets"]
 
 
 def group_index(object_id: Tensor, batch: Optional[Tensor], num_objects: int) -> tuple[Tensor, int]:
@@ -47,18 +47,33 @@ LOSS_FLOOR = 1e-3
 
 
 def relative_l2_loss(pred: Tensor, target: Tensor, object_id: Tensor, batch: Optional[Tensor], num_objects: int,
-                     quantities, floor: float = LOSS_FLOOR) -> Tensor:
+                     quantities, floor: float = LOSS_FLOOR, physical: Optional[Tensor] = None) -> Tensor:
     r"""The paper's long-time loss: relative L2 per quantity per solid, averaged over
     the scenes of the batch and summed over solids and quantities with equal weights.
 
     On normalised targets (unit variance per channel over the split) the
     denominator is floored at ``floor`` × √points: it changes nothing unless a
     solid's targets all sit at their mean, where the plain ratio would divide by
-    ~0 and send gradients to ~1e12 (the stability suite's one-point solid)."""
+    ~0 and send gradients to ~1e12 (the stability suite's one-point solid).
+
+    ``physical`` [N, Q_cols], the targets before normalisation, leaves out every
+    (scene, solid, quantity) whose targets are all zero there: a quantity the solid
+    does not have (the PEEQ of an elastic insert) or has not yet (the PEEQ of an
+    increment before yield) has no relative error, and its term would otherwise be the
+    model's output over the floor, hundreds of times the others, which a clipped
+    gradient then spends itself on. Evaluation leaves the same quantities out."""
     group, num_groups = group_index(object_id, batch, num_objects)
     per_group = relative_l2_per_group(pred, target, group, num_groups, quantities, floor=floor)   # [B * O, Q]
+    if physical is not None:
+        per_group = per_group * present_quantities(physical, group, num_groups, quantities)
     num_scenes = num_groups // num_objects
     return per_group.view(num_scenes, num_objects, -1).mean(dim=0).sum()
+
+
+def present_quantities(values: Tensor, group: Tensor, num_groups: int, quantities) -> Tensor:
+    r"""Whether each group has a nonzero target of each quantity: [G, Q] of the targets' dtype."""
+    columns = [scatter_sum(values[:, list(q.columns)].abs().sum(dim=1), group, num_groups) > 0 for q in quantities]
+    return torch.stack(columns, dim=1).to(values.dtype)
 
 
 def mse_loss(pred: Tensor, target: Tensor) -> Tensor:

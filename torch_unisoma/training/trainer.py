@@ -206,7 +206,7 @@ class Trainer:
         if self.task == "rollout":
             return mse_loss(out, target)
         return relative_l2_loss(out, target, store.object_id, getattr(store, "batch", None),
-                                self.schema.num_deformable, self.quantities)
+                                self.schema.num_deformable, self.quantities, physical=store.y)
 
     def step(self, data, generator: Optional[torch.Generator] = None, batch: Optional[int] = None) -> float:
         r"""One optimisation step on the batch ``data`` (already on the device) at the
