@@ -192,9 +192,7 @@ def slice_tokens(encoder: nn.Module, slicer: nn.Module, u: Tensor, points: Segme
         with autocast_off(u.device.type):
             edge_num, edge_den = _EdgeSums.apply(slicer, edges.blocks(block_points * 3), S, edge_index,
                                                  edge_attr, w, *slicer.edge_parameters())
-            gamma = slicer.edge_weight(points, edges, num)                # [S, 1, 1]
-            num = num + gamma * edge_num
-            den = den + gamma * edge_den
+            num, den = slicer.add_edge_sums(num, den, edge_num, edge_den, points, edges)
     return slicer.tokens(num, den)
 
 

@@ -117,11 +117,16 @@ class EdgeAugmentedSlice(nn.Module):
             # (2) edge slices, from the weights of both ends
             w_pair = self.pair_weights(w, edge_index)                                # [E, M]
             edge_num, edge_den = self.edge_sums(w_pair, edge_attr, edges)             # [S, M, C], [S, M, 1]
-            gamma = self.edge_weight(points, edges, x)                               # [S, 1, 1]
-            num = num + gamma * edge_num
-            den = den + gamma * edge_den
+            num, den = self.add_edge_sums(num, den, edge_num, edge_den, points, edges)
         # (3) tokens
         return self.tokens(num, den), w
+
+    @classmethod
+    def add_edge_sums(cls, num: Tensor, den: Tensor, edge_num: Tensor, edge_den: Tensor, points: Segments,
+                      edges: Segments) -> tuple[Tensor, Tensor]:
+        r"""Step (2)'s end: the point sums plus :math:`\gamma_s` times the edge sums, per instance."""
+        gamma = cls.edge_weight(points, edges, num)                                   # [S, 1, 1]
+        return num + gamma * edge_num, den + gamma * edge_den
 
     def slice_weights(self, x: Tensor) -> Tensor:
         r"""The point weights :math:`w` [N, M] of ``x`` [N, C]."""
