@@ -565,8 +565,16 @@ def plot_error_maps(scenes: Sequence, predictions: dict[str, Sequence[torch.Tens
         panels = error_map_panels(data, {m: predictions[m][i] for m in models}, columns)
         edges = data[MESH_EDGE].edge_index.cpu() if MESH_EDGE in data.edge_types else None
         vmax = max((float(p["colour"].max()) for p in panels[1:] if len(p["colour"])), default=0.0) or 1.0
+        # one box for the row, at the solids' own proportions, so that the shapes compare
+        every = torch.cat([p["points"] for p in panels])
+        low, high = every.amin(0), every.amax(0)
+        extent = (high - low).clamp(min=1e-3 * float((high - low).max()) or 1.0)
         for j, panel in enumerate(panels):
             ax = fig.add_subplot(len(scenes), len(panels), i * len(panels) + j + 1, projection="3d")
+            ax.set_xlim(float(low[0]), float(high[0]))
+            ax.set_ylim(float(low[1]), float(high[1]))
+            ax.set_zlim(float(low[2]), float(high[2]))
+            ax.set_box_aspect(extent.tolist())
             shape, colour = panel["points"], panel["colour"].numpy()
             _wireframe(ax, shape, edges)
             top = vmax if j else (float(colour.max()) if len(colour) else 0.0) or 1.0
@@ -575,9 +583,10 @@ def plot_error_maps(scenes: Sequence, predictions: dict[str, Sequence[torch.Tens
             ax.set_title(f"{panel['name']}, scene {i}{exaggerated}", fontsize=8)
             ax.set_axis_off()
             if j == 0:
-                fig.colorbar(sc, ax=ax, shrink=0.6, label=f"|displacement| [{label}]")
+                fig.colorbar(sc, ax=ax, shrink=0.6, fraction=0.04, pad=0.02, label=f"|displacement| [{label}]")
             elif j == len(panels) - 1:
-                fig.colorbar(sc, ax=ax, shrink=0.6, label=f"|displacement error| [{label}]")
+                fig.colorbar(sc, ax=ax, shrink=0.6, fraction=0.04, pad=0.02,
+                             label=f"|displacement error| [{label}]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
