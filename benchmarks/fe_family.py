@@ -84,6 +84,7 @@ targets = ["MISES"]          # von Mises per element (cell data), MPa
 [tools.punch]
 file = "punch.stl"
 translation = "punch.csv"
+points = 200                 # 200 surface points rather than the STL's vertices (8 for a square punch)
 """
 
 
