@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import torch
 
+from .data.validate import MESH_EDGE
 from .training.convergence import verdict
 from .training.engineering import is_paper_metric
 from .training.threads import describe_change
-from .data.validate import MESH_EDGE
 
 __all__ = ["write_report", "plot_error_maps", "error_map_panels", "convergence"]
 
@@ -186,17 +186,20 @@ def convergence(curve: list[dict]) -> dict:
     r"""The verdict of :func:`~torch_unisoma.training.convergence.verdict` on a run's
     validation curve: its displacement error (the mean over solids), where the
     evaluations hold it, else its validation error; ``"of"`` says which."""
-    def displacement(c: dict) -> Optional[float]:
-        values = [m["displacement"] for m in (c.get("metrics") or {}).values() if "displacement" in m]
-        return sum(values) / len(values) if values else None
-
-    if curve and all(displacement(c) is not None for c in curve):
-        out = verdict([(c["wall_seconds"], displacement(c)) for c in curve])
-        out["of"] = "validation displacement error"
-    else:
-        out = verdict([(c["wall_seconds"], c["error"]) for c in curve if c.get("wall_seconds") is not None])
-        out["of"] = "validation error"
+    value, name = _curve_measure([curve])
+    out = verdict([(c["wall_seconds"], value(c)) for c in curve if c.get("wall_seconds") is not None])
+    out["of"] = name
     return out
+
+
+def _curve_measure(curves: Sequence[list[dict]]) -> tuple[Callable[[dict], float], str]:
+    r"""What validation curves are read by, and its name: the displacement's own error (the
+    mean over solids) where every evaluation holds it (long-time runs), else the
+    evaluation's error."""
+    points = [c for curve in curves for c in curve]
+    if points and all(_displacement_error(c.get("metrics")) is not None for c in points):
+        return (lambda c: _displacement_error(c["metrics"])), "validation displacement error"
+    return (lambda c: c["error"]), "validation error"
 
 
 def _budget_lines(rows: list[dict]) -> list[str]:
@@ -402,10 +405,8 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
         f.write(_markdown(rows, dataset, machine, selection, error_map))
     plt = _plt()
     trained = [r for r in rows if r["curve"]]
-    # the displacement's own error where every evaluation has it (long-time runs), else the evaluation's error
-    by_displacement = bool(trained) and all(_displacement_error(c.get("metrics")) is not None
-                                            for r in trained for c in r["curve"])
-    value = (lambda c: _displacement_error(c["metrics"])) if by_displacement else (lambda c: c["error"])
+    value, measure = _curve_measure([curve for r in trained for curve in (r.get("curves") or [r["curve"]])])
+    by_displacement = measure == "validation displacement error"
     ylabel = ("validation displacement error (relative L2, mean over solids)" if by_displacement else
               "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error")
     for key, xlabel, name in (("wall_seconds", "wall-clock of training (s)", "error_vs_time.png"),

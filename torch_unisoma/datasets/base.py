@@ -115,9 +115,8 @@ class SceneDataset(Dataset):
         r"""The frames :math:`k \geq 1` that :meth:`every_increment` makes items of: those at
         which every solid that the target frame moves has moved at least
         ``INCREMENT_MIN`` of that (L2 over its points). A frame before the tools touch a
-        solid teaches nothing, and its displacement of zero would make the relative L2
-        loss a division by the loss floor (a training loss in the hundreds, which
-        drowns every other item)."""
+        solid teaches nothing (the loss leaves out its zero targets) but costs a step, and
+        a barely moved one has a relative error of little more than the simulation's noise."""
         target = self.target_frame(sample)
         frames = sample["deformable"]
         final = [float((f[target] - f[0]).norm()) for f in frames]

@@ -9,7 +9,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from .engineering import ENGINEERING, EngineeringErrors, is_paper_metric
-from .losses import scene_metrics
+from .losses import present_quantities, scene_metrics
 from ..utils.progress import progress_bar
 from .rollout import rollout_positions, rollout_rmse, rollout_steps
 
@@ -61,9 +61,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
         engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None),
                            getattr(data, "length_scale", None))
         count += data.num_graphs
-        for i, q in enumerate(dataset.quantities):
-            nonzero = store.y[:, list(q.columns)].abs().amax(dim=1) > 0
-            present[:, i] |= torch.bincount(store.object_id[nonzero].cpu(), minlength=len(present)) > 0
+        present |= present_quantities(store.y, store.object_id, len(present), dataset.quantities).cpu()
     per_scene = torch.cat(rows).double()                                   # [B, O, Q]
 
     ours, our_medians = engineering.result()

@@ -65,15 +65,15 @@ def relative_l2_loss(pred: Tensor, target: Tensor, object_id: Tensor, batch: Opt
     group, num_groups = group_index(object_id, batch, num_objects)
     per_group = relative_l2_per_group(pred, target, group, num_groups, quantities, floor=floor)   # [B * O, Q]
     if physical is not None:
-        per_group = per_group * present_quantities(physical, group, num_groups, quantities)
+        per_group = per_group * present_quantities(physical, group, num_groups, quantities).to(per_group.dtype)
     num_scenes = num_groups // num_objects
     return per_group.view(num_scenes, num_objects, -1).mean(dim=0).sum()
 
 
 def present_quantities(values: Tensor, group: Tensor, num_groups: int, quantities) -> Tensor:
-    r"""Whether each group has a nonzero target of each quantity: [G, Q] of the targets' dtype."""
+    r"""Whether each group has a nonzero target of each quantity: [G, Q] booleans."""
     columns = [scatter_sum(values[:, list(q.columns)].abs().sum(dim=1), group, num_groups) > 0 for q in quantities]
-    return torch.stack(columns, dim=1).to(values.dtype)
+    return torch.stack(columns, dim=1)
 
 
 def mse_loss(pred: Tensor, target: Tensor) -> Tensor:

@@ -312,13 +312,12 @@ class Trainer:
             for b, data in enumerate(loader, start=first):
                 if self._out_of_budget() or self._stopping():
                     break
-                began = self.clock.wall()
                 start = time.perf_counter()
                 loss = self.step(data.to(device), self._noise(epoch, b), batch=b)
                 if device.startswith("cuda"):
                     torch.cuda.synchronize()
-                self.state.seconds += time.perf_counter() - start
-                self._step_wall = self.clock.wall() - began
+                self._step_wall = time.perf_counter() - start
+                self.state.seconds += self._step_wall
                 self._agree()
                 self.state.step += 1
                 change = governor.step(self.clock.wall(), self.state.step) if governor is not None else None
@@ -474,10 +473,10 @@ class Trainer:
             else:                                     # a run without the average: it starts from here
                 self.average = WeightAverage(self.predictor, self.config.ema)
         self.optimizer.load_state_dict(payload["optimizer"])
-        self.state = TrainState(**payload["progress"]["state"])
+        self.state = TrainState(**progress["state"])
         within = f" (epoch {self.state.epoch + 1}, batch {self.state.batch})" if self.state.batch else ""
         self.log(f"resumed from {path} at epoch {self.state.epoch}{within}")
-        before = payload["progress"].get("config", {}).get("select_on")
+        before = progress.get("config", {}).get("select_on")
         if before != self.config.select_on:
             # the smoothed curve and its minimum were of other quantities: choose afresh from here
             self.state.best, self.state.smoothed, self.state.best_epoch = math.inf, None, 0
