@@ -407,7 +407,7 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     trained = [r for r in rows if r["curve"]]
     value, measure = _curve_measure([curve for r in trained for curve in (r.get("curves") or [r["curve"]])])
     by_displacement = measure == "validation displacement error"
-    ylabel = ("validation displacement error (relative L2, mean over solids)" if by_displacement else
+    ylabel = ("validation displacement error (rel. L2)" if by_displacement else
               "validation error (mean relative L2)" if not any("rollout" in r for r in rows) else "validation error")
     for key, xlabel, name in (("wall_seconds", "wall-clock of training (s)", "error_vs_time.png"),
                               ("step", "training steps", "error_vs_steps.png")):
