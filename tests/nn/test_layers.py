@@ -172,7 +172,7 @@ def test_slice_attention_is_a_pyg_layer(use_edges):
     out = layer(x, index, *edges)
     assert out.shape == (x.size(0), 5)
     assert repr(layer) == (f"SliceAttention(6, 5, hidden_channels={C}, num_slices={M}, heads=2, use_edges={use_edges}, "
-                           f"residual=False, norm='batch_norm', init='scaled')")
+                           f"residual=False, norm='batch_norm', init='scaled', attention_gain=0.1)")
     check_gradients(layer, (x, index, *edges))
     check_batch_matches_alone(lambda _: [layer(x, index, *edges)],
                               lambda s: [layer(*alone(s, 6)[:2], *(alone(s, 6)[2:] if use_edges else ()))],

@@ -35,6 +35,29 @@ def test_five_stacked_layers_train_in_gins_pipeline_where_the_authors_form_does_
     assert authors > 0.6, authors           # chance is ln 2 = 0.69: the reason for the options
 
 
+def test_five_stacked_layers_train_at_gins_own_learning_rate():
+    # the example's lr 1e-2: with the token attention at full gain this seed ends at 2.2x GINConv's loss
+    gin = pipelines.train("gin", "conv", 1e-2, seed=1, steps=100)["final"]
+    stacked = pipelines.train("gin", "slice_attention", 1e-2, seed=1, steps=100)["final"]
+    assert stacked <= 1.5 * gin, (stacked, gin)
+
+
+def test_the_attention_gain_scales_the_attention_branch_alone():
+    torch.manual_seed(0)
+    full, slow = TokenAttention(8, heads=2), TokenAttention(8, heads=2, gain=0.1)
+    slow.load_state_dict(full.state_dict())
+    z = torch.randn(3, 4, 8)
+    torch.testing.assert_close(slow(z) - z, 0.1 * (full(z) - z))
+    # the fast form of a processor's contacts keeps each module's own gain
+    torch.testing.assert_close(TokenAttention.stacked([full, slow], torch.stack([z, z])),
+                               torch.stack([full(z), slow(z)]))
+    assert SliceAttention(8, 8, hidden_channels=8, num_slices=4, heads=2).attn.gain == 0.1
+    assert SliceAttention(8, 8, hidden_channels=8, num_slices=4, heads=2, init="authors").attn.gain == 1.0
+    assert SliceAttention(8, 8, hidden_channels=8, num_slices=4, heads=2, attention_gain=0.5).attn.gain == 0.5
+    with pytest.raises(ValueError, match="gain"):
+        TokenAttention(8, heads=2, gain=0.0)
+
+
 def test_the_residual_keeps_the_input_and_the_scaled_init_its_scale():
     torch.manual_seed(0)
     x, index = torch.randn(400, 32), torch.repeat_interleave(torch.arange(10), 40)

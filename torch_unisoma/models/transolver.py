@@ -47,7 +47,7 @@ class TransolverBlock(nn.Module):
         super().__init__()
         self.norm1 = nn.LayerNorm(channels)
         self.attn = SliceAttention(channels, channels, hidden_channels=channels, num_slices=num_slices, heads=heads,
-                                   mlp_ratio=mlp_ratio, residual=False, norm=None)
+                                   mlp_ratio=mlp_ratio, residual=False, norm=None, attention_gain=1.0)
         self.norm2 = nn.LayerNorm(channels)
         self.mlp = FFN(channels, channels * mlp_ratio, channels)
         self.reset_parameters()

@@ -33,30 +33,39 @@ class TokenAttention(nn.Module):
     r"""Multi-head self-attention over slice tokens with a residual, as in Unisoma:
 
     .. math::
-        \mathrm{A}(\mathbf{z}) = \mathbf{z} + \mathbf{W}_o\,\mathrm{concat}_h\,
+        \mathrm{A}(\mathbf{z}) = \mathbf{z} + \gamma\,\Big(\mathbf{W}_o\,\mathrm{concat}_h\,
         \mathrm{softmax}\!\Big(\frac{\mathbf{q}_h \mathbf{k}_h^\top}{\sqrt{C}}\Big)\mathbf{v}_h
-        + \mathbf{b}_o
+        + \mathbf{b}_o\Big)
 
     with :math:`\mathbf{q}, \mathbf{k}, \mathbf{v}` bias-free projections of three
     separate LayerNorms of :math:`\mathbf{z}`. Note the scale: the authors divide
     by :math:`\sqrt{C}` of the *full* width, not of the head width; it is kept.
 
+    :math:`\gamma` (``gain``) is a fixed factor on the attention's branch, 1 in Unisoma.
+    Below 1 it slows the branch's training against the rest of a model under Adam (whose
+    steps do not depend on a gradient's scale, so the branch moves :math:`\gamma` times as
+    far per step): :class:`SliceAttention` uses 0.1 at a conv's learning rate.
+
     Args:
         channels (int): token width :math:`C`.
         heads (int, optional): number of heads; must divide ``channels``. (default: ``8``)
+        gain (float, optional): :math:`\gamma`. (default: ``1.0``)
 
     Shapes:
         - **input:** :math:`(B, M, C)`
         - **output:** :math:`(B, M, C)`
     """
 
-    def __init__(self, channels: int, heads: int = 8) -> None:
+    def __init__(self, channels: int, heads: int = 8, gain: float = 1.0) -> None:
         super().__init__()
         check_positive_ints("TokenAttention", channels=channels, heads=heads)
         if channels % heads:
             raise ValueError(f"TokenAttention: heads={heads} must divide channels={channels}")
+        if not gain > 0:
+            raise ValueError(f"TokenAttention: gain must be positive, got {gain!r}")
         self.channels = channels
         self.heads = heads
+        self.gain = float(gain)
         self.norm_q = nn.LayerNorm(channels)
         self.norm_k = nn.LayerNorm(channels)
         self.norm_v = nn.LayerNorm(channels)
@@ -86,7 +95,8 @@ class TokenAttention(nn.Module):
         v = self._heads(self.lin_v(self.norm_v(z)))                                   # [B, H, M, C/H]
         out = F.scaled_dot_product_attention(q, k, v, scale=self.channels ** -0.5)  # [B, H, M, C/H]
         out = out.transpose(1, 2).reshape(z.shape)                                    # [B, M, C]
-        return z + self.lin_out(out)
+        out = self.lin_out(out)                                                       # [B, M, C]
+        return z + out if self.gain == 1.0 else z + self.gain * out
 
     @staticmethod
     def stacked(attns: Sequence["TokenAttention"], z: Tensor) -> Tensor:
@@ -110,7 +120,12 @@ class TokenAttention(nn.Module):
         out = out.transpose(1, 2).reshape(K, S * M, C)                                              # [K, S*M, C]
         w_out = stack(a.lin_out.weight for a in attns).transpose(1, 2)                              # [K, C, C]
         b_out = stack(a.lin_out.bias for a in attns).unsqueeze(1)                                   # [K, 1, C]
-        return z + torch.baddbmm(b_out, out, w_out).view(K, S, M, C)
+        out = torch.baddbmm(b_out, out, w_out).view(K, S, M, C)                                     # [K, S, M, C]
+        gains = [a.gain for a in attns]
+        if any(g != 1.0 for g in gains):
+            out = out * torch.tensor(gains, dtype=out.dtype, device=out.device).view(K, 1, 1, 1)
+        return z + out
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({self.channels}, heads={self.heads})"
+        gain = "" if self.gain == 1.0 else f", gain={self.gain:g}"
+        return f"{self.__class__.__name__}({self.channels}, heads={self.heads}{gain})"

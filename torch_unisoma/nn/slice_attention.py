@@ -14,6 +14,10 @@ from .slice import EdgeAugmentedSlice
 
 __all__ = ["SliceAttention"]
 
+# the token attention's gain with the scaled init: over 16 seeds of PyG's GIN example at its
+# learning rate, 1 left 4 seeds past 1.5x GINConv's loss and 0.1 one (benchmarks/RESULTS.md)
+SCALED_ATTENTION_GAIN = 0.1
+
 INITS = ("scaled", "authors")
 NORMS = ("batch_norm", "layer_norm", None)
 
@@ -46,8 +50,11 @@ class SliceAttention(nn.Module):
     ``None``), and an initialisation that keeps the output's scale at the input's
     (``init="scaled"``: every linear map :math:`\mathcal{N}(0, 1/\text{fan-in})`,
     truncated at two standard deviations, zero bias, except the token attention's output
-    map, zero, so that the attention starts as the identity on the tokens). ``init="authors", norm=None,
-    residual=False`` is the layer as :class:`~torch_unisoma.models.Unisoma` uses its
+    map, zero, so that the attention starts as the identity on the tokens), with the
+    attention's branch scaled by ``attention_gain`` (0.1 with the scaled init: at a conv's
+    learning rate, attention that trains as fast as the rest sharpens and holds the
+    pipeline back). ``init="authors", norm=None,
+    residual=False`` (gain 1) is the layer as :class:`~torch_unisoma.models.Unisoma` uses its
     stages (truncated normal, std 0.02): its output is about :math:`10^{-3}` of its
     input at initialisation, and five of them stacked do not train. With
     ``norm="batch_norm"`` the graphs of a batch share the norm's statistics in training
@@ -68,6 +75,9 @@ class SliceAttention(nn.Module):
         norm (str, optional): the output's normalisation, ``"batch_norm"``,
             ``"layer_norm"`` or ``None``. (default: ``"batch_norm"``)
         init (str, optional): ``"scaled"`` or ``"authors"`` (see above). (default: ``"scaled"``)
+        attention_gain (float, optional): the token attention's ``gain``
+            (:class:`TokenAttention`); ``None``: 0.1 with ``init="scaled"``, 1 with
+            ``init="authors"``. (default: ``None``)
         fast (bool or FastPath, optional): the exact rewrites of
             :mod:`torch_unisoma.nn.fast`. (default: ``True``)
 
@@ -82,7 +92,7 @@ class SliceAttention(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, hidden_channels: int = 128, num_slices: int = 32,
                  heads: int = 8, mlp_ratio: int = 4, use_edges: bool = False, edge_channels: int = 1,
                  residual: bool = True, norm: Optional[str] = "batch_norm", init: str = "scaled",
-                 fast: FastOption = True) -> None:
+                 attention_gain: Optional[float] = None, fast: FastOption = True) -> None:
         super().__init__()
         check_positive_ints("SliceAttention", in_channels=in_channels, out_channels=out_channels,
                             hidden_channels=hidden_channels, num_slices=num_slices, heads=heads,
@@ -99,7 +109,9 @@ class SliceAttention(nn.Module):
         self.norm = {"batch_norm": nn.BatchNorm1d, "layer_norm": nn.LayerNorm}[norm](out_channels) if norm else None
         self.lin_in = nn.Linear(in_channels, hidden_channels)
         self.slice = EdgeAugmentedSlice(hidden_channels, num_slices, use_edges, edge_channels, fast=fast)
-        self.attn = TokenAttention(hidden_channels, heads)
+        if attention_gain is None:
+            attention_gain = SCALED_ATTENTION_GAIN if init == "scaled" else 1.0
+        self.attn = TokenAttention(hidden_channels, heads, gain=attention_gain)
         self.decoder = SliceDecoder(hidden_channels, out_channels, mlp_ratio, fast=fast)
         self.reset_parameters()
 
@@ -140,4 +152,4 @@ class SliceAttention(nn.Module):
         return (f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, "
                 f"hidden_channels={self.slice.hidden_channels}, num_slices={self.slice.num_slices}, "
                 f"heads={self.attn.heads}, use_edges={self.slice.use_edges}, residual={self.residual}, "
-                f"norm={self.norm_name!r}, init={self.init!r})")
+                f"norm={self.norm_name!r}, init={self.init!r}, attention_gain={self.attn.gain:g})")
