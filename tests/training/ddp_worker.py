@@ -25,7 +25,7 @@ with distributed.named_failures():
 train = SimulatedScenes(root, "press", "train", num_samples=8, steps=40, frames=5, progress=False, workers=1)
 predictor = build_predictor("unisoma", train, dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2, **model_options),
                             seed=0)
-trainer = Trainer(predictor, train, None, TrainConfig(epochs=2, batch_size=batch_size, progress=False, seed=3),
+trainer = Trainer(predictor, train, None, TrainConfig(epochs=2, batch_size=batch_size, progress=False, seed=3, threads=1),
                   out_dir=f"{out}/run" if "STOP_STEP" in os.environ or "RESUME" in os.environ else None)
 if rank == int(os.environ.get("STOP_RANK", -1)):
     real_step = trainer.step

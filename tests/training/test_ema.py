@@ -7,7 +7,7 @@ from torch import nn
 from torch_unisoma.training import TrainConfig, Trainer, build_predictor, predictor_from_checkpoint
 from torch_unisoma.training.ema import WeightAverage
 
-CONFIG = dict(batch_size=2, progress=False, seed=1)
+CONFIG = dict(batch_size=2, progress=False, seed=1, threads=torch.get_num_threads())   # bit-exact resumes
 
 
 def small(train):

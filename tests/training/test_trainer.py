@@ -9,7 +9,9 @@ from torch_unisoma.training import (NonFiniteLossError, TrainConfig, Trainer, Tr
                                     build_predictor, evaluate, evaluate_rollout, predictor_from_checkpoint)
 
 SMALL = dict(hidden_channels=16, num_slices=4, heads=2, mlp_ratio=2)
-CONFIG = dict(batch_size=2, progress=False, seed=1)
+# a fixed thread count: with 'auto' a busy box changes it mid-run, and the rounding with it,
+# and the resume tests compare weights bit for bit
+CONFIG = dict(batch_size=2, progress=False, seed=1, threads=torch.get_num_threads())
 
 
 def small(train, model="unisoma"):

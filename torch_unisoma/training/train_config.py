@@ -97,7 +97,9 @@ class TrainConfig:
         threads (int or str): CPU threads: ``'auto'`` starts with PyTorch's count and,
             on CPU, drops to the cores other processes leave free (and back) as it goes
             (:class:`~torch_unisoma.training.threads.ThreadGovernor`; the run's
-            ``clocks`` and the report say what it did); a number fixes the count.
+            ``clocks`` and the report say what it did); a number fixes the count. A
+            change of count changes the order of float sums, so a run that must
+            repeat bit for bit (a resumed run against an uninterrupted one) fixes it.
             (default: ``'auto'``)
         progress (bool): show a progress bar (rank 0 only). (default: ``True``)
         balance_points (bool): under ``torchrun``, split each global batch across
