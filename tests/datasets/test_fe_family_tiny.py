@@ -48,3 +48,43 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     assert mesh.cells[0].type == "hexahedron" and len(mesh.cells[0].data) == 6 * 6 * 3
     np.testing.assert_array_equal(mesh.points, original.points)           # the site's coordinates, exactly
     assert "prediction_MISES" in mesh.cell_data and "prediction_displacement" in mesh.point_data
+
+
+def _benchmark(name: str):
+    import importlib.util
+    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(tmp_path):
+    family, reference = _benchmark("fe_family"), _benchmark("fe_reference")
+    runs = FileRuns(str(FAMILY / "runs.toml"), split="train", progress=False, root=str(tmp_path))
+    for i in range(len(runs)):
+        item = runs[i]
+        design = json.loads((FAMILY / runs.run_names[int(item.trajectory)] / "design.json").read_text())
+        features = reference.node_features(item["deformable"].pos.double() * 1e3, design, gap=True)
+        local, _ = family.block_mesh(design["size"], design["mesh"])
+        node = item["deformable"].node_id.numpy()                     # each point's node in the deck
+        top = np.isclose(local[node, 2], design["size"][2])
+        prescribed = np.isin(node, family.under_punch(local, design))
+        assert prescribed.any()
+        np.testing.assert_array_equal((features[:, -1].numpy() == 1) & top, prescribed)
+        # the distance to the punch is zero exactly there, and grows away from it
+        distance = features[:, -2].numpy()
+        assert np.allclose(distance[prescribed], 0, atol=1e-6) and (distance[~prescribed] > 0).all()
+
+
+def test_the_reference_regressor_trains_and_reports_the_test_runs(tmp_path, monkeypatch, capsys):
+    reference = _benchmark("fe_reference")
+    out = tmp_path / "figures.json"
+    monkeypatch.setattr("sys.argv", ["fe_reference.py", "--manifest", str(FAMILY / "runs.toml"), "--steps", "20",
+                                     "--features", "gap", "--cache", str(tmp_path / "processed"),
+                                     "--json", str(out)])
+    monkeypatch.chdir(tmp_path)
+    reference.main()
+    figures = json.loads(out.read_text())
+    assert figures["train_runs"] == 2 and figures["test_runs"] == 1
+    assert 0 < figures["test_displacement"] < 10 and 0 < figures["train_displacement"] < 10
