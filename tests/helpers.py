@@ -76,3 +76,15 @@ def assert_every_parameter_gets_gradient(model: torch.nn.Module, data: HeteroDat
     assert not missing, f"parameters without a finite gradient: {missing}"
     zero = [n for n, p in model.named_parameters() if p.grad.abs().sum() == 0]
     assert not zero, f"parameters with an all-zero gradient: {zero}"
+
+
+def benchmark_module(name: str):
+    """A script of ``benchmarks/`` as a module: the suite runs the very code a benchmark reports."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

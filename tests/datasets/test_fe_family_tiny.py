@@ -7,6 +7,7 @@ import pathlib
 import meshio
 import numpy as np
 
+from helpers import benchmark_module
 from torch_unisoma.cli import main
 from torch_unisoma.datasets import FileRuns
 
@@ -50,17 +51,8 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     assert "prediction_MISES" in mesh.cell_data and "prediction_displacement" in mesh.point_data
 
 
-def _benchmark(name: str):
-    import importlib.util
-    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(tmp_path):
-    family, reference = _benchmark("fe_family"), _benchmark("fe_reference")
+    family, reference = benchmark_module("fe_family"), benchmark_module("fe_reference")
     runs = FileRuns(str(FAMILY / "runs.toml"), split="train", progress=False, root=str(tmp_path))
     for i in range(len(runs)):
         item = runs[i]
@@ -78,7 +70,7 @@ def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(t
 
 
 def test_the_reference_regressor_trains_and_reports_the_test_runs(tmp_path, monkeypatch, capsys):
-    reference = _benchmark("fe_reference")
+    reference = benchmark_module("fe_reference")
     out = tmp_path / "figures.json"
     monkeypatch.setattr("sys.argv", ["fe_reference.py", "--manifest", str(FAMILY / "runs.toml"), "--steps", "20",
                                      "--features", "gap", "--cache", str(tmp_path / "processed"),

@@ -1,29 +1,18 @@
 r"""The layers as a PyG user meets them: stacked as deep as a conv in PyG's GIN
 pipeline, inputs of the wrong dtype or edges across graphs named, a cost that does
 not grow with the number of graphs, and ``torch.compile(fullgraph=True)``."""
-import importlib.util
-import pathlib
-
 import pytest
 import torch
 
+from helpers import benchmark_module
 from torch_unisoma.nn import (AdaptiveAllocation, ContactModule, DeformationModule, EdgeAugmentedSlice, FFN, FastPath,
                               SliceAttention, SliceDecoder, TokenAttention, UnisomaProcessor)
 from torch_unisoma.ops import knn_graph
 
 
 # --- stacking: PyG's GIN example with SliceAttention in the conv's place -----------------
-def _benchmark(name: str):
-    """A module of ``benchmarks/``: the suite trains the very pipelines the benchmark reports."""
-    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-pipelines = _benchmark("pyg_pipelines")
-many_graphs = _benchmark("many_graphs")
+pipelines = benchmark_module("pyg_pipelines")
+many_graphs = benchmark_module("many_graphs")
 
 
 def test_five_stacked_layers_train_in_gins_pipeline_where_the_authors_form_does_not():
