@@ -52,8 +52,7 @@ class SliceAttention(nn.Module):
     truncated at two standard deviations, zero bias, except the token attention's output
     map, zero, so that the attention starts as the identity on the tokens), with the
     attention's branch scaled by ``attention_gain`` (0.1 with the scaled init: at a conv's
-    learning rate, attention that trains as fast as the rest sharpens and holds the
-    pipeline back). ``init="authors", norm=None,
+    learning rate, attention that trains as fast as the rest holds the pipeline back). ``init="authors", norm=None,
     residual=False`` (gain 1) is the layer as :class:`~torch_unisoma.models.Unisoma` uses its
     stages (truncated normal, std 0.02): its output is about :math:`10^{-3}` of its
     input at initialisation, and five of them stacked do not train. With
@@ -128,7 +127,7 @@ class SliceAttention(nn.Module):
                     scaled_linear(module)
             # the token attention starts as the identity on the tokens (its residual alone):
             # trained at a conv's learning rate (1e-2), attention that starts at full strength
-            # sharpens and stalls the pipeline, as measured in benchmarks/RESULTS.md
+            # stalls the pipeline, as measured in benchmarks/RESULTS.md
             nn.init.zeros_(self.attn.lin_out.weight)
 
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
