@@ -53,6 +53,21 @@ def test_runs_of_one_model_with_other_settings_are_rows_of_their_own(tmp_path):
     assert [(r["label"], r["seeds"]) for r in best[:1]] == [("unisoma", [0, 1])]
 
 
+def test_runs_of_two_recipes_are_labelled_by_the_recipe_not_every_setting_it_implies(tmp_path):
+    def of_recipe(recipe, seed, *overrides):
+        r = result(seed=seed)
+        r["config"] = load_config(overrides=[f"train.recipe={recipe}", f"train.seed={seed}", *overrides])
+        return r
+
+    best = rows(tmp_path, [of_recipe("paper", 0), of_recipe("paper", 1), of_recipe("small-data", 0)])
+    assert [(r["label"], r["seeds"]) for r in best[:2]] == [("unisoma (recipe=paper)", [0, 1]),
+                                                            ("unisoma (recipe=small-data)", None)]
+    # a setting that is not its recipe's own is still named
+    best = rows(tmp_path, [of_recipe("paper", 0), of_recipe("small-data", 0, "train.lr=0.001")])
+    assert [r["label"] for r in best[:2]] == ["unisoma (lr=0.0003, recipe=paper)",
+                                              "unisoma (lr=0.001, recipe=small-data)"]
+
+
 def test_runs_on_different_data_are_refused_naming_the_key_and_the_runs(tmp_path):
     press, grasp = result(), result(seed=1, data__scene="grasp")
     with pytest.raises(ValueError, match=r"report: the runs were trained on different data \(data.scene: 'press' "

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import textwrap
 from typing import Callable, Optional, Sequence
 
 import torch
@@ -25,6 +26,7 @@ from .data.validate import MESH_EDGE
 from .training.convergence import verdict
 from .training.engineering import is_paper_metric
 from .training.threads import describe_change
+from .training.train_config import RECIPES
 
 __all__ = ["write_report", "plot_error_maps", "error_map_panels", "convergence"]
 
@@ -131,9 +133,20 @@ def _group(results: Sequence[dict]) -> list[tuple[str, list[dict]]]:
         mine = settings(runs[0])
         others = [settings(o[0]) for o in groups.values() if o[0]["model"] == runs[0]["model"] and o is not runs]
         differing = sorted({k for o in others for k in set(o) | set(mine) if o.get(k) != mine.get(k)})
+        differing = [k for k in differing if not _from_recipe(k, [mine] + others)]
         label = ", ".join(f"{k.split('.')[-1]}={mine.get(k)}" for k in differing)
         out.append((runs[0]["model"] + (f" ({label})" if label else ""), runs))
     return out
+
+
+def _from_recipe(key: str, settings: Sequence[dict]) -> bool:
+    r"""Whether ``key`` differs between runs only because their ``train.recipe`` does: each
+    run has the value its recipe gives, so the label names the recipe alone."""
+    name = key[len("train."):] if key.startswith("train.") else None
+    recipes = [s.get("train.recipe") for s in settings]
+    if name is None or len(set(recipes)) < 2 or any(r not in RECIPES for r in recipes):
+        return False
+    return all(s.get(key) in (None, RECIPES[r].get(name, object())) for s, r in zip(settings, recipes))
 
 
 def _rows(results: Sequence[dict]) -> list[dict]:
@@ -477,9 +490,9 @@ def _plot_quantities(plt, rows: list[dict], path: str) -> None:
         ax.grid(alpha=0.3)
     for i in range(len(solids)):
         axes[i][0].set_ylabel("validation error")
-    places[-1][0].legend(fontsize=8)
+    _legend(places[-1][0], fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -487,11 +500,26 @@ def _finish(plt, fig, ax, xlabel: str, ylabel: str, path: str) -> None:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_yscale("log")
-    ax.legend()
+    _legend(ax)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
+
+
+LEGEND_WIDTH = 48      # characters: a longer label would push the axes off the figure
+
+
+def _legend(ax, fontsize: Optional[int] = None) -> None:
+    r"""The legend inside the axes while its labels are short, else wrapped and below them
+    (a label that names the settings in which runs differ can be long)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    if max(len(label) for label in labels) <= LEGEND_WIDTH:
+        ax.legend(fontsize=fontsize)
+        return
+    wrapped = [textwrap.fill(label, 2 * LEGEND_WIDTH) for label in labels]
+    ax.legend(handles, wrapped, fontsize=fontsize or 8, loc="upper center", bbox_to_anchor=(0.5, -0.16))
 
 
 def _displacement_error(metrics: Optional[dict]) -> Optional[float]:
