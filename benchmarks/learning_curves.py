@@ -32,7 +32,7 @@ import statistics
 
 from torch_unisoma.config import load_config
 from torch_unisoma.datasets import make_dataset
-from torch_unisoma.experiment import machine_info, run_training
+from torch_unisoma.experiment import finished_run, machine_info, run_training
 from torch_unisoma.report import write_report
 
 RECIPES = ("paper", "small-data")
@@ -103,10 +103,9 @@ def main() -> None:
     for recipe in args.recipes:
         for seed in args.seeds:
             cfg = run_config(base, recipe, seed, args.budget, out, args.set)
-            done = os.path.join(cfg["out"], "result.json")
-            if os.path.exists(done):
-                with open(done) as f:
-                    results.append(json.load(f))
+            done = finished_run(cfg)
+            if done is not None:
+                results.append(done)
                 continue
             print(f"== {recipe}, seed {seed}: {args.budget:.0f} s", flush=True)
             results.append(run_training(cfg, resume=True))

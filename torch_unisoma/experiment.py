@@ -8,6 +8,7 @@ import copy
 import json
 import os
 import platform
+import shutil
 import time
 from typing import Callable, Optional, Sequence
 
@@ -18,9 +19,10 @@ from .io import export_item
 from .datasets import make_dataset
 from .training import (TrivialPredictor, Trainer, build_predictor, evaluate, evaluate_rollout,
                        predictor_from_checkpoint)
+from .utils.fingerprint import code_fingerprint
 from .utils.lock import run_lock
 
-__all__ = ["run_training", "run_evaluation", "run_demo", "demo_overrides", "machine_info"]
+__all__ = ["run_training", "run_evaluation", "run_demo", "demo_overrides", "machine_info", "finished_run"]
 
 
 def machine_info(device: str) -> dict:
@@ -106,6 +108,7 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         "world_size": world_size,
         "seed": settings.seed,
         "config": config,        # what the report groups seeds of one experiment by
+        "code": code_fingerprint(),   # which version of the package trained it (finished_run)
     }
     best = os.path.join(out, "best.pt")
     result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))
@@ -117,6 +120,44 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     with open(os.path.join(out, "result.json"), "w") as f:
         json.dump(result, f, indent=2)
     return result
+
+
+def _settings(config: dict) -> dict:
+    r"""What decides how a run trains: its configuration less where it is written and
+    the device it resolved to (``"auto"`` becomes ``"cpu"`` in the stored copy)."""
+    settings = copy.deepcopy({k: v for k, v in config.items() if k != "out"})
+    settings.get("train", {}).pop("device", None)
+    return json.loads(json.dumps(settings))      # tuples and lists compare as the stored JSON has them
+
+
+def finished_run(config: dict, log: Callable[[str], None] = print) -> Optional[dict]:
+    r"""The result of a finished run in ``config["out"]`` that the same settings and
+    this version of the package produced, or ``None`` when it must be trained.
+
+    A finished run of other settings (another ``--budget``) or of other code (its
+    ``result.json`` names another :func:`~torch_unisoma.utils.code_fingerprint`, or
+    none) is not reused: its folder is moved aside to ``out + ".stale"`` (replacing an
+    older one there), so that the new run starts afresh instead of resuming its
+    checkpoints, and the log says why."""
+    out = config["out"]
+    done = os.path.join(out, "result.json")
+    if not os.path.exists(done):
+        return None
+    with open(done) as f:
+        result = json.load(f)
+    if result.get("code") != code_fingerprint():
+        why = f"another version of torch_unisoma trained it (code {result.get('code') or 'unrecorded'}, " \
+              f"now {code_fingerprint()})"
+    elif _settings(result.get("config", {})) != _settings(config):
+        why = "it was trained with other settings"
+    else:
+        return result
+    stale = out.rstrip("/\\") + ".stale"
+    if os.path.isdir(stale):
+        shutil.rmtree(stale)
+    os.replace(out, stale)
+    log(f"{out}: not reusing the finished run there, {why}; moved it to {stale} and training afresh")
+    return None
 
 
 def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
@@ -150,18 +191,24 @@ DEMO_MODELS = ("unisoma", "meshgraphnet", "graphsage", "transolver")
 DEMO_SEEDS = (0, 1, 2)
 DEMO_POINTS = 6           # evaluations within a run's budget
 DEMO_EVAL_ITEMS = 8       # validation scenes each of them scores (the test split scores all)
+# A model's own training settings in the demo, over the common ones. MeshGraphNet's step
+# and its evaluation cost about 50x Unisoma's (its merged graph of a stamp scene has
+# about 21,000 edges through 15 blocks): at the demo's batch 4 on 8 scenes, 50 s hold two
+# of its steps and two or three points of its curve. At the paper's batch 1, scored on 2
+# scenes, they hold about ten steps and a point every sixth of the budget.
+DEMO_MODEL_SETTINGS = {"meshgraphnet": {"batch_size": 1, "eval_items": 2}}
 
 
 def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict] = None,
              models: Sequence[str] = DEMO_MODELS, seeds: Sequence[int] = DEMO_SEEDS, num_maps: int = 3,
              log: Callable[[str], None] = print) -> dict:
     r"""The main job: generate (or reuse) the simulated scenes, train each model
-    for every seed under the same wall-clock ``budget`` (seconds of the whole
-    training loop, evaluation included), evaluate best and last checkpoints on
+    (with its own :data:`DEMO_MODEL_SETTINGS`) for every seed under the same wall-clock
+    ``budget`` (seconds of the whole training loop, evaluation included), evaluate best and last checkpoints on
     the test split, and write the report (mean ± standard deviation over seeds,
     every seed's curve), error maps and VTU files of a few test predictions
     (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
-    stopped (finished samples and runs are kept)."""
+    stopped (finished samples and runs are kept: :func:`finished_run`)."""
     from .config import load_config
     from .report import plot_error_maps, write_report
 
@@ -173,6 +220,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
         for seed in seeds:
             cfg = copy.deepcopy(base)
             cfg["model"] = {"name": name}
+            cfg["train"].update(DEMO_MODEL_SETTINGS.get(name, {}))
             cfg["out"] = os.path.join(out, name, f"seed{seed}")
             cfg["train"]["seed"] = int(seed)
             cfg["train"]["budget"] = float(budget)
@@ -183,10 +231,9 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
             if cfg["train"]["eval_items"] is None:
                 cfg["train"]["eval_items"] = DEMO_EVAL_ITEMS
             cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
-            done = os.path.join(cfg["out"], "result.json")
-            if os.path.exists(done):                   # a finished run of an interrupted demo
-                with open(done) as f:
-                    results.append(dict(json.load(f), seed=int(seed)))
+            done = finished_run(cfg, log)              # a finished run of an interrupted demo
+            if done is not None:
+                results.append(dict(done, seed=int(seed)))
                 continue
             log(f"== {name}, seed {seed}: training for {budget:.0f} s of wall-clock")
             results.append(dict(run_training(cfg, resume=True, log=log), seed=int(seed)))
