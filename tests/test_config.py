@@ -68,7 +68,7 @@ def test_every_default_training_value_passes_its_own_check():
 def test_a_recipe_fills_the_unset_training_values_of_a_config():
     ours = load_config(None, ["train.recipe='small-data'", "train.lr=1e-3"])["train"]
     assert (ours["batch_size"], ours["lr"], ours["warmup"], ours["clip"], ours["every_increment"]) == (
-        4, 1e-3, 0.05, 1.0, True)
+        4, 1e-3, 0.05, 1.0, False)
     assert load_config(None, ["train.recipe='small-data'", "train.clip=0"])["train"]["clip"] is None
     with pytest.raises(ConfigError, match=r"'train.recipe' must be one of \['paper', 'small-data'\], got 'gpu'"):
         load_config(None, ["train.recipe='gpu'"])

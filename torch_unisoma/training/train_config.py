@@ -20,7 +20,9 @@ __all__ = ["TrainConfig", "RECIPES", "OPTIMIZERS", "train_setting_problem"]
 RECIPES = {
     "paper": {"batch_size": 1, "lr": 3e-4, "warmup": 0.0, "clip": None, "every_increment": False,
               "augment": "none", "ema": 0.0},
-    "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": True,
+    # the target frame alone: every increment as a sample held stamp's tube at 5x the error
+    # at 10 minutes (0.16 against 0.031) and was worth little on the CalculiX family (RESULTS)
+    "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": False,
                    "augment": "none", "ema": 0.0},
 }
 
@@ -34,8 +36,8 @@ class TrainConfig:
             authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
             only), for parity and the paper's tables, or ``'small-data'`` (tens to
             hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
-            warmup, gradients clipped at norm 1, every increment of a run a sample;
-            ahead of the paper's on the CalculiX family, ``benchmarks/RESULTS.md``). A
+            warmup, gradients clipped at norm 1, the target frame only; ahead of the
+            paper's at 10 minutes on ``stamp`` and the CalculiX family, ``benchmarks/RESULTS.md``). A
             setting given explicitly wins. (default: ``'paper'``, until the other is
             measured on every benchmark problem)
         epochs (int): passes over the training split. (default: ``100``)
