@@ -20,8 +20,9 @@ __all__ = ["TrainConfig", "RECIPES", "OPTIMIZERS", "train_setting_problem"]
 RECIPES = {
     "paper": {"batch_size": 1, "lr": 3e-4, "warmup": 0.0, "clip": None, "every_increment": False,
               "augment": "none", "ema": 0.0},
-    # the target frame alone: every increment as a sample held stamp's tube at 5x the error
-    # at 10 minutes (0.16 against 0.031) and was worth little on the CalculiX family (RESULTS)
+    # the target frame alone: with every increment as a sample, stamp's tube error at 10
+    # minutes was 4.4x the paper recipe's, without it 0.61x; on the CalculiX family every
+    # increment is worth a few percent at most (RESULTS)
     "small-data": {"batch_size": 4, "lr": 3e-3, "warmup": 0.05, "clip": 1.0, "every_increment": False,
                    "augment": "none", "ema": 0.0},
 }
@@ -36,8 +37,9 @@ class TrainConfig:
             authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
             only), for parity and the paper's tables, or ``'small-data'`` (tens to
             hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
-            warmup, gradients clipped at norm 1, the target frame only; ahead of the
-            paper's at 10 minutes on ``stamp`` and the CalculiX family, ``benchmarks/RESULTS.md``). A
+            warmup, gradients clipped at norm 1, the target frame only; at 10 minutes
+            ahead of the paper's on ``stamp`` and level on the CalculiX family,
+            ``benchmarks/RESULTS.md``). A
             setting given explicitly wins. (default: ``'paper'``, until the other is
             measured on every benchmark problem)
         epochs (int): passes over the training split. (default: ``100``)
