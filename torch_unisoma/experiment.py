@@ -125,9 +125,10 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
 def _settings(config: dict) -> dict:
     r"""What decides how a run trains: its configuration less where it is written and
     the device it resolved to (``"auto"`` becomes ``"cpu"`` in the stored copy)."""
-    settings = copy.deepcopy({k: v for k, v in config.items() if k != "out"})
+    # a JSON round trip copies it, and tuples compare as lists, as the stored copy has them
+    settings = json.loads(json.dumps({k: v for k, v in config.items() if k != "out"}))
     settings.get("train", {}).pop("device", None)
-    return json.loads(json.dumps(settings))      # tuples and lists compare as the stored JSON has them
+    return settings
 
 
 def finished_run(config: dict, log: Callable[[str], None] = print) -> Optional[dict]:
@@ -195,7 +196,7 @@ DEMO_EVAL_ITEMS = 8       # validation scenes each of them scores (the test spli
 # and its evaluation cost about 50x Unisoma's (its merged graph of a stamp scene has
 # about 21,000 edges through 15 blocks): at the demo's batch 4 on 8 scenes, 50 s hold two
 # of its steps and two or three points of its curve. At the paper's batch 1, scored on 2
-# scenes, they hold about ten steps and a point every sixth of the budget.
+# scenes, they hold about 20 steps and a point every sixth of the budget.
 DEMO_MODEL_SETTINGS = {"meshgraphnet": {"batch_size": 1, "eval_items": 2}}
 
 
@@ -203,9 +204,9 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
              models: Sequence[str] = DEMO_MODELS, seeds: Sequence[int] = DEMO_SEEDS, num_maps: int = 3,
              log: Callable[[str], None] = print) -> dict:
     r"""The main job: generate (or reuse) the simulated scenes, train each model
-    (with its own :data:`DEMO_MODEL_SETTINGS`) for every seed under the same wall-clock
-    ``budget`` (seconds of the whole training loop, evaluation included), evaluate best and last checkpoints on
-    the test split, and write the report (mean ± standard deviation over seeds,
+    (with its own :data:`DEMO_MODEL_SETTINGS`) for every seed under the same
+    wall-clock ``budget`` (seconds of the whole training loop, evaluation included),
+    evaluate best and last checkpoints on the test split, and write the report (mean ± standard deviation over seeds,
     every seed's curve), error maps and VTU files of a few test predictions
     (seed ``seeds[0]``) into ``out``. An interrupted demo picks up where it
     stopped (finished samples and runs are kept: :func:`finished_run`)."""

@@ -39,8 +39,7 @@ class TrainConfig:
             hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
             warmup, gradients clipped at norm 1, the target frame only; at 10 minutes
             ahead of the paper's on ``stamp`` and level on the CalculiX family,
-            ``benchmarks/RESULTS.md``). A
-            setting given explicitly wins. (default: ``'paper'``, until the other is
+            ``benchmarks/RESULTS.md``). A setting given explicitly wins. (default: ``'paper'``, until the other is
             measured on every benchmark problem)
         epochs (int): passes over the training split. (default: ``100``)
         batch_size (int, optional): scenes per step. (default: the recipe's)

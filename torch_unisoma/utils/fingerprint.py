@@ -19,8 +19,7 @@ def code_fingerprint() -> str:
     case to lose, training a stale run's figures into a report the costly one)."""
     digest = hashlib.sha256()
     for root, dirs, files in os.walk(_PACKAGE):
-        dirs.sort()
-        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")     # in place: os.walk descends in this order
         for name in sorted(files):
             if name.endswith(".py"):
                 path = os.path.join(root, name)
