@@ -104,3 +104,23 @@ def test_the_verdict_tells_a_falling_curve_from_a_flat_and_a_rising_one():
     assert rising["verdict"] == "rising"
     assert verdict([(1, 0.5), (2, 0.4), (3, 0.3)])["verdict"] == "too few evaluations"
     assert verdict(list(zip(t, np.full(len(t), np.nan))))["verdict"] == "too few evaluations"
+
+
+def test_the_verdict_sees_a_short_curve_that_bends_and_still_falls():
+    # seven evaluations in 50 s, as in make demo: a power law falls fast and then less fast.
+    # The spread of the step-to-step changes counted that bend as noise and called it flat.
+    t = np.arange(1, 8) * 7.0
+    jitter = np.array([1.0, 1.01, 0.99, 1.005, 0.995, 1.01, 0.99])
+    bending = verdict(list(zip(t, 0.9 * (t / 7) ** -0.6 * jitter)))
+    assert bending["verdict"] == "still improving", bending["text"]
+    assert -0.2 < bending["change_last_fifth"] < -0.05 and "over its last 14 s" in bending["text"]
+
+
+@pytest.mark.parametrize("n", [5, 6, 8, 12])
+def test_the_verdict_rarely_calls_noise_a_trend(n):
+    # with five evaluations the noise rests on two residuals: the threshold is Student's, not 2
+    rng = np.random.default_rng(n)
+    t = np.linspace(8, 50, n)
+    alarms = sum(verdict(list(zip(t, 0.3 * np.exp(0.03 * rng.standard_normal(n)))))["verdict"] != "flat"
+                 for _ in range(200))
+    assert alarms <= 20
