@@ -17,6 +17,7 @@ Sections and keys (unknown keys are errors that name the key)::
     k = 3                        # kNN mesh edges per point; false for none
     frames = 11                  # simulated: recorded frames; paper rollouts: frames per trajectory
     ood = false                  # simulated: split by material range
+    materials = true             # simulated: each solid's material constants as point inputs
     [model]
     name = "unisoma"             # or "meshgraphnet", "graphsage", "transolver"; other keys are its constructor kwargs
     [train]                      # the fields of torch_unisoma.training.TrainConfig
@@ -46,7 +47,7 @@ __all__ = ["DEFAULTS", "load_config", "apply_overrides", "validate_config", "Con
 DEFAULTS: dict[str, Any] = {
     "out": "runs/default",
     "data": {"source": "simulated", "scene": "press", "root": "data", "task": None, "num_train": 256,
-             "num_eval": 32, "num_test": 32, "seed": 0, "k": 3, "frames": None, "ood": False,
+             "num_eval": 32, "num_test": 32, "seed": 0, "k": 3, "frames": None, "ood": False, "materials": True,
              "manifest": None, "cache": None},
     "model": {"name": "unisoma"},
     "train": {f.name: f.default for f in dataclasses.fields(TrainConfig)},
@@ -154,8 +155,9 @@ def validate_config(config: dict) -> dict:
         raise ConfigError(f"config: 'data.seed' must be an integer, got {data['seed']!r}")
     if data["frames"] is not None and not (is_positive_int(data["frames"]) and data["frames"] >= 2):
         raise ConfigError(f"config: 'data.frames' must be an integer >= 2, got {data['frames']!r}")
-    if not isinstance(data["ood"], bool):
-        raise ConfigError(f"config: 'data.ood' must be true or false, got {data['ood']!r}")
+    for key in ("ood", "materials"):
+        if not isinstance(data[key], bool):
+            raise ConfigError(f"config: 'data.{key}' must be true or false, got {data[key]!r}")
     if model["name"] not in MODELS:
         raise ConfigError(f"config: 'model.name' must be one of {sorted(MODELS)}, got {model['name']!r}")
     accepted = inspect.signature(MODELS[model["name"]]).parameters

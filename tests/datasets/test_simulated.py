@@ -93,7 +93,7 @@ def test_rollout_items_and_trajectories(tmp_path):
     assert len(ds) == 2 * 4 and ds.schema.num_contacts == 6
     item = ds[5]
     assert int(item.trajectory) == 1 and int(item.frame) == 1
-    torch.testing.assert_close(item["deformable"].x + item["deformable"].y, ds[6]["deformable"].x)
+    torch.testing.assert_close(item["deformable"].pos + item["deformable"].y, ds[6]["deformable"].pos)
     assert len(ds.trajectory(0)) == 4
 
 
@@ -116,6 +116,31 @@ def test_ood_split_separates_materials(tmp_path):
     e_test = [s["materials"]["plate"]["young"] for s in test.samples]
     threshold = np.exp(np.log(1e5) + 0.7 * (np.log(1e6) - np.log(1e5)))
     assert max(e_train) <= threshold <= min(e_test)
+
+
+def test_every_point_is_given_its_solids_material(tmp_path):
+    ds = SimulatedScenes(str(tmp_path), "stamp", split="train", num_samples=2, **FAST)
+    assert ds.material_keys == ("young", "poisson", "yield")
+    assert ds.in_channels["deformable"] == 6
+    for i, sample in enumerate(ds.samples):
+        data = ds[i]["deformable"]
+        validate_scene(ds[i], ds.schema, ds.in_channels, ds.out_channels, require_edges=True)
+        assert torch.equal(data.x[:, :3], data.pos)                 # the coordinates come first
+        for o, name in enumerate(ds.schema.deformable):
+            m = sample["materials"][name]
+            rows = data.x[data.object_id == o, 3:]
+            expected = torch.tensor([np.log(m["young"]), m["poisson"], m.get("yield", 0.0)], dtype=rows.dtype)
+            assert torch.allclose(rows, expected.expand_as(rows))
+    # the elastic rubber has no yield strain: its column is 0, the metal's is not
+    rows = ds[0]["deformable"].x
+    assert (rows[ds[0]["deformable"].object_id == 1, 5] == 0).all() and (rows[:, 5] > 0).any()
+    # two samples of other materials differ in those columns alone
+    assert not torch.equal(ds[0]["deformable"].x[:1, 3:], ds[1]["deformable"].x[:1, 3:])
+    # rollout items carry them at every step
+    press = SimulatedScenes(str(tmp_path), "press", task="rollout", num_samples=1, **FAST)
+    assert press.material_keys == ("young", "poisson") and press[2]["deformable"].x.size(1) == 5
+    plain = SimulatedScenes(str(tmp_path), "press", task="rollout", num_samples=1, materials=False, **FAST)
+    assert plain.in_channels["deformable"] == 3 and torch.equal(plain[2]["deformable"].x, press[2]["deformable"].x[:, :3])
 
 
 def test_unknown_scene_is_named(tmp_path):

@@ -24,7 +24,11 @@ from .simulation.families import FAMILIES, tool_points
 from .simulation.mujoco_run import run_scene  # imports MuJoCo on the first run only
 from ..utils.atomic import atomic_path
 
-__all__ = ["SimulatedScenes", "simulate_sample"]
+__all__ = ["SimulatedScenes", "simulate_sample", "material_inputs", "MATERIAL_KEYS"]
+
+# the material constants a family's solids may have, in the order they become input columns;
+# the modulus enters as its logarithm (the families draw it log-uniformly over a decade)
+MATERIAL_KEYS = ("young", "poisson", "yield")
 
 _SPLIT_INDEX = {"train": 0, "eval": 1, "test": 2}
 _OOD_PARTS = {"train": (0.0, 0.7), "eval": (0.0, 0.7), "test": (0.7, 1.0)}
@@ -60,6 +64,26 @@ def simulate_sample(scene: str, seed: int, split: str, index: int, cell: float, 
               "solver_warnings": out["warnings"]}
     _check_finite(scene, seed, split, index, sample)
     return sample
+
+
+def material_inputs(sample: dict, solids, keys) -> list[torch.Tensor]:
+    r"""Each solid's material constants as input columns of its points, one per name of
+    ``keys`` (``young`` as :math:`\ln E`; 0 where the solid has no such constant, the
+    yield strain of an elastic insert): a list of [F, N, K] tensors, every frame and point
+    the same (an expanded view). Stress is the modulus times a strain: without the modulus
+    no model can give its size, which a family draws over a decade."""
+    materials = sample.get("materials")
+    if not materials:
+        raise ValueError("SimulatedScenes: a sample has no materials (a cache written by an old version): "
+                         "delete the cache folder and it is simulated again")
+    out = []
+    for name, frames in zip(solids, sample["deformable"]):
+        constants = materials[name]
+        row = [float(np.log(constants["young"])) if key == "young" else float(constants.get(key, 0.0))
+               for key in keys]
+        columns = torch.tensor(row, dtype=frames.dtype)
+        out.append(columns.expand(frames.size(0), frames.size(1), len(keys)))
+    return out
 
 
 def _check_finite(scene: str, seed: int, split: str, index: int, sample: dict) -> None:
@@ -128,6 +152,10 @@ class SimulatedScenes(SceneDataset):
         steps (int, optional): simulation steps of 10 ms. (default: ``100``)
         frames (int, optional): recorded frames. (default: ``11``)
         k (int, optional): kNN neighbours of the mesh edges. (default: ``3``)
+        materials (bool, optional): give every point its solid's material constants
+            (:math:`\ln E`, :math:`\nu`, the yield strain where the family has one) as
+            input columns after its coordinates (:func:`material_inputs`); ``False`` gives
+            the coordinates alone, as the paper's datasets do. (default: ``True``)
         workers (int, optional): processes; ``None`` uses every core. (default: ``None``)
         progress (bool, optional): show a progress bar. (default: ``True``)
         transform (callable, optional): applied to every item on access.
@@ -141,7 +169,7 @@ class SimulatedScenes(SceneDataset):
 
     def __init__(self, root: str, scene: str = "press", split: str = "train", task: Optional[str] = None,
                  num_samples: int = 64, seed: int = 0, ood: bool = False, cell: float = 0.004, steps: int = 100,
-                 frames: int = 11, k: Optional[int] = 3, workers: Optional[int] = None, progress: bool = True,
+                 frames: int = 11, k: Optional[int] = 3, materials: bool = True, workers: Optional[int] = None, progress: bool = True,
                  transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
                  pre_filter: Optional[Callable] = None) -> None:
         if scene not in FAMILIES:
@@ -160,7 +188,17 @@ class SimulatedScenes(SceneDataset):
         # log=False: the simulation has its own progress bar (and resumes sample by sample)
         super().__init__(root, split, task or family.tasks[0], k, transform, pre_transform, pre_filter, log=False)
         self.samples = [load_processed(p) for p in self.sample_paths]
+        # the constants any solid of the family has, in MATERIAL_KEYS' order
+        present = {key for sample in self.samples for m in (sample.get("materials") or {}).values() for key in m}
+        self.material_keys = tuple(k for k in MATERIAL_KEYS if k in present) if materials else ()
+        if materials:
+            for sample in self.samples:
+                sample["inputs"] = material_inputs(sample, self.schema.deformable, self.material_keys)
         self._index()
+
+    @property
+    def in_channels(self) -> dict[str, int]:
+        return {"deformable": 3 + len(self.material_keys), "rigid": 3, "load": 6}
 
     @property
     def config_name(self) -> str:
@@ -221,4 +259,5 @@ class SimulatedScenes(SceneDataset):
 
     def __repr__(self) -> str:
         return (f"SimulatedScenes(scene={self.scene!r}, split={self.split!r}, task={self.task!r}, "
-                f"{self.num_samples} samples, {len(self)} items)")
+                f"{self.num_samples} samples, {len(self)} items"
+                + (f", inputs {list(self.material_keys)}" if self.material_keys else "") + ")")
