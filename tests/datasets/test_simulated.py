@@ -140,7 +140,8 @@ def test_every_point_is_given_its_solids_material(tmp_path):
     press = SimulatedScenes(str(tmp_path), "press", task="rollout", num_samples=1, **FAST)
     assert press.material_keys == ("young", "poisson") and press[2]["deformable"].x.size(1) == 5
     plain = SimulatedScenes(str(tmp_path), "press", task="rollout", num_samples=1, materials=False, **FAST)
-    assert plain.in_channels["deformable"] == 3 and torch.equal(plain[2]["deformable"].x, press[2]["deformable"].x[:, :3])
+    assert plain.in_channels["deformable"] == 3
+    assert torch.equal(plain[2]["deformable"].x, press[2]["deformable"].x[:, :3])
 
 
 def test_unknown_scene_is_named(tmp_path):

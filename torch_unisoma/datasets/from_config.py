@@ -23,7 +23,8 @@ def make_dataset(config: dict, split: str, task: Optional[str] = None, progress:
         count = {"train": data["num_train"], "eval": data["num_eval"], "test": data["num_test"]}[split]
         kwargs = {"frames": data["frames"]} if data["frames"] else {}
         return SimulatedScenes(data["root"], data["scene"], split=split, task=task, num_samples=count,
-                               seed=data["seed"], ood=data["ood"], k=data["k"], materials=data["materials"], progress=progress, **kwargs)
+                               seed=data["seed"], ood=data["ood"], k=data["k"], materials=data["materials"],
+                               progress=progress, **kwargs)
     if data["source"] == "files":
         return FileRuns(data["manifest"], split=split, task=task, k=data["k"], progress=progress,
                         root=data["cache"])

@@ -169,7 +169,8 @@ class SimulatedScenes(SceneDataset):
 
     def __init__(self, root: str, scene: str = "press", split: str = "train", task: Optional[str] = None,
                  num_samples: int = 64, seed: int = 0, ood: bool = False, cell: float = 0.004, steps: int = 100,
-                 frames: int = 11, k: Optional[int] = 3, materials: bool = True, workers: Optional[int] = None, progress: bool = True,
+                 frames: int = 11, k: Optional[int] = 3, materials: bool = True, workers: Optional[int] = None,
+                 progress: bool = True,
                  transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
                  pre_filter: Optional[Callable] = None) -> None:
         if scene not in FAMILIES:
