@@ -199,7 +199,7 @@ class SimulatedScenes(SceneDataset):
 
     @property
     def in_channels(self) -> dict[str, int]:
-        return {"deformable": 3 + len(self.material_keys), "rigid": 3, "load": 6}
+        return {**super().in_channels, "deformable": 3 + len(self.material_keys)}
 
     @property
     def config_name(self) -> str:

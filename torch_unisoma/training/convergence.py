@@ -76,7 +76,7 @@ def verdict(points: Sequence[tuple[float, float]]) -> dict:
         window = np.arange(n - 3, n)
     ts, ys = seconds[window], logs[window]
     sxx = float(((ts - ts.mean()) ** 2).sum())
-    if sxx <= 0 or end <= start:
+    if sxx <= 0:
         return _few(n, "the last ones share one time")
     slope = float(((ts - ts.mean()) * (ys - ys.mean())).sum()) / sxx
     t_stat = slope / (trend_noise(seconds, logs) / math.sqrt(sxx))
