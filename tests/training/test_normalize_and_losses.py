@@ -4,6 +4,7 @@ from torch_geometric.data import Batch
 from helpers import IN_CHANNELS, STAMP, scene
 from torch_unisoma.datasets import Quantity
 from torch_unisoma.training import SceneNormalizer, relative_l2_loss
+from torch_unisoma.training.losses import LOSS_FLOOR
 
 QUANTITIES = (Quantity("displacement", (0, 1, 2)),)
 
@@ -65,14 +66,18 @@ def test_relative_l2_of_a_batch_is_the_mean_over_its_scenes():
 def test_a_quantity_a_solid_has_none_of_gets_no_loss_term_nor_gradient():
     both = (Quantity("displacement", (0, 1, 2)), Quantity("peeq", (3,)))
     object_id = torch.tensor([0, 0, 0, 1, 1, 1])
-    physical = torch.rand(6, 4) + 0.1
+    generator = torch.Generator().manual_seed(0)
+    physical = torch.rand(6, 4, generator=generator) + 0.1
     physical[3:, 3] = 0.0                                       # solid 1 is elastic: no PEEQ
     target = physical - 0.5                                     # what normalisation makes of it
     target[3:, 3] = 0.0
-    pred = torch.randn(6, 4, requires_grad=True)
+    pred = torch.randn(6, 4, generator=generator)
+    pred[3:, 3] = 1.0                                           # so its term is |1| / floor, known
+    pred.requires_grad_()
     with_zero = relative_l2_loss(pred, target, object_id, None, 2, both)
     without = relative_l2_loss(pred, target, object_id, None, 2, both, physical=physical)
-    assert with_zero > 50 * without                             # the output over the floor, without it
+    # counted, the quantity it has none of adds the output over the floor: 1 / LOSS_FLOOR here
+    torch.testing.assert_close(with_zero - without, torch.tensor(1 / LOSS_FLOOR), rtol=1e-4, atol=0)
     alone = sum(relative_l2_loss(pred, target, object_id, None, 2, [q]) for q in both[:1])
     present = relative_l2_loss(pred[:3], target[:3], object_id[:3], None, 1, both[1:])
     torch.testing.assert_close(without, alone + present)
