@@ -12,12 +12,14 @@ replaces: does it train at the pipeline's depth and learning rate?
   cylinder, scaled and turned at random; the label is the shape.
 
 In each, the convs are replaced by `SliceAttention` of the same widths (its defaults,
-and the authors' form: `init="authors", norm=None, residual=False`). Reported: the mean
-training loss over the last 10 steps, per seed (model initialisation), and the ratio to
-the conv's.
+and the authors' form: `init="authors", norm=None, residual=False`), and by
+`SliceAttention` with the replaced conv as its local branch (`conv=`, on the pipeline's
+own graphs, `norm=None`: "local"). Reported: the mean training loss over the last 10 steps, per seed
+(model initialisation), and the ratio to the conv's.
 
     python benchmarks/pyg_pipelines.py                  # both pipelines, 3 seeds, 100 steps
     python benchmarks/pyg_pipelines.py --pipelines gin --steps 200
+    python benchmarks/pyg_pipelines.py --pipelines dgcnn --variants local
 """
 from __future__ import annotations
 
@@ -50,20 +52,30 @@ def gin_graphs(num_graphs: int, g: torch.Generator) -> list[Data]:
     return graphs
 
 
+MODELS = ("conv", "slice_attention", "local")   # the conv; SliceAttention; SliceAttention(conv=the conv)
+
+
 class GIN(nn.Module):
     def __init__(self, conv: str, hidden: int = 32, layers: int = 5, **options) -> None:
         super().__init__()
         self.conv = conv
+        widths = [(8 if i == 0 else hidden, hidden) for i in range(layers)]
+        gin = lambda a, b: GINConv(MLP([a, b, b]))
         self.convs = nn.ModuleList(
-            GINConv(MLP([8 if i == 0 else hidden, hidden, hidden])) if conv == "conv" else
-            SliceAttention(8 if i == 0 else hidden, hidden, hidden_channels=hidden, num_slices=8, heads=4, **options)
-            for i in range(layers))
+            gin(a, b) if conv == "conv" else
+            SliceAttention(a, b, hidden_channels=hidden, num_slices=8, heads=4,
+                           conv=gin(a, b) if conv == "local" else None, **options)
+            for a, b in widths)
         self.head = MLP([hidden, hidden, 2], norm=None, dropout=0.5)
 
     def forward(self, data: Batch) -> torch.Tensor:
         x = data.x
         for conv in self.convs:
-            x = conv(x, data.edge_index) if self.conv == "conv" else conv(x, data.batch, dim_size=data.num_graphs)
+            if self.conv == "conv":
+                x = conv(x, data.edge_index)
+            else:
+                edges = (data.edge_index,) if self.conv == "local" else ()
+                x = conv(x, data.batch, *edges, dim_size=data.num_graphs)
             x = x.relu()
         return self.head(global_add_pool(x, data.batch))
 
@@ -93,12 +105,13 @@ class DGCNN(nn.Module):
     def __init__(self, conv: str, k: int = 20, **options) -> None:
         super().__init__()
         self.conv, self.k = conv, k
+        edge_conv1 = EdgeConv(MLP([2 * 3, 64, 64, 64]), aggr="max") if conv != "slice_attention" else None
+        edge_conv2 = EdgeConv(MLP([2 * 64, 128]), aggr="max") if conv != "slice_attention" else None
         if conv == "conv":
-            self.conv1 = EdgeConv(MLP([2 * 3, 64, 64, 64]), aggr="max")
-            self.conv2 = EdgeConv(MLP([2 * 64, 128]), aggr="max")
+            self.conv1, self.conv2 = edge_conv1, edge_conv2
         else:
-            self.conv1 = SliceAttention(3, 64, hidden_channels=64, num_slices=16, heads=4, **options)
-            self.conv2 = SliceAttention(64, 128, hidden_channels=64, num_slices=16, heads=4, **options)
+            self.conv1 = SliceAttention(3, 64, hidden_channels=64, num_slices=16, heads=4, conv=edge_conv1, **options)
+            self.conv2 = SliceAttention(64, 128, hidden_channels=64, num_slices=16, heads=4, conv=edge_conv2, **options)
         self.lin1 = nn.Linear(128 + 64, 1024)
         self.mlp = MLP([1024, 512, 256, 3], dropout=0.5, norm=None)
 
@@ -107,6 +120,9 @@ class DGCNN(nn.Module):
         if self.conv == "conv":
             x1 = self.conv1(pos, knn_graph(pos, self.k, batch=batch))
             x2 = self.conv2(x1, knn_graph(x1, self.k, batch=batch))
+        elif self.conv == "local":     # the graph of the current features, as DynamicEdgeConv builds it
+            x1 = self.conv1(pos, batch, knn_graph(pos, self.k, batch=batch), dim_size=data.num_graphs)
+            x2 = self.conv2(x1, batch, knn_graph(x1, self.k, batch=batch), dim_size=data.num_graphs)
         else:
             x1 = self.conv1(pos, batch, dim_size=data.num_graphs)
             x2 = self.conv2(x1, batch, dim_size=data.num_graphs)
@@ -138,25 +154,38 @@ def train(pipeline: str, conv: str, lr: float, seed: int, steps: int, **options)
     return {"final": statistics.fmean(losses[-10:]), "first": losses[0], "seconds": time.perf_counter() - start}
 
 
+VARIANTS = {                    # name: (model, options)
+    "slice_attention": ("slice_attention", {}),
+    "authors": ("slice_attention", AUTHORS),
+    # beside its conv the slices' branch starts at zero; without the output norm the layer
+    # starts as exactly the conv (with it, DGCNN's second kNN graph is of normed features)
+    "local": ("local", {"norm": None}),
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=list(PIPELINES))
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
+                        help="what stands in the conv's place, beside the conv itself")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--json", help="also write the rows here")
     args = parser.parse_args()
     rows = []
-    print("| pipeline | lr | seed | conv | SliceAttention | ratio | authors' form |")
-    print("|---|---|---|---|---|---|---|")
+    print("| pipeline | lr | seed | conv | " + " | ".join(f"{v} (ratio)" for v in args.variants) + " |")
+    print("|---|---|---|---|" + "---|" * len(args.variants))
     for pipeline in args.pipelines:
         for lr in PIPELINES[pipeline]["lrs"]:
             for seed in args.seeds:
-                conv = train(pipeline, "conv", lr, seed, args.steps)
-                ours = train(pipeline, "slice_attention", lr, seed, args.steps)
-                authors = train(pipeline, "slice_attention", lr, seed, args.steps, **AUTHORS)
-                rows.append(dict(pipeline=pipeline, lr=lr, seed=seed, conv=conv, slice_attention=ours, authors=authors))
-                print(f"| {pipeline} | {lr:g} | {seed} | {conv['final']:.3f} | {ours['final']:.3f} | "
-                      f"{ours['final'] / conv['final']:.2f} | {authors['final']:.3f} |", flush=True)
+                row = dict(pipeline=pipeline, lr=lr, seed=seed, conv=train(pipeline, "conv", lr, seed, args.steps))
+                for variant in args.variants:
+                    model, options = VARIANTS[variant]
+                    row[variant] = train(pipeline, model, lr, seed, args.steps, **options)
+                rows.append(row)
+                cells = [f"{row[v]['final']:.3f} ({row[v]['final'] / row['conv']['final']:.2f})" for v in args.variants]
+                print(f"| {pipeline} | {lr:g} | {seed} | {row['conv']['final']:.3f} | " + " | ".join(cells) + " |",
+                      flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

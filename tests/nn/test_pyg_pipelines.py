@@ -60,6 +60,55 @@ def test_the_residual_keeps_the_input_and_the_scaled_init_its_scale():
     assert authors(x, index).std() / x.std() < 0.05
 
 
+# --- a local branch: the conv a layer replaces, kept beside the slices --------------------
+class Shift(torch.nn.Module):
+    """A conv with a known output: each edge's target gets its source's x, mapped to 5."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lin = torch.nn.Linear(6, 5)
+
+    def forward(self, x, edge_index):
+        return torch.zeros(x.size(0), 5).index_add_(0, edge_index[1], self.lin(x)[edge_index[0]])
+
+
+def test_the_local_branch_adds_its_convs_output_before_the_norm():
+    torch.manual_seed(0)
+    options = dict(hidden_channels=8, num_slices=4, heads=2, norm=None)
+    alone = SliceAttention(6, 5, **options)
+    local = SliceAttention(6, 5, conv=Shift(), **options)
+    local.load_state_dict(alone.state_dict(), strict=False)
+    x, index = torch.randn(7, 6), torch.tensor([0, 0, 0, 0, 1, 1, 1])
+    edge_index = torch.tensor([[0, 1, 2, 4, 5], [1, 2, 3, 5, 6]])
+    torch.testing.assert_close(local(x, index, edge_index) - alone(x, index), local.conv(x, edge_index))
+    assert "conv=Shift" in repr(local) and "conv.lin.weight" in local.state_dict()
+    with pytest.raises(ValueError, match=r"local branch conv=Shift needs edge_index"):
+        local(x, index)
+    with pytest.raises(ValueError, match=r"edge 0 \(3 -> 4\) joins instance 0 to instance 1"):
+        local(x, index, torch.tensor([[3], [4]]))
+    wrong = SliceAttention(6, 7, conv=Shift(), **options)
+    with pytest.raises(ValueError, match=r"must give \[N, 7\] = \[7, 7\], got \[7, 5\]"):
+        wrong(x, index, edge_index)
+
+
+def test_the_local_branch_keeps_its_own_init_and_the_slices_theirs():
+    torch.manual_seed(0)
+    conv = Shift()
+    layer = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, conv=conv)
+    bias = conv.lin.bias.detach().clone()
+    assert bias.abs().sum() > 0                       # PyTorch's init; the scaled init zeroes biases
+    assert layer.lin_in.bias.abs().sum() == 0
+    layer.reset_parameters()                          # a conv without reset_parameters keeps its weights
+    torch.testing.assert_close(conv.lin.bias, bias)
+    # the slices' branch starts at zero: without norm or residual the layer starts as its conv
+    start = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, norm=None, conv=Shift())
+    x, edge_index = torch.randn(7, 6), torch.tensor([[0, 1, 2, 4, 5], [1, 2, 3, 5, 6]])
+    index = torch.tensor([0, 0, 0, 0, 1, 1, 1])
+    torch.testing.assert_close(start(x, index, edge_index), start.conv(x, edge_index))
+    start.decoder.head.lin2.weight.data.normal_()     # and the slices add what they learn
+    assert not torch.allclose(start(x, index, edge_index), start.conv(x, edge_index))
+
+
 # --- typed inputs ---------------------------------------------------------------------------
 def f64(shape):
     return torch.randn(*shape, dtype=torch.float64)

@@ -36,7 +36,8 @@ class SliceAttention(nn.Module):
 
         \mathbf{z}_s &\leftarrow \mathrm{A}(\mathbf{z}_s) \quad (2)\ \text{attend}
 
-        \mathbf{y}_i &= \mathrm{Norm}\big(\mathbf{x}_i + \mathrm{Decoder}(\mathbf{z}_{s(i)}, w_i, \mathbf{h}_i)\big)
+        \mathbf{y}_i &= \mathrm{Norm}\big(\mathbf{x}_i + \mathrm{Decoder}(\mathbf{z}_{s(i)}, w_i, \mathbf{h}_i)
+        + \mathrm{Conv}(\mathbf{x}, \mathcal{E})_i\big)
         \quad (3)\ \text{deslice}
 
     with :class:`EdgeAugmentedSlice`, :class:`TokenAttention` and :class:`SliceDecoder`.
@@ -60,6 +61,18 @@ class SliceAttention(nn.Module):
     (as in any PyG model with a BatchNorm); in ``eval()`` a batch gives every graph what
     it gets alone. What stacking measures is in ``benchmarks/RESULTS.md``.
 
+    **A local branch.** A point sees the rest of its instance only through the tokens,
+    which all its points share, so nothing of its own neighbourhood reaches it: a task
+    that turns on local geometry (the shape labels of PyG's DGCNN example) does not
+    train on slices alone. ``conv``, a message-passing layer of the user's choice from
+    ``in_channels`` to ``out_channels`` (``EdgeConv``, ``GINConv``, ...), adds
+    :math:`\mathrm{Conv}(\mathbf{x}, \mathcal{E})` on ``edge_index`` before the
+    normalisation, as PyG's :class:`~torch_geometric.nn.conv.GPSConv` sums its local
+    layer and its global attention. With the scaled init the slices' branch then starts
+    at zero (the decoder's last map), so that the layer starts as its conv (exactly so
+    with ``norm=None`` and no residual) and the slices add what they learn. ``None``
+    (the default) is the Unisoma layer alone.
+
     Args:
         in_channels (int): input width.
         out_channels (int): output width.
@@ -79,19 +92,25 @@ class SliceAttention(nn.Module):
             ``init="authors"``. (default: ``None``)
         fast (bool or FastPath, optional): the exact rewrites of
             :mod:`torch_unisoma.nn.fast`. (default: ``True``)
+        conv (torch.nn.Module, optional): a local branch, called as
+            ``conv(x, edge_index)`` and giving [N, out_channels] (see above); its
+            parameters are its own (``reset_parameters`` resets them, its init is kept).
+            (default: ``None``)
 
     Shapes:
         - **input:** ``x`` [N, in_channels], ``index`` [N] (PyG's ``batch``; ``None``: one
           instance), with edges ``edge_index`` [2, E] and ``edge_attr`` [E, edge_channels];
           ``ptr`` [S + 1] or ``dim_size`` S optional (given either, nothing is read back
-          from the device, and ``torch.compile(fullgraph=True)`` takes the layer)
+          from the device, and ``torch.compile(fullgraph=True)`` takes the layer);
+          with ``conv``, ``edge_index`` is required
         - **output:** [N, out_channels]
     """
 
     def __init__(self, in_channels: int, out_channels: int, hidden_channels: int = 128, num_slices: int = 32,
                  heads: int = 8, mlp_ratio: int = 4, use_edges: bool = False, edge_channels: int = 1,
                  residual: bool = True, norm: Optional[str] = "batch_norm", init: str = "scaled",
-                 attention_gain: Optional[float] = None, fast: FastOption = True) -> None:
+                 attention_gain: Optional[float] = None, fast: FastOption = True,
+                 conv: Optional[nn.Module] = None) -> None:
         super().__init__()
         check_positive_ints("SliceAttention", in_channels=in_channels, out_channels=out_channels,
                             hidden_channels=hidden_channels, num_slices=num_slices, heads=heads,
@@ -112,6 +131,7 @@ class SliceAttention(nn.Module):
             attention_gain = SCALED_ATTENTION_GAIN if init == "scaled" else 1.0
         self.attn = TokenAttention(hidden_channels, heads, gain=attention_gain)
         self.decoder = SliceDecoder(hidden_channels, out_channels, mlp_ratio, fast=fast)
+        self.conv = conv
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -122,22 +142,40 @@ class SliceAttention(nn.Module):
         self.attn.reset_parameters()
         self.decoder.reset_parameters()
         if self.init == "scaled":
-            for module in self.modules():
+            for module in self._slice_modules():
                 if isinstance(module, nn.Linear):
                     scaled_linear(module)
             # the token attention starts as the identity on the tokens (its residual alone):
             # trained at a conv's learning rate (1e-2), attention that starts at full strength
             # stalls the pipeline, as measured in benchmarks/RESULTS.md
             nn.init.zeros_(self.attn.lin_out.weight)
+            if self.conv is not None:
+                # beside a local branch, the slices' branch starts at zero: the layer starts as
+                # its conv, and the slices add what they learn. Started at full scale, they
+                # held PyG's DGCNN pipeline at 2.4x EdgeConv's loss (benchmarks/RESULTS.md)
+                nn.init.zeros_(self.decoder.head.lin2.weight)
+                nn.init.zeros_(self.decoder.head.lin2.bias)
+        if self.conv is not None and hasattr(self.conv, "reset_parameters"):
+            self.conv.reset_parameters()                # with its own init, not ours
+
+    def _slice_modules(self):
+        """The layer's own modules, the local branch's left to its own init."""
+        for child in (self.norm, self.lin_in, self.slice, self.attn, self.decoder):
+            if child is not None:
+                yield from child.modules()
 
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
                 edge_attr: Optional[Tensor] = None, ptr: Optional[Tensor] = None,
                 dim_size: Optional[int] = None) -> Tensor:
         self._check(x)
         h = self.lin_in(x)                                                              # [N, C]
-        tokens, weights = self.slice(h, index, edge_index, edge_attr, ptr=ptr, dim_size=dim_size)  # [S, M, C], [N, M]
+        # the edges go to the slice where it slices with them, else (with a local branch) to the branch alone
+        slice_edges = None if self.conv is not None and not self.slice.use_edges else edge_index
+        tokens, weights = self.slice(h, index, slice_edges, edge_attr, ptr=ptr, dim_size=dim_size)  # [S, M, C], [N, M]
         tokens = self.attn(tokens)                                                      # [S, M, C]
         out = self.decoder(tokens, weights, h, index, ptr=ptr)                          # [N, out_channels]
+        if self.conv is not None:
+            out = out + self._local(x, edge_index, index, host_reads=ptr is None and dim_size is None)  # [N, out]
         out = x + out if self.residual else out
         return out if self.norm is None else self.norm(out)
 
@@ -147,8 +185,21 @@ class SliceAttention(nn.Module):
             raise ValueError(f"{name}: expected x of shape [N, {self.in_channels}], got {list(x.shape)}")
         check_dtypes(name, self.lin_in.weight.dtype, x=x)
 
+    def _local(self, x: Tensor, edge_index: Optional[Tensor], index: Optional[Tensor], host_reads: bool) -> Tensor:
+        name = self.__class__.__name__
+        if edge_index is None:
+            raise ValueError(f"{name}: the local branch conv={self.conv.__class__.__name__} needs edge_index [2, E]")
+        if host_reads and not self.slice.use_edges:    # else the slice has checked them
+            self.slice._check_edges(edge_index, index, x.size(0))
+        out = self.conv(x, edge_index)
+        if out.shape != (x.size(0), self.out_channels):
+            raise ValueError(f"{name}: the local branch conv={self.conv.__class__.__name__} must give "
+                             f"[N, {self.out_channels}] = [{x.size(0)}, {self.out_channels}], got {list(out.shape)}")
+        return out
+
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, "
                 f"hidden_channels={self.slice.hidden_channels}, num_slices={self.slice.num_slices}, "
                 f"heads={self.attn.heads}, use_edges={self.slice.use_edges}, residual={self.residual}, "
-                f"norm={self.norm_name!r}, init={self.init!r}, attention_gain={self.attn.gain:g})")
+                f"norm={self.norm_name!r}, init={self.init!r}, attention_gain={self.attn.gain:g}"
+                + (f", conv={self.conv}" if self.conv is not None else "") + ")")
