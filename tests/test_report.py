@@ -45,9 +45,9 @@ def test_runs_of_one_model_with_other_settings_are_rows_of_their_own(tmp_path):
     best = rows(tmp_path, [result(seed=0, model__hidden_channels=64), result(seed=1, model__hidden_channels=64),
                            result(seed=0, model__hidden_channels=128, train__lr=1e-3)])
     assert [(r["label"], r["seeds"]) for r in best[:2]] == [
-        ("unisoma (hidden_channels=64, lr=0.0003)", [0, 1]), ("unisoma (hidden_channels=128, lr=0.001)", None)]
+        ("unisoma (hidden_channels=64, lr=0.003)", [0, 1]), ("unisoma (hidden_channels=128, lr=0.001)", None)]
     text = (tmp_path / "report.md").read_text()
-    assert "| unisoma (hidden_channels=64, lr=0.0003) (best, epochs 3/4, 3/4) |" in text
+    assert "| unisoma (hidden_channels=64, lr=0.003) (best, epochs 3/4, 3/4) |" in text
     # how a run shows its progress does not make it another experiment
     best = rows(tmp_path, [result(seed=0), result(seed=1, train__progress=False)])
     assert [(r["label"], r["seeds"]) for r in best[:1]] == [("unisoma", [0, 1])]

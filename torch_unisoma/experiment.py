@@ -266,9 +266,6 @@ def demo_overrides(scene: str = "stamp") -> tuple[str, ...]:
         raise ValueError(f"demo: scene must be one of {DEMO_SCENES}, got {scene!r}")
     return ("data.source=simulated", f"data.scene={scene}", "data.task=longtime", "data.num_train=256",
             "data.num_eval=64", "data.num_test=32", "train.batch_size=4", "train.eval_every=2",
-            # a user's budget, a user's recipe: with the material inputs, the paper's lr at batch 4
-            # left Unisoma's displacement at 0.99 after 30 s, small-data at 0.34 (RESULTS)
-            "train.recipe=small-data",
             # best.pt on the displacement's own error, as the report leads with it: chosen on
             # the paper's metrics over 8 scenes it was an earlier, worse checkpoint (RESULTS)
             'train.select_on=["displacement"]', "out=runs/demo")

@@ -15,8 +15,8 @@ def test_a_recipe_fills_what_is_unset_and_an_explicit_setting_wins():
     paper = TrainConfig(recipe="paper")
     assert (paper.batch_size, paper.lr, paper.warmup, paper.clip, paper.every_increment) == (1, 3e-4, 0.0, None,
                                                                                           False)
-    assert TrainConfig().recipe == "paper" and TrainConfig() == paper
     ours = TrainConfig(recipe="small-data")
+    assert TrainConfig().recipe == "small-data" and TrainConfig() == ours and TrainConfig() != paper
     assert all(getattr(ours, k) == v for k, v in RECIPES["small-data"].items())
     assert TrainConfig(recipe="paper", lr=1e-3).lr == 1e-3 and TrainConfig(recipe="small-data", lr=5e-4).batch_size == 4
     assert TrainConfig(recipe="small-data", clip=0).clip is None      # 0: no clipping, whatever the recipe says

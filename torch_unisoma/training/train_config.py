@@ -33,14 +33,15 @@ class TrainConfig:
     r"""Training settings.
 
     Args:
-        recipe (str): what the unset settings below default to: ``'paper'`` (the
+        recipe (str): what the unset settings below default to: ``'small-data'``
+            (tens to hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a
+            5 % warmup, gradients clipped at norm 1, the target frame only; at 10
+            minutes, 3 seeds, 0.42x the paper recipe's displacement error on the
+            ``stamp`` tube and 0.80x on its insert, level on the CalculiX family and
+            1.04-1.09x on ``press``, ``benchmarks/RESULTS.md``) or ``'paper'`` (the
             authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
-            only), for parity and the paper's tables, or ``'small-data'`` (tens to
-            hundreds of runs, minutes to hours of CPU: batch 4, lr 3e-3 with a 5 %
-            warmup, gradients clipped at norm 1, the target frame only; at 10 minutes
-            ahead of the paper's on ``stamp`` and level on the CalculiX family,
-            ``benchmarks/RESULTS.md``). A setting given explicitly wins. (default: ``'paper'``, until the other is
-            measured on every benchmark problem)
+            only), for parity and the paper's tables. A setting given explicitly wins.
+            (default: ``'small-data'``)
         epochs (int): passes over the training split. (default: ``100``)
         batch_size (int, optional): scenes per step. (default: the recipe's)
         lr (float, optional): peak learning rate; cosine-annealed to
@@ -117,7 +118,7 @@ class TrainConfig:
             (default: ``None``)
     """
 
-    recipe: str = "paper"
+    recipe: str = "small-data"
     epochs: int = 100
     batch_size: Optional[int] = None
     lr: Optional[float] = None
