@@ -162,16 +162,18 @@ def compile_mode(impl: str) -> str | None:
     return impl[len(COMPILED):].lstrip("-") or "default"
 
 
-def training_step(impl: str, scene: str, precision: str, device: str, reference: str | None):
+def training_step(impl: str, scene: str, precision: str, device: str, reference: str | None,
+                  plain_adam: bool = False):
     """``(model, loss_fn, autocast, step)`` of one implementation on one scene (eager:
-    :func:`measure` compiles, after counting the FLOPs)."""
+    :func:`measure` compiles, after counting the FLOPs); ``plain_adam``: ours with the
+    authors' optimizer too, as a user's own loop would have it."""
     torch.manual_seed(0)
     if impl == "reference":
         model, loss_fn = build_reference(scene, device, reference)
     else:
         model, loss_fn = build_ours(scene, device, "ours" if compile_mode(impl) else impl)
-    # ours: the fused Adam kernel our trainer uses; theirs: the plain Adam of their scripts
-    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference")
+    # ours: the fused Adam kernel our trainer uses (or, plain_adam, theirs); theirs: the plain Adam of their scripts
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4, fused=impl != "reference" and not plain_adam)
     autocast = torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def step():
@@ -227,15 +229,17 @@ def measure(impl: str, scene: str, precision: str, device: str, reps: int, refer
 
 
 def paired(scene: str, precision: str, device: str, reps: int, reference: str) -> dict:
-    """Ours and the authors' code in one process, one step each in turn: both see the
-    same moments of a machine whose speed drifts, so their ratio is the steady figure."""
+    """Ours (with our fused Adam, and with the authors' plain Adam) and the authors' code
+    in one process, one step each in turn: all see the same moments of a machine whose
+    speed drifts, so their ratios are the steady figures. Ours goes through
+    ``model(data)`` on a ``HeteroData``, as a user's own loop calls it."""
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     steps = {}
-    for impl in ("ours", "reference"):
-        step = training_step(impl, scene, precision, device, reference)[-1]
+    for name, impl, plain in (("ours", "ours", False), ("ours_plain", "ours", True), ("reference", "reference", False)):
+        step = training_step(impl, scene, precision, device, reference, plain_adam=plain)[-1]
         for _ in range(3):
             step()
-        steps[impl] = step
+        steps[name] = step
     times = {impl: [] for impl in steps}
     for _ in range(reps):
         for impl, step in steps.items():
@@ -245,7 +249,8 @@ def paired(scene: str, precision: str, device: str, reps: int, reference: str) -
             sync()
             times[impl].append(time.perf_counter() - start)
     ms = {impl: 1e3 * statistics.median(t) for impl, t in times.items()}
-    return dict(scene=scene, precision=precision, ours_ms=ms["ours"], reference_ms=ms["reference"])
+    return dict(scene=scene, precision=precision, ours_ms=ms["ours"], ours_plain_ms=ms["ours_plain"],
+                reference_ms=ms["reference"])
 
 
 def matmul_peak(device: str, dtype: torch.dtype, n: int = 2048) -> float:
@@ -340,11 +345,17 @@ def main() -> None:
     paired_rows = []
     for (scene, precision), found in pairs.items():
         ratios = [p["reference_ms"] / p["ours_ms"] for p in found]
+        plain = [p["reference_ms"] / p["ours_plain_ms"] for p in found]
         paired_rows.append(dict(scene=scene, precision=precision, speedup=statistics.median(ratios),
-                                speedup_rounds=ratios, ours_ms=statistics.median(p["ours_ms"] for p in found),
+                                speedup_rounds=ratios, speedup_plain_adam=statistics.median(plain),
+                                speedup_plain_adam_rounds=plain,
+                                ours_ms=statistics.median(p["ours_ms"] for p in found),
+                                ours_plain_ms=statistics.median(p["ours_plain_ms"] for p in found),
                                 reference_ms=statistics.median(p["reference_ms"] for p in found)))
-        print(f"{scene:10s} {precision:4s} paired: ours {paired_rows[-1]['ours_ms']:8.1f} ms, authors "
-              f"{paired_rows[-1]['reference_ms']:8.1f} ms, speed-up {paired_rows[-1]['speedup']:.2f}x", flush=True)
+        row = paired_rows[-1]
+        print(f"{scene:10s} {precision:4s} paired: ours {row['ours_ms']:8.1f} ms "
+              f"(plain Adam {row['ours_plain_ms']:8.1f}), authors {row['reference_ms']:8.1f} ms, "
+              f"speed-up {row['speedup']:.2f}x (plain Adam {row['speedup_plain_adam']:.2f}x)", flush=True)
     machine = dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
                    torch=torch.__version__, device=args.device,
                    gpu=torch.cuda.get_device_name(0) if args.device == "cuda" else None,
