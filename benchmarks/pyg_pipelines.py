@@ -14,8 +14,8 @@ replaces: does it train at the pipeline's depth and learning rate?
 In each, the convs are replaced by `SliceAttention` of the same widths (its defaults,
 and the authors' form: `init="authors", norm=None, residual=False`), and by
 `SliceAttention` with the replaced conv as its local branch (`conv=`, on the pipeline's
-own graphs, `norm=None`: "local"). Reported: the mean training loss over the last 10 steps, per seed
-(model initialisation), and the ratio to the conv's.
+own graphs, `norm=None`: "local"). Reported: the mean training loss over the last 10
+steps, per seed (model initialisation), and the ratio to the conv's.
 
     python benchmarks/pyg_pipelines.py                  # both pipelines, 3 seeds, 100 steps
     python benchmarks/pyg_pipelines.py --pipelines gin --steps 200
@@ -50,9 +50,6 @@ def gin_graphs(num_graphs: int, g: torch.Generator) -> list[Data]:
         y = int((x[:, 0] * x[:, 1]).mean() > 0)
         graphs.append(Data(x=x, edge_index=knn_graph(torch.randn(n, 3, generator=g), 4), y=torch.tensor([y])))
     return graphs
-
-
-MODELS = ("conv", "slice_attention", "local")   # the conv; SliceAttention; SliceAttention(conv=the conv)
 
 
 class GIN(nn.Module):
