@@ -5,7 +5,7 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..utils.checks import check_dtypes, check_positive_ints
+from ..utils.checks import check_dtypes, check_edges_within, check_positive_ints
 from . import fast as fast_path
 from .init import reset_linear, reset_placeholder
 from .precision import in_float32
@@ -224,31 +224,11 @@ class EdgeAugmentedSlice(nn.Module):
             raise ValueError(f"{name}: expected edge_attr of shape [{edge_index.size(1)}, {self.edge_channels}], "
                              f"got {list(edge_attr.shape)}")
         if ptr is None and dim_size is None:
-            self._check_edges(edge_index, index, x.size(0))
+            check_edges_within(name, edge_index, index, x.size(0))
         # an edge belongs to the instance of its target point (edges never join instances)
         edges = Segments.of(None if index is None else index[edge_index[1]], dim_size=points.num_segments,
                             name=f"{name}: edge_index", num_rows=edge_index.size(1))
         return points, edges
-
-    def _check_edges(self, edge_index: Tensor, index: Optional[Tensor], num_points: int) -> None:
-        """One host read: every edge joins two points of ``x``, both of one instance."""
-        if edge_index.numel() == 0:
-            return
-        parts = [edge_index.min(), edge_index.max()]
-        if index is not None:                                  # one instance: no edge can cross
-            inside = edge_index.clamp(0, num_points - 1)       # so that the read below cannot fail
-            crossing = (index[inside[0]] != index[inside[1]]).long()
-            parts += [crossing.amax(), crossing.argmax()]
-        stats = torch.stack(parts).tolist()
-        name = self.__class__.__name__
-        if stats[0] < 0 or stats[1] >= num_points:
-            raise ValueError(f"{name}: edge_index holds point ids outside [0, {num_points}) "
-                             f"(got {stats[0]} to {stats[1]}): edges must be in the numbering of x")
-        if index is not None and stats[2]:
-            e = stats[3]
-            p, q = edge_index[:, e].tolist()
-            raise ValueError(f"{name}: edge {e} ({p} -> {q}) joins instance {int(index[p])} to instance "
-                             f"{int(index[q])}: edges must stay within one instance (graph) of index")
 
     # -- a linear encoder folded into the slice (rigids and loads: the fast form) ----------
     def linear_slice(self, encoder: nn.Linear, u: Tensor, points: Segments) -> Tensor:

@@ -5,7 +5,7 @@ from typing import Optional
 import torch
 from torch import Tensor, nn
 
-from ..utils.checks import check_dtypes, check_positive_ints
+from ..utils.checks import check_dtypes, check_edges_within, check_positive_ints
 from .attention import TokenAttention
 from .decoder import SliceDecoder
 from .fast import FastOption
@@ -190,7 +190,7 @@ class SliceAttention(nn.Module):
         if edge_index is None:
             raise ValueError(f"{name}: the local branch conv={self.conv.__class__.__name__} needs edge_index [2, E]")
         if host_reads and not self.slice.use_edges:    # else the slice has checked them
-            self.slice._check_edges(edge_index, index, x.size(0))
+            check_edges_within(name, edge_index, index, x.size(0))
         out = self.conv(x, edge_index)
         if out.shape != (x.size(0), self.out_channels):
             raise ValueError(f"{name}: the local branch conv={self.conv.__class__.__name__} must give "

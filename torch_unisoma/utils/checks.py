@@ -3,10 +3,12 @@ an error naming the module and the argument, not a reshape failure deep in ``for
 from __future__ import annotations
 
 import numbers
+from typing import Optional
 
 import torch
+from torch import Tensor
 
-__all__ = ["is_positive_int", "check_positive_ints", "check_dtypes", "check_tokens"]
+__all__ = ["is_positive_int", "check_positive_ints", "check_dtypes", "check_tokens", "check_edges_within"]
 
 
 def is_positive_int(value) -> bool:
@@ -47,3 +49,24 @@ def check_tokens(owner: str, expected: torch.dtype, channels: int, **tokens) -> 
             if t.dim() < 2 or t.size(-1) != channels:
                 raise ValueError(f"{owner}: expected {label} of shape [S, M, {channels}], got {list(t.shape)}")
             check_dtypes(owner, expected, **{label: t})
+
+
+def check_edges_within(owner: str, edge_index: Tensor, index: Optional[Tensor], num_points: int) -> None:
+    """One host read: every edge joins two points of ``x``, both of one instance of
+    ``index``; else ``ValueError`` naming ``owner`` and the first edge that does not."""
+    if edge_index.numel() == 0:
+        return
+    parts = [edge_index.min(), edge_index.max()]
+    if index is not None:                                  # one instance: no edge can cross
+        inside = edge_index.clamp(0, num_points - 1)       # so that the read below cannot fail
+        crossing = (index[inside[0]] != index[inside[1]]).long()
+        parts += [crossing.amax(), crossing.argmax()]
+    stats = torch.stack(parts).tolist()
+    if stats[0] < 0 or stats[1] >= num_points:
+        raise ValueError(f"{owner}: edge_index holds point ids outside [0, {num_points}) "
+                         f"(got {stats[0]} to {stats[1]}): edges must be in the numbering of x")
+    if index is not None and stats[2]:
+        e = stats[3]
+        p, q = edge_index[:, e].tolist()
+        raise ValueError(f"{owner}: edge {e} ({p} -> {q}) joins instance {int(index[p])} to instance "
+                         f"{int(index[q])}: edges must stay within one instance (graph) of index")
