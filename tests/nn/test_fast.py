@@ -1,6 +1,7 @@
 r"""The fast form (torch_unisoma.nn.fast) computes what the readable form computes,
 forward and backward."""
 import copy
+import threading
 
 import pytest
 import torch
@@ -9,6 +10,7 @@ from torch_geometric.data import Batch
 from helpers import IN_CHANNELS, STAMP, scene
 from torch_unisoma import SceneSchema, Unisoma
 from torch_unisoma.nn import ContactModule, EdgeAugmentedSlice, FFN, FastPath, UnisomaProcessor
+from torch_unisoma.nn import mlp
 from torch_unisoma.nn.mlp import _row_blocks
 from torch_unisoma.nn.segment import Segments
 
@@ -124,6 +126,38 @@ def test_ffn_blocked_recomputation_equals_autograd(shape, block):
     assert type(ffn(x).grad_fn).__name__.startswith("_LinearGeluLinear")
     twin = readable_twin(ffn)
     assert_same_function(lambda: ffn(x), lambda: twin(x), [x], ffn.parameters(), twin.parameters())
+
+
+def test_ffn_temporaries_reuse_one_buffer_per_thread_across_calls_of_any_size():
+    torch.manual_seed(0)
+    ffn = FFN(5, 11, 4, fast=FastPath(ffn_min_elements=0, ffn_block_elements=4 * 11))
+    twin = readable_twin(ffn)
+    mlp._workspace.__dict__.clear()      # what earlier tests left (other dtypes, larger blocks)
+    buffers = []
+    for rows in (9, 3, 9):   # a smaller call after a larger one takes a view of the larger buffer
+        x = torch.randn(rows, 5, requires_grad=True)
+        assert_same_function(lambda: ffn(x), lambda: twin(x), [x], ffn.parameters(), twin.parameters())
+        buffers.append({key: buf.data_ptr() for key, buf in mlp._workspace.buffers.items()})
+    assert buffers[0] == buffers[1] == buffers[2] and len(buffers[0]) == 2   # the GELU and its gradient
+
+    seen = {}
+    worker = threading.Thread(target=lambda: (ffn(torch.randn(9, 5, requires_grad=True)).sum().backward(),
+                                              seen.update(mlp._workspace.buffers)))
+    worker.start()
+    worker.join()
+    assert seen and not set(b.data_ptr() for b in seen.values()) & set(buffers[0].values())
+
+
+def test_ffn_fast_form_refuses_a_second_derivative_which_the_readable_form_gives():
+    torch.manual_seed(0)
+    ffn = FFN(4, 16, 3, fast=FastPath(ffn_min_elements=0)).double()
+    x = torch.randn(10, 4, dtype=torch.float64, requires_grad=True)
+    (g,) = torch.autograd.grad(ffn(x).pow(2).sum(), x, create_graph=True)
+    with pytest.raises(RuntimeError, match="once_differentiable|differentiate"):
+        g.sum().backward()
+    twin = readable_twin(ffn)
+    assert torch.autograd.gradcheck(lambda t: torch.autograd.grad(twin(t).pow(2).sum(), t, create_graph=True)[0],
+                                    (x.detach().requires_grad_(),))
 
 
 def test_ffn_blocks_are_smaller_on_cpu_than_on_an_accelerator():

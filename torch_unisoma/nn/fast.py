@@ -21,7 +21,8 @@ of the layer it rewrites, beside its readable ``forward``:
   ``stack_min_contacts`` pairs, a processor's contact modules run as one stacked pass.
 - **FFN** (``FFN._fast_forward``): the GELU output is recomputed in the backward pass
   instead of stored, and both passes go through blocks of rows (from
-  ``ffn_min_elements`` hidden values); under CPU autocast the rows are zero-padded to a
+  ``ffn_min_elements`` hidden values), whose temporaries on CPU are buffers kept between
+  calls (fresh memory costs more to touch than the GELU); under CPU autocast the rows are zero-padded to a
   multiple of ``autocast_row_bucket`` so that scenes of varying sizes reuse a few bf16
   kernels.
 

@@ -1,8 +1,11 @@
 from __future__ import annotations
 
+import threading
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
 from ..utils.checks import check_dtypes
 from . import fast as fast_path
@@ -16,12 +19,37 @@ def _row_blocks(rows: int, width: int, budget: int) -> list[slice]:
     return [slice(start, min(start + step, rows)) for start in range(0, rows, step)]
 
 
+_workspace = threading.local()
+
+
+def _scratch(slot: int, like: Tensor) -> Tensor:
+    """An uninitialised temporary shaped like ``like``. On CPU it is a view of a buffer
+    kept between calls (one per slot and dtype, per thread, as large as the largest
+    block so far: at most ``ffn_block_elements`` values): a fresh tensor of a block's
+    size is memory the C allocator hands out anew on every call, and its first touch
+    costs more than the GELU written into it. Elsewhere (a GPU's caching allocator
+    already reuses memory) a fresh tensor. Each slot is used and done with inside one
+    pass of :class:`_LinearGeluLinear`, which calls no other FFN meanwhile."""
+    if like.device.type != "cpu":
+        return torch.empty_like(like, memory_format=torch.contiguous_format)
+    buffers = getattr(_workspace, "buffers", None)
+    if buffers is None:
+        buffers = _workspace.buffers = {}
+    buf = buffers.get((slot, like.dtype))
+    if buf is None or buf.numel() < like.numel():
+        buf = buffers[(slot, like.dtype)] = like.new_empty(like.numel())
+    return buf[: like.numel()].view(like.shape)
+
+
 class _LinearGeluLinear(torch.autograd.Function):
     r"""``lin2(gelu(lin1(x)))`` that keeps only ``x`` and the pre-activation for the
     backward pass and recomputes the GELU there: one [N, hidden] tensor less held
     per FFN (the largest activations of a Unisoma step), for one cheap elementwise op.
     Both passes run over blocks of rows, so no [N, hidden] temporary besides the saved
-    pre-activation exists at any time; the weight gradients are summed over the blocks."""
+    pre-activation exists at any time; the weight gradients are summed over the blocks.
+    A block's GELU and its gradient are written into :func:`_scratch` buffers. The
+    backward pass is not itself differentiable (``once_differentiable``): for a second
+    derivative, build the FFN with ``fast=False``."""
 
     @staticmethod
     def forward(ctx, x, w1, b1, w2, b2, block_elements):
@@ -29,12 +57,14 @@ class _LinearGeluLinear(torch.autograd.Function):
         h = F.linear(x2d, w1, b1)                                           # [N, H], saved
         out = x2d.new_empty(x2d.size(0), w2.size(0))                        # [N, C_out]
         for rows in _row_blocks(h.size(0), h.size(1), block_elements):
-            torch.addmm(b2, F.gelu(h[rows]), w2.t(), out=out[rows])
+            act = torch._C._nn.gelu(h[rows], out=_scratch(0, h[rows]))       # [n, H]
+            torch.addmm(b2, act, w2.t(), out=out[rows])
         ctx.save_for_backward(x2d, h, w1, w2)
         ctx.in_shape, ctx.block_elements = x.shape, block_elements
         return out.view(*x.shape[:-1], w2.size(0))
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_out):
         x, h, w1, w2 = ctx.saved_tensors
         grad_out = grad_out.reshape(-1, grad_out.size(-1))                  # [N, C_out]
@@ -44,8 +74,9 @@ class _LinearGeluLinear(torch.autograd.Function):
         grad_x = x.new_empty(x.shape) if ctx.needs_input_grad[0] else None
         for rows in _row_blocks(h.size(0), h.size(1), ctx.block_elements):
             g_out, h_rows = grad_out[rows], h[rows]
-            grad_w2.addmm_(g_out.t(), F.gelu(h_rows))
-            grad_h = torch.ops.aten.gelu_backward(g_out @ w2, h_rows)        # [n, H]
+            grad_w2.addmm_(g_out.t(), torch._C._nn.gelu(h_rows, out=_scratch(0, h_rows)))
+            grad_h = torch.mm(g_out, w2, out=_scratch(1, h_rows))                    # [n, H]
+            torch.ops.aten.gelu_backward.grad_input(grad_h, h_rows, grad_input=grad_h)  # in place
             grad_w1.addmm_(grad_h.t(), x[rows])
             grad_b1 += grad_h.sum(0)
             if grad_x is not None:
@@ -67,7 +98,8 @@ class FFN(nn.Module):
         fast (bool or FastPath, optional): in training, recompute the GELU in the
             backward pass over blocks of rows instead of storing it (lower peak memory),
             and pad rows under CPU autocast (:meth:`_fast_forward`); the function
-            and its gradients are the same. (default: ``True``)
+            and its gradients are the same, but not a second derivative (use
+            ``False`` for one). (default: ``True``)
 
     Shapes:
         - **input:** :math:`(*, C_{in})`
