@@ -77,7 +77,10 @@ class _LinearGeluLinear(torch.autograd.Function):
             grad_w2.addmm_(g_out.t(), torch._C._nn.gelu(h_rows, out=_scratch(0, h_rows)))
             grad_h = torch.mm(g_out, w2, out=_scratch(1, h_rows))                    # [n, H]
             torch.ops.aten.gelu_backward.grad_input(grad_h, h_rows, grad_input=grad_h)  # in place
-            grad_w1.addmm_(grad_h.t(), x[rows])
+            if x.size(1) < 16:   # an encoder's few input columns: MKL is 3-4x faster this way round
+                grad_w1 += (x[rows].t() @ grad_h).t()
+            else:
+                grad_w1.addmm_(grad_h.t(), x[rows])
             grad_b1 += grad_h.sum(0)
             if grad_x is not None:
                 torch.mm(grad_h, w1, out=grad_x[rows])
