@@ -175,6 +175,14 @@ def test_an_edge_joining_two_graphs_is_named():
         layer(torch.randn(5, 6), index, torch.tensor([[0, 7], [1, 1]]), torch.rand(2, 1))
 
 
+def test_a_conv_style_call_with_edge_index_in_the_batchs_place_is_named():
+    layer = SliceAttention(6, 5, hidden_channels=8, num_slices=4, heads=2, use_edges=True)
+    x, edge_index = torch.randn(5, 6), torch.tensor([[0, 1, 2], [1, 2, 3]])
+    with pytest.raises(ValueError, match=r"index has the shape of an edge_index \[2, 3\].*edge_index=\.\.\."):
+        layer(x, edge_index)                                # conv(x, edge_index), as PyG's convs take it
+    assert layer(x, edge_index=edge_index, edge_attr=torch.rand(3, 1)).shape == (5, 5)   # by name, it runs
+
+
 # --- a cost that does not grow with the number of graphs -----------------------------------
 def batch_of(num_graphs, channels=16):
     """x, index, edge_index, edge_attr of graphs of 20-60 points (the benchmark's batch)."""

@@ -167,7 +167,7 @@ class SliceAttention(nn.Module):
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
                 edge_attr: Optional[Tensor] = None, ptr: Optional[Tensor] = None,
                 dim_size: Optional[int] = None) -> Tensor:
-        self._check(x)
+        self._check(x, index)
         h = self.lin_in(x)                                                              # [N, C]
         # the edges go to the slice where it slices with them, else (with a local branch) to the branch alone
         slice_edges = None if self.conv is not None and not self.slice.use_edges else edge_index
@@ -179,10 +179,15 @@ class SliceAttention(nn.Module):
         out = x + out if self.residual else out
         return out if self.norm is None else self.norm(out)
 
-    def _check(self, x: Tensor) -> None:
+    def _check(self, x: Tensor, index: Optional[Tensor]) -> None:
         name = self.__class__.__name__
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"{name}: expected x of shape [N, {self.in_channels}], got {list(x.shape)}")
+        if index is not None and index.dim() == 2 and index.size(0) == 2:
+            # a conv's call, conv(x, edge_index), put the edges where the batch goes
+            raise ValueError(f"{name}: index has the shape of an edge_index {list(index.shape)}; the layer "
+                             "takes (x, index, edge_index), with index the instance of every point (PyG's "
+                             "batch): pass the edges by name, edge_index=...")
         check_dtypes(name, self.lin_in.weight.dtype, x=x)
 
     def _local(self, x: Tensor, edge_index: Optional[Tensor], index: Optional[Tensor], host_reads: bool) -> Tensor:
