@@ -4,8 +4,8 @@ total size: does the cost grow with the number of graphs?
 One forward and backward of `SliceAttention` (with and without the edge branch) on
 256 graphs of 20-60 points (PyG's `batch` as the index), given `dim_size` (no host
 read) and without it (one host read that checks the ids), and on one graph of the
-same number of points. Reported: the median time of `--reps` steps and the number of
-ATen operators a step dispatches.
+same number of points, one step of each in turn (the box's speed drifts). Reported: the
+median time of `--reps` steps and the number of ATen operators a step dispatches.
 
     python benchmarks/many_graphs.py
     python benchmarks/many_graphs.py --graphs 1024 --width 128 --slices 32 --heads 8
@@ -47,23 +47,32 @@ def batch(num_graphs: int, width: int, one_graph: bool, seed: int = 0):
     return torch.randn(index.numel(), width, generator=g, requires_grad=True), index, edge_index, edge_attr
 
 
-def measure(layer, x, index, edges, dim_size, reps: int) -> dict:
+def make_step(layer, x, index, edges, dim_size):
     def step():
         layer.zero_grad(set_to_none=True)
         x.grad = None
         layer(x, index, *edges, dim_size=dim_size).square().mean().backward()
+    return step
 
-    for _ in range(3):
-        step()
-    counter = OperatorCount()
-    with counter:
-        step()
-    times = []
+
+def measure(steps: dict, reps: int) -> dict:
+    """Median ms and operators of each step, the steps timed one each in turn, so that
+    every ratio compares the same moments of a machine whose speed drifts."""
+    counts = {}
+    for name, step in steps.items():
+        for _ in range(3):
+            step()
+        counter = OperatorCount()
+        with counter:
+            step()
+        counts[name] = counter.count
+    times = {name: [] for name in steps}
     for _ in range(reps):
-        start = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - start)
-    return {"ms": 1e3 * statistics.median(times), "operators": counter.count}
+        for name, step in steps.items():
+            start = time.perf_counter()
+            step()
+            times[name].append(time.perf_counter() - start)
+    return {name: {"ms": 1e3 * statistics.median(times[name]), "operators": counts[name]} for name in steps}
 
 
 def main() -> None:
@@ -85,16 +94,18 @@ def main() -> None:
                                heads=args.heads, use_edges=use_edges)
         cases = [("one graph", True, 1), (f"{args.graphs} graphs, dim_size", False, args.graphs),
                  (f"{args.graphs} graphs, no dim_size", False, None)]
-        base = None
+        steps, points = {}, {}
         for name, one_graph, dim_size in cases:
             x, index, edge_index, edge_attr = batch(args.graphs, args.width, one_graph)
             if one_graph:                    # one graph's edges: the same kNN, all in one instance
                 edge_index = knn_graph(torch.randn(x.size(0), 3, generator=torch.Generator().manual_seed(1)), 3)
                 edge_attr = torch.rand(edge_index.size(1), 1)
             edges = (edge_index, edge_attr) if use_edges else ()
-            row = dict(edges=use_edges, input=name, points=x.size(0), **measure(layer, x, index, edges, dim_size,
-                                                                                 args.reps))
-            base = base or row["ms"]
+            steps[name], points[name] = make_step(layer, x, index, edges, dim_size), x.size(0)
+        measured = measure(steps, args.reps)
+        base = measured["one graph"]["ms"]
+        for name, _, _ in cases:
+            row = dict(edges=use_edges, input=name, points=points[name], **measured[name])
             row["ratio"] = row["ms"] / base
             rows.append(row)
             print(f"| {'yes' if use_edges else 'no'} | {name} | {row['points']} | {row['ms']:.1f} | "
