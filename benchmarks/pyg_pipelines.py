@@ -14,8 +14,9 @@ replaces: does it train at the pipeline's depth and learning rate?
 In each, the convs are replaced by `SliceAttention` of the same widths (its defaults,
 and the authors' form: `init="authors", norm=None, residual=False`), and by
 `SliceAttention` with the replaced conv as its local branch (`conv=`, on the pipeline's
-own graphs, `norm=None`: "local"; beside the layer's default BatchNorm: "local_norm"). Reported: the mean training loss over the last 10
-steps, per seed (model initialisation), and the ratio to the conv's.
+own graphs, `norm=None`: "local"; beside the layer's default BatchNorm: "local_norm").
+Reported: the mean training loss over the last 10 steps, per seed (model initialisation),
+and the ratio to the conv's.
 
     python benchmarks/pyg_pipelines.py                  # both pipelines, 3 seeds, 100 steps
     python benchmarks/pyg_pipelines.py --pipelines gin --steps 200
@@ -157,7 +158,7 @@ VARIANTS = {                    # name: (model, options)
     # beside its conv the slices' branch starts at zero; without the output norm the layer
     # starts as exactly the conv (with it, DGCNN's second kNN graph is of normed features)
     "local": ("local", {"norm": None}),
-    # the same beside the layer's default BatchNorm (GIN's own MLPs normalise, DGCNN's second graph is of these features)
+    # the same beside the layer's default BatchNorm (which GIN's own MLPs have)
     "local_norm": ("local", {}),
 }
 

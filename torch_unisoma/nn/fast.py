@@ -22,9 +22,9 @@ of the layer it rewrites, beside its readable ``forward``:
 - **FFN** (``FFN._fast_forward``): the GELU output is recomputed in the backward pass
   instead of stored, and both passes go through blocks of rows (from
   ``ffn_min_elements`` hidden values), whose temporaries on CPU are buffers kept between
-  calls (fresh memory costs more to touch than the GELU); under CPU autocast the rows are zero-padded to a
-  multiple of ``autocast_row_bucket`` so that scenes of varying sizes reuse a few bf16
-  kernels.
+  calls (fresh memory costs more to touch than the GELU); under CPU autocast the rows
+  are zero-padded to a multiple of ``autocast_row_bucket`` so that scenes of varying
+  sizes reuse a few bf16 kernels.
 
 The thresholds are this dataclass's fields; what each rewrite bought, and how the
 defaults were chosen, is measured in ``benchmarks/RESULTS.md`` ("The fast form's thresholds").
