@@ -32,9 +32,7 @@ def _scratch(slot: int, like: Tensor) -> Tensor:
     pass of :class:`_LinearGeluLinear`, which calls no other FFN meanwhile."""
     if like.device.type != "cpu":
         return torch.empty_like(like, memory_format=torch.contiguous_format)
-    buffers = getattr(_workspace, "buffers", None)
-    if buffers is None:
-        buffers = _workspace.buffers = {}
+    buffers = _workspace.__dict__.setdefault("buffers", {})
     buf = buffers.get((slot, like.dtype))
     if buf is None or buf.numel() < like.numel():
         buf = buffers[(slot, like.dtype)] = like.new_empty(like.numel())
@@ -57,7 +55,8 @@ class _LinearGeluLinear(torch.autograd.Function):
         h = F.linear(x2d, w1, b1)                                           # [N, H], saved
         out = x2d.new_empty(x2d.size(0), w2.size(0))                        # [N, C_out]
         for rows in _row_blocks(h.size(0), h.size(1), block_elements):
-            act = torch._C._nn.gelu(h[rows], out=_scratch(0, h[rows]))       # [n, H]
+            h_rows = h[rows]
+            act = torch._C._nn.gelu(h_rows, out=_scratch(0, h_rows))          # [n, H]
             torch.addmm(b2, act, w2.t(), out=out[rows])
         ctx.save_for_backward(x2d, h, w1, w2)
         ctx.in_shape, ctx.block_elements = x.shape, block_elements
