@@ -12,7 +12,8 @@ import json
 import os
 
 from torch_unisoma.config import load_config
-from torch_unisoma.experiment import demo_overrides, run_training
+from torch_unisoma.demo import demo_overrides
+from torch_unisoma.experiment import run_training
 
 
 def main() -> None:

@@ -3,7 +3,7 @@ code, trained on the same scenes for the same wall-clock, at two or more budgets
 
 The scenes are the demo's press scenes (MuJoCo, seed 0), written as the authors'
 deforming-plate pickles by the package's own writer
-(:func:`torch_unisoma.datasets.paper.write_frames_pickle`), so that both codes read
+(:meth:`torch_unisoma.datasets.paper.Layout.write`), so that both codes read
 the same files: ours through :class:`~torch_unisoma.datasets.DeformingPlate`, theirs
 through their ``DataLoader_Deforming_Plate_LongTime``. Both train the paper's
 deforming-plate recipe (batch 1, Adam with coupled L2 ``1e-5``, lr 3e-4 cosine to
@@ -52,7 +52,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 def write_scenes(root: str, counts: dict, seed: int) -> str:
     from torch_unisoma.datasets import SimulatedScenes
-    from torch_unisoma.datasets.paper import LAYOUTS, write_frames_pickle
+    from torch_unisoma.datasets.paper import LAYOUTS
 
     folder = os.path.join(root, "pickles")
     os.makedirs(folder, exist_ok=True)
@@ -61,7 +61,7 @@ def write_scenes(root: str, counts: dict, seed: int) -> str:
         if not os.path.exists(path):
             scenes = SimulatedScenes(os.path.join(root, "simulated"), "press", split=split, task="rollout",
                                      num_samples=count, seed=seed)
-            write_frames_pickle(LAYOUTS["deforming_plate"], scenes.samples, path)
+            LAYOUTS["deforming_plate"].write(scenes.samples, path)
     return folder
 
 

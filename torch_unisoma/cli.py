@@ -5,20 +5,31 @@ Thin on purpose: it parses arguments and calls the library.
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
 import signal
 import sys
 from typing import Optional, Sequence
 
-__all__ = ["main"]
+import torch
+import torch_geometric
+
+from . import __version__, ops
+from .config import load_config
+from .datasets import make_dataset
+from .demo import demo_overrides, run_demo
+from .experiment import machine_info, run_evaluation, run_training
+from .export import RolloutWriter, export_predictions, predict_designs
+from .report import write_report
+from .smoke import loss_fell, smoke_run
+from .stability import format_table, run_suite
+from .training import TrivialPredictor, distributed, evaluate_rollout, predictor_from_checkpoint
+
+__all__ = ["main", "build_parser"]
 
 
 def _info(_: argparse.Namespace) -> int:
-    import torch
-    import torch_geometric
-
-    from . import __version__, ops
-
     print(f"torch_unisoma {__version__}")
     print(f"python {platform.python_version()}, torch {torch.__version__}, torch_geometric {torch_geometric.__version__}")
     print(f"torch_scatter: {'yes' if ops.HAS_TORCH_SCATTER else 'no'}")
@@ -29,16 +40,10 @@ def _info(_: argparse.Namespace) -> int:
 
 
 def _smoke(args: argparse.Namespace) -> int:
-    from .smoke import loss_fell, smoke_run
-
     return 0 if loss_fell(smoke_run(steps=args.steps, seed=args.seed)) else 1
 
 
 def _config(args: argparse.Namespace) -> dict:
-    import os
-
-    from .config import load_config
-
     path = args.config
     checkpoint = getattr(args, "checkpoint", None)
     if path is None and checkpoint:      # the run's own configuration, which train wrote beside it
@@ -57,9 +62,6 @@ def _config(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .experiment import run_training
-    from .training import distributed
-
     try:
         with distributed.named_failures():
             result = run_training(_config(args), resume=args.resume)
@@ -100,12 +102,6 @@ def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    import json
-    import os
-
-    from .experiment import run_evaluation
-    from .export import export_predictions
-
     config = _config(args)
     result = run_evaluation(config, args.checkpoint, split=args.split)
     _print_metrics([(os.path.basename(args.checkpoint), result), ("trivial", result["trivial"])], args.split)
@@ -129,11 +125,6 @@ def _per_step(values: list, most: int = 12) -> str:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    import json
-
-    from .datasets import make_dataset
-    from .training import TrivialPredictor, evaluate_rollout, predictor_from_checkpoint
-
     config = _config(args)
     config["data"]["task"] = "rollout"
     dataset = make_dataset(config, args.split, task="rollout")
@@ -141,8 +132,6 @@ def _rollout(args: argparse.Namespace) -> int:
     predictor, _ = predictor_from_checkpoint(args.checkpoint, map_location=device, dataset=dataset)
     writer = None
     if args.vtu:         # written as they are rolled out, not rolled out again
-        from .export import RolloutWriter
-
         writer = RolloutWriter(dataset, args.vtu, args.split, args.vtu_limit)
     result = evaluate_rollout(predictor, dataset, device, max_trajectories=args.trajectories, progress=True,
                               each=writer)
@@ -164,8 +153,6 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _predict(args: argparse.Namespace) -> int:
-    from .export import predict_designs
-
     written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task, progress=True,
                               log=print)
     kind = ".pvd" if any(p.endswith(".pvd") for p in written) else ".vtm"      # a rollout, or one frame
@@ -174,12 +161,6 @@ def _predict(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    import json
-    import os
-
-    from .experiment import machine_info
-    from .report import write_report
-
     results = []
     for run in args.runs:
         path = os.path.join(run, "result.json")
@@ -196,9 +177,6 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from .config import load_config
-    from .experiment import demo_overrides, run_demo
-
     overrides = list(demo_overrides(args.scene)) + [f"out={args.out!r}"] + list(args.set or [])
     if args.device:
         overrides.append(f"train.device={args.device!r}")
@@ -210,8 +188,6 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from .stability import format_table, run_suite
-
     def show(row):
         print(f"{row['case']:34s} {row['model']:13s} {row['outcome']}", flush=True)
 
@@ -240,7 +216,8 @@ def _add_config_flags(p: argparse.ArgumentParser, training: bool) -> None:
         p.add_argument("--out", help="run folder (out)")
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    r"""The command line's parser (the manual's command-line page is generated from it)."""
     parser = argparse.ArgumentParser(prog="torch_unisoma", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("smoke", help="train Unisoma briefly on random scenes and print the loss falling")
@@ -306,7 +283,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--paper", action="store_true", help="each model at its paper size (slower)")
     p.add_argument("--skip-large", dest="skip_large", action="store_true", help="leave out the slow tier (the 200k-point forward and the 1M-point training step)")
     p.set_defaults(run=_check)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return args.run(args)
     except KeyboardInterrupt as error:
@@ -318,8 +299,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ValueError, OSError, ImportError) as error:
         # bad input (a config key, a data file, a field, a missing extra, a folder that cannot be
         # written) is said in one line; TORCH_UNISOMA_DEBUG=1 shows the traceback instead
-        import os
-
         if os.environ.get("TORCH_UNISOMA_DEBUG", "") not in ("", "0"):
             raise
         print(f"error: {error}", file=sys.stderr)

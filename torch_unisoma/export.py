@@ -11,11 +11,17 @@ from typing import Callable, Optional, Sequence
 
 import torch
 
+from .data.quantity import Quantity
+from .data.units import unit_name
 from .datasets import make_dataset
-from .io import export_item
-from .training import predictor_from_checkpoint
+from .datasets.manifest import read_manifest
+from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
+from .datasets.scenes import scene_from_frames, trajectory_length
+from .io import default_quantities, export_scene, write_pvd
+from .training import evaluate_rollout, predictor_from_checkpoint
 from .training.checkpoint import check_mesh_edges
-from .training.engineering import unit_name
+from .training.engineering import EngineeringErrors
+from .training.rollout import rollout_steps
 from .transforms import ObjectKNNGraph
 from .utils.atomic import atomic_path
 from .utils.progress import progress_bar
@@ -39,7 +45,7 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     for i in progress_bar(range(count), progress, "writing", "scene"):
         data = dataset[i]
         prediction = predictor.predict(data.to(device)).cpu()
-        written += export_item(dataset, data.cpu(), prediction, directory, f"{split}{i:03d}")
+        written += dataset.export(data.cpu(), prediction, directory)
     return written
 
 
@@ -51,8 +57,6 @@ def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], obj
     :func:`~torch_unisoma.training.rollout.rollout_steps` yields. Displacements are
     written from frame 0; the other quantities as they are at each frame (at frame 0,
     the start, the truth where there is one)."""
-    from .io import export_scene, write_pvd
-
     steps = list(steps)
     rest = frame(0)["deformable"].pos
     width = steps[0][1].size(1)
@@ -105,8 +109,6 @@ def export_rollouts(config: dict, checkpoint: str, directory: str, split: str = 
     (``prediction_stress``, ``target_stress``, ...) as it is at that frame, and the
     tools where they are then. A dataset of your own runs writes onto each solid's original mesh,
     the simulated scenes onto their tetrahedra. Returns the paths written."""
-    from .training import evaluate_rollout
-
     device = config["train"]["device"]
     dataset = make_dataset(config, split, task="rollout", progress=False)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
@@ -134,14 +136,6 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     prediction (:mod:`~torch_unisoma.training.engineering`: displacement relative L2, the
     largest nodal error in the files' units, peak errors) go to ``errors.json`` in
     ``directory`` and, one line a design, to ``log``. Returns the paths written."""
-    from .datasets.manifest import read_manifest
-    from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
-    from .data.quantity import Quantity
-    from .datasets.scenes import scene_from_frames, trajectory_length
-    from .io import export_scene
-    from .io.write import default_quantities
-    from .training.rollout import rollout_steps
-
     if config["data"]["source"] != "files":
         raise ValueError(f"predict: new designs are read by the manifest of data.source = \"files\", "
                          f"but this configuration's data.source is {config['data']['source']!r}")
@@ -210,10 +204,6 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
 def _known_errors(manifest: dict, name: str, folder: str, design, prediction, quantities) -> Optional[dict]:
     r"""The engineer's errors of ``prediction`` against the folder's own results, per solid, or
     ``None`` where the folder has no results to compare with (a true new design)."""
-    from .datasets.run_reader import read_run, target_frame, with_file_frame
-    from .datasets.scenes import scene_from_frames
-    from .training.engineering import EngineeringErrors
-
     try:
         sample = read_run(manifest, name, folder)["sample"]
     except (ValueError, FileNotFoundError, ImportError):       # no results: nothing to score against

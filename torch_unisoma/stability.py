@@ -18,12 +18,14 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.data import Batch, HeteroData
 
+from . import ops
 from .data.scene import random_scene
 from .data.schema import SceneSchema
 from .data.quantity import Quantity
 from .models import MODELS
 from .training.losses import relative_l2_loss
 from .training.predictor import Predictor
+from .training.rollout import rollout
 from .training.setup import predictor_for
 from .transforms.knn import ObjectKNNGraph
 
@@ -134,8 +136,6 @@ def _big():
 
 
 def _million():
-    from . import ops
-
     if not ops._cluster_ext():
         raise ValueError("needs torch-cluster: the pure-torch kNN of 1M points is quadratic "
                          "(install the [fast] extra, or pass --skip-large)")
@@ -280,8 +280,6 @@ def run_case(case: Case, model: str, paper: bool = False) -> dict:
             if losses[-1] >= losses[0]:
                 row["outcome"] = "loss did not fall"
         elif case.check == "rollout":
-            from .training.rollout import rollout
-
             predictor = _predictor(model, schema, scenes, paper)
             predicted, _ = rollout(predictor, [scenes[0]] * 200, ObjectKNNGraph(3))
             row["worst"], row["what"] = float(predicted.abs().max()), "max abs(position) after 200 steps"

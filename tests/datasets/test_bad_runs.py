@@ -191,7 +191,7 @@ def test_a_truncated_file_is_said_to_be_cut_short(tmp_path, capsys):
 
 
 def test_a_failure_no_check_foresaw_still_names_the_run_and_the_file(tmp_path, capsys, monkeypatch):
-    from torch_unisoma.io.read import SolidMesh
+    from torch_unisoma.io.solids import SolidMesh
 
     manifest = good_runs(tmp_path / "runs")
 

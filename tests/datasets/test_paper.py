@@ -197,7 +197,7 @@ def test_every_paper_dataset_has_a_consistent_schema():
 
 
 def test_samples_written_as_a_deforming_plate_pickle_read_back_the_same(tmp_path):
-    from torch_unisoma.datasets.paper import LAYOUTS, write_frames_pickle
+    from torch_unisoma.datasets.paper import LAYOUTS
     from torch_unisoma.datasets.scenes import scene_from_frames
 
     g = torch.Generator().manual_seed(0)
@@ -209,7 +209,7 @@ def test_samples_written_as_a_deforming_plate_pickle_read_back_the_same(tmp_path
         tool[3] += 0.5                                                   # frame 3 is the largest load
         samples.append({"deformable": [torch.rand(frames, 20, 3, generator=g)], "rigid": [tool], "loads": [tool],
                         "extra": [torch.rand(frames, 20, 1, generator=g) * 1e5]})
-    write_frames_pickle(LAYOUTS["deforming_plate"], samples, str(tmp_path / "deforming_plate_dataset_train.pkl"))
+    LAYOUTS["deforming_plate"].write(samples, str(tmp_path / "deforming_plate_dataset_train.pkl"))
     dataset = DeformingPlate(str(tmp_path))
     for sample, item in zip(samples, dataset):
         expected = scene_from_frames(dataset.schema, sample, 0, 3)

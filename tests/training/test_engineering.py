@@ -10,7 +10,8 @@ from cae_runs import write_runs
 from torch_unisoma.datasets import FileRuns, Quantity
 from torch_unisoma.training import evaluate
 from torch_unisoma.training.convergence import verdict
-from torch_unisoma.training.engineering import EngineeringErrors, is_paper_metric, unit_name
+from torch_unisoma.data.units import unit_name
+from torch_unisoma.training.engineering import EngineeringErrors, is_paper_metric
 
 QUANTITIES = (Quantity("displacement", (0, 1, 2)), Quantity("S", (3,)))
 

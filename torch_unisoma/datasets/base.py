@@ -10,6 +10,7 @@ import torch
 from torch_geometric.data import Dataset, HeteroData
 
 from ..data.schema import SceneSchema
+from ..io.write import export_scene
 from ..transforms.knn import ObjectKNNGraph
 from ..data.quantity import Quantity
 from .scenes import scene_from_frames, trajectory_length
@@ -162,6 +163,20 @@ class SceneDataset(Dataset):
         """Trajectory ``i`` as it is at frame ``t`` (``t`` up to its last frame; targets zero):
         the solids and tools where they are then, for writing a rollout frame by frame."""
         return self._scene(i, t, t)
+
+    def export(self, data: HeteroData, prediction: torch.Tensor, directory: str,
+               stem: Optional[str] = None) -> list[str]:
+        r"""Writes ``prediction`` for item ``data`` as VTU files ParaView opens
+        (:func:`~torch_unisoma.io.export_scene`): the scene points, with the sample's
+        tetrahedra where it has them. ``stem`` names the files (default: the split and
+        the trajectory, and the frame for a rollout item, ``test003_frame007``)."""
+        i = int(data.trajectory)
+        if stem is None:
+            stem = f"{self.split}{i:03d}"
+            if self.task == "rollout" or self._every_increment:
+                stem += f"_frame{int(data.frame):03d}"
+        return export_scene(data, self.schema, directory, prediction, self.quantities, stem=stem,
+                            tets=self.samples[i].get("tets"))
 
     @property
     def num_trajectories(self) -> int:

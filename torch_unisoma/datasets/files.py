@@ -74,7 +74,8 @@ from typing import Callable, Iterator, Optional
 import torch
 from torch_geometric.data import HeteroData
 
-from ..training.engineering import unit_name
+from ..data.units import unit_name
+from ..io.write import export_scene
 from ..utils.atomic import atomic_path
 from .base import SPLITS, SceneDataset, load_processed
 from .manifest import processing_key, read_manifest, run_folders, split_runs
@@ -311,15 +312,14 @@ class FileRuns(SceneDataset):
         return {solid: list(m.get("cell_fields", ())) for solid, m in self._meshes[0].items()} if self._meshes else {}
 
     def meshes(self, i: int) -> dict:
-        r"""The original meshes (:class:`~torch_unisoma.io.read.SolidMesh`) of run ``i`` of this split."""
+        r"""The original meshes (:class:`~torch_unisoma.io.solids.SolidMesh`) of run ``i`` of this split."""
         return original_meshes(self._meshes[i], self.samples[i], self.schema)
 
     def export(self, data: HeteroData, prediction: torch.Tensor, directory: str, stem: Optional[str] = None) -> list[str]:
         r"""Writes ``prediction`` for item ``data`` onto its run's original meshes
         (every cell, the file's numbering, coordinates and units); see
-        :func:`~torch_unisoma.io.export_scene`."""
-        from ..io.write import export_scene
-
+        :func:`~torch_unisoma.io.export_scene`; ``stem`` names the files (default: the
+        run's name and the item's frame, ``run_003_frame000``)."""
         i = int(data.trajectory)
         stem = stem or f"{self.samples[i]['name']}_frame{int(data.frame):03d}"
         return export_scene(data, self.schema, directory, prediction, self.quantities, stem=stem,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Optional
 
 from .files import FileRuns
+from .paper import PAPER_DATASETS
 from .simulated import SimulatedScenes
 
 __all__ = ["make_dataset"]
@@ -14,8 +15,6 @@ def make_dataset(config: dict, split: str, task: Optional[str] = None, progress:
     r"""The dataset a validated run configuration (:mod:`torch_unisoma.config`) names for
     ``split``: simulated scenes, your own runs (:class:`FileRuns`) or a paper dataset;
     ``task`` overrides ``data.task``."""
-    from . import PAPER_DATASETS
-
     data = config["data"]
     task = task or data["task"]
     progress = progress and config["train"]["progress"]       # train.progress = false quiets every bar

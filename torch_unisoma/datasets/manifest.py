@@ -24,9 +24,10 @@ from typing import Any, Callable
 import numpy as np
 
 from ..data.schema import SceneSchema
+from ..io.exodus import is_exodus
 from .base import TASKS
 
-__all__ = ["read_manifest", "run_folders", "split_runs", "processing_key", "per_frame_files"]
+__all__ = ["read_manifest", "manifest_reference", "run_folders", "split_runs", "processing_key", "per_frame_files"]
 
 _SECTIONS = {"schema", "runs", "samples", "solids", "tools"}
 _RUNS = {"folders": None, "eval": 0.0, "test": 0.0, "seed": 0, "length_scale": 1.0}
@@ -90,6 +91,27 @@ _CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "seed": (_is_int, "an integer"),
 }
 _CHECKS["runs.test"] = _CHECKS["runs.eval"]
+_CHECKS["samples.task"] = (lambda v: (v in TASKS) or (isinstance(v, list) and len(v) > 0 and all(t in TASKS for t in v)
+                                                     and len(set(v)) == len(v)),
+                           "'longtime' or 'rollout', or a list of both")
+# [schema] is checked by SceneSchema itself; what each key is, for the reference
+_SCHEMA = {"deformable": (None, "a list of distinct solid names: the deformable solids"),
+           "rigid": ([], "a list of distinct solid names: the rigid tools"),
+           "loads": ([], "a list of rigid names, one per load: the solid each load comes from"),
+           "contacts": ([], "a list of [name, name] pairs of solids in contact")}
+
+
+def manifest_reference() -> list[dict]:
+    r"""Every key of a manifest: ``{"section", "key", "default", "expected"}`` per key, as
+    :func:`read_manifest` checks them (the manual's manifest reference is generated from
+    this, so that it says what the code accepts). A default of ``None`` under ``[runs]``
+    or for ``file`` means the key is required."""
+    rows = [{"section": "schema", "key": k, "default": d, "expected": e} for k, (d, e) in _SCHEMA.items()]
+    for section, defaults in (("runs", _RUNS), ("samples", _SAMPLES), ("solids.NAME", _SOLID), ("tools.NAME", _TOOL)):
+        for key, default in defaults.items():
+            check = f"{section}.{key}" if f"{section}.{key}" in _CHECKS else key
+            rows.append({"section": section, "key": key, "default": default, "expected": _CHECKS[check][1]})
+    return rows
 
 
 def _fail(path: str, message: str) -> ValueError:
@@ -155,8 +177,6 @@ def _solid(path: str, name: str, given: Any) -> dict:
 
 def per_frame_files(spec: dict) -> bool:
     r"""Whether a tool's ``file`` is a series, one surface or mesh per frame."""
-    from ..io.exodus import is_exodus
-
     file = spec["file"]
     return "{frame" in file or file.lower().endswith((".pvd", ".xdmf", ".xmf")) or is_exodus(file)
 
@@ -203,11 +223,8 @@ def read_manifest(path: str) -> dict:
     for key in ("folders", "eval", "test", "seed", "length_scale"):
         _check(path, f"runs.{key}", runs[key], f"runs.{key}")
     samples = _section(path, "samples", raw.get("samples", {}), _SAMPLES)
-    task = samples["task"]
-    tasks = [task] if isinstance(task, str) else task
-    if not (isinstance(tasks, list) and tasks and all(t in TASKS for t in tasks) and len(set(tasks)) == len(tasks)):
-        raise _fail(path, f"'samples.task' must be 'longtime' or 'rollout', or a list of both, got {task!r}")
-    samples["task"] = tuple(tasks)
+    _check(path, "samples.task", samples["task"], "samples.task")
+    samples["task"] = (samples["task"],) if isinstance(samples["task"], str) else tuple(samples["task"])
     _check(path, "samples.input_frame", samples["input_frame"], "samples.input_frame")
     _check(path, "samples.target_frame", samples["target_frame"], "samples.target_frame")
     if _is_int(samples["target_frame"]) and samples["target_frame"] <= samples["input_frame"]:

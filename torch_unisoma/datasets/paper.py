@@ -22,6 +22,7 @@ import torch
 from ..data.schema import SceneSchema
 from .base import SceneDataset, load_processed
 from ..data.quantity import Quantity
+from ..io.pickles import write_frames_pickle
 from ..utils.atomic import atomic_path
 
 __all__ = [
@@ -34,7 +35,7 @@ __all__ = [
     "BilateralStamping",
     "UnilateralStamping",
     "CavityExtruding",
-    "write_frames_pickle",
+    "PAPER_DATASETS",
 ]
 
 DISPLACEMENT = Quantity("displacement", (0, 1, 2))
@@ -62,6 +63,17 @@ class Layout:
     static: tuple[str, ...] = ()      # rigids stored once, not per frame
     stress: Optional[tuple[str, float]] = None   # (key, scale) of a per-frame stress
     quantities: tuple[Quantity, ...] = (DISPLACEMENT,)
+
+    def write(self, samples, path: str) -> str:
+        r"""Writes samples of this package (``{'deformable', 'rigid', 'extra'}`` lists of
+        per-frame tensors, as :class:`~torch_unisoma.datasets.SimulatedScenes` holds
+        them) as a published pickle of this ``'frames'`` layout, the inverse of
+        :func:`read_frames_sample`: see :func:`torch_unisoma.io.write_frames_pickle`."""
+        if self.kind != "frames":
+            raise ValueError(f"write_frames_pickle: layout {self.name!r} is {self.kind!r}, not 'frames'")
+        return write_frames_pickle(path, samples, [self.keys[s] for s in self.schema.deformable],
+                                   [self.keys[s] for s in self.schema.rigid],
+                                   static=[self.keys[s] for s in self.static], stress=self.stress)
 
 
 def _where(path: str, i: int, key: str) -> str:
@@ -156,36 +168,6 @@ def read_frames_sample(layout: Layout, sample, path: str, i: int, task: str, fra
     if stress is not None:
         out["extra"] = [tensor(stress[keep][:, :, None])]
     return out
-
-
-def write_frames_pickle(layout: Layout, samples, path: str) -> str:
-    r"""Writes samples of this package (``{'deformable', 'rigid', 'extra'}`` lists of
-    per-frame tensors, as :class:`~torch_unisoma.datasets.SimulatedScenes` holds
-    them) as a published pickle of a ``'frames'`` layout: the inverse of
-    :func:`read_frames_sample`. A deforming-plate pickle gets the plate's positions,
-    the actuator's and the first extra quantity as its stress (divided by the
-    layout's scale, so that reading it back gives the same numbers). Written
-    through a temporary file."""
-    if layout.kind != "frames":
-        raise ValueError(f"write_frames_pickle: layout {layout.name!r} is {layout.kind!r}, not 'frames'")
-    schema = layout.schema
-    raw = []
-    for i, sample in enumerate(samples):
-        item = {}
-        for j, solid in enumerate(schema.deformable):
-            item[layout.keys[solid]] = np.asarray(sample["deformable"][j], dtype=np.float32)
-        for j, solid in enumerate(schema.rigid):
-            frames = np.asarray(sample["rigid"][j], dtype=np.float32)
-            item[layout.keys[solid]] = frames[:1].reshape(-1, 3) if solid in layout.static else frames
-        if layout.stress is not None:
-            if not sample.get("extra"):
-                raise ValueError(f"write_frames_pickle: sample {i} has no extra quantity for {layout.stress[0]!r}")
-            key, scale = layout.stress
-            item[key] = np.asarray(sample["extra"][0][..., 0], dtype=np.float64) / scale
-        raw.append(item)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        pickle.dump(raw, f)
-    return path
 
 
 def read_stamping_sample(layout: Layout, sample, path: str, i: int) -> dict:
@@ -416,3 +398,15 @@ class CavityExtruding(PaperDataset):
     squeezed by four grippers; rollout. See :class:`PaperDataset` for the arguments."""
 
     layout = LAYOUTS["cavity_extruding"]
+
+
+# every paper dataset by the name a configuration gives it (data.scene)
+PAPER_DATASETS = {
+    "deforming_plate": DeformingPlate,
+    "cavity_grasping": CavityGrasping,
+    "tissue_manipulation": TissueManipulation,
+    "rice_grip": RiceGrip,
+    "bilateral_stamping": BilateralStamping,
+    "unilateral_stamping": UnilateralStamping,
+    "cavity_extruding": CavityExtruding,
+}

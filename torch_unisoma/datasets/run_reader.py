@@ -21,7 +21,8 @@ from torch_geometric.data import HeteroData
 
 from ..data.schema import SceneSchema
 from ..data.validate import validate_scene
-from ..io.read import SolidMesh, read_tool
+from ..io.solids import SolidMesh
+from ..io.tools import read_tool
 from ..io.series import frame_numbers, read_frames
 from .manifest import per_frame_files
 from ..data.quantity import Quantity

@@ -9,7 +9,7 @@ extra):
 - points from ``coordx/coordy/coordz`` (or ``coord``), in float64;
 - one cell block per ``connect{b}``, in block order, typed by its ``elem_type``;
 - per time step, every nodal variable ``vals_nod_var{i}`` under its own name
-  (``disp_x``, ``disp_y``, ...; :meth:`~torch_unisoma.io.read.SolidMesh.field` joins
+  (``disp_x``, ``disp_y``, ...; :meth:`~torch_unisoma.io.solids.SolidMesh.field` joins
   ``_x/_y/_z`` components into one vector) and every element variable
   ``vals_elem_var{i}eb{b}`` as cell data, NaN in a block that does not define it;
 - ``block`` keeps some element blocks (a part of a multi-part file) by name or id, and

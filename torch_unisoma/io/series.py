@@ -1,6 +1,6 @@
 r"""Time series of one solid, in the forms FE codes write them.
 
-``read_frames(spec, folder)`` returns one :class:`~torch_unisoma.io.read.SolidMesh`
+``read_frames(spec, folder)`` returns one :class:`~torch_unisoma.io.solids.SolidMesh`
 per frame, in time order, from any of:
 
 - a file-name pattern with a ``{frame}`` field (``'plate_{frame:03d}.vtu'``):
@@ -32,7 +32,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .exodus import is_exodus
-from .read import SolidMesh, check_finite_points, exodus_frames, read_mesh
+from .solids import SolidMesh, check_finite_points, exodus_frames, read_mesh
 
 __all__ = ["read_frames", "frame_pattern_files", "frame_numbers"]
 

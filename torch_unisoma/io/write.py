@@ -1,6 +1,6 @@
 r"""Scenes with predictions, targets and per-point error to VTU files ParaView opens.
 
-With the solids' original meshes (:class:`~torch_unisoma.io.read.SolidMesh`),
+With the solids' original meshes (:class:`~torch_unisoma.io.solids.SolidMesh`),
 the fields go onto every original point and cell (hexahedra, wedges, quadratic
 and mixed cells alike) in the file's own numbering and coordinates; points the
 scene left out (orphans) get NaN, and a field the file stores on cells is
@@ -23,8 +23,9 @@ from torch_geometric.data import HeteroData
 from ..data.schema import SceneSchema
 from ..data.quantity import Quantity
 from ..utils.atomic import atomic_path
+from .solids import SolidMesh, read_mesh, solid_mesh
 
-__all__ = ["write_vtu", "write_pvd", "export_scene", "export_item", "safe_name", "default_quantities"]
+__all__ = ["write_vtu", "write_pvd", "export_scene", "safe_name", "default_quantities"]
 
 
 def safe_name(name: str) -> str:
@@ -107,10 +108,8 @@ def _scene_frame(data: HeteroData) -> tuple[np.ndarray, float]:
 
 
 def _original_mesh(name: str, mesh):
-    r"""What ``meshes`` may hold for a solid: a :class:`~torch_unisoma.io.read.SolidMesh`,
+    r"""What ``meshes`` may hold for a solid: a :class:`~torch_unisoma.io.solids.SolidMesh`,
     the path of its file, or a ``meshio.Mesh``."""
-    from .read import SolidMesh, read_mesh, solid_mesh
-
     if isinstance(mesh, SolidMesh):
         return mesh
     if isinstance(mesh, (str, os.PathLike)):
@@ -139,7 +138,7 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
         tets (list[Tensor], optional): per deformable, tetrahedra indexing its
             points in their order within the object.
         meshes (dict, optional): deformable name → its original mesh: a
-            :class:`~torch_unisoma.io.read.SolidMesh` (:func:`~torch_unisoma.io.read_mesh`),
+            :class:`~torch_unisoma.io.solids.SolidMesh` (:func:`~torch_unisoma.io.read_mesh`),
             the file's path, or a ``meshio.Mesh``; the solid is then written on the
             original points and cells, matched through ``data['deformable'].node_id``.
             A quantity that the file stores as cell data (its targets were averaged
@@ -224,14 +223,3 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                     f"<vtkMultiBlockDataSet>{blocks}</vtkMultiBlockDataSet></VTKFile>\n")
         written.append(vtm)
     return written
-
-
-def export_item(dataset, data, prediction, directory: str, stem: str) -> list[str]:
-    r"""One item's prediction as VTU: a dataset that knows its original meshes
-    (:class:`~torch_unisoma.datasets.FileRuns`) writes onto them; others write their
-    scene points, with the simulated scenes' tetrahedra where the sample has them."""
-    if hasattr(dataset, "export"):
-        return dataset.export(data, prediction, directory)
-    sample = dataset.samples[int(data.trajectory)] if hasattr(dataset, "samples") else {}
-    return export_scene(data, dataset.schema, directory, prediction, dataset.quantities, stem=stem,
-                        tets=sample.get("tets"))

@@ -30,25 +30,14 @@ from torch import Tensor
 from ..ops import scatter_sum
 from .losses import group_index
 
-__all__ = ["ENGINEERING", "is_paper_metric", "EngineeringErrors", "unit_name"]
+__all__ = ["ENGINEERING", "is_paper_metric", "EngineeringErrors"]
 
 ENGINEERING = ("displacement", "displacement_max", "displacement_peak")
-
-_UNITS = {1.0: "m", 1e-3: "mm", 1e-2: "cm", 1e-6: "µm", 0.0254: "in", 0.3048: "ft"}
-
 
 def is_paper_metric(name: str) -> bool:
     r"""Whether ``name`` is one of the paper's relative L2 metrics (``geometry``, a target's
     relative L2), which the mean ``error`` and the default choice of ``best.pt`` average."""
     return name not in ENGINEERING and not name.endswith("_at_peak")
-
-
-def unit_name(length_scale: float) -> str:
-    r"""The name of the file unit that is ``length_scale`` metres."""
-    for scale, name in _UNITS.items():
-        if abs(length_scale - scale) <= 1e-9 * scale:
-            return name
-    return f"× {length_scale:g} m"
 
 
 def _amax(values: Tensor, group: Tensor, num_groups: int) -> Tensor:

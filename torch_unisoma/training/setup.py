@@ -8,6 +8,7 @@ import torch
 
 from ..models import MODELS
 from ..data.validate import validate_scene
+from .distributed import all_reduce_sum, world
 from .normalize import SceneNormalizer
 from .predictor import Predictor
 
@@ -35,8 +36,6 @@ def build_predictor(model: str, train_set, model_kwargs: Optional[Mapping[str, A
     fitted on every item of ``train_set`` (each validated once). Under
     ``torchrun`` each rank reads a share of the items and the sums are reduced
     across ranks, so every rank ends with the single-process statistics."""
-    from .distributed import all_reduce_sum, world
-
     rank, size = world()
     items = (_checked(train_set, i) for i in range(rank, len(train_set), size))
     return predictor_for(model, train_set.schema, train_set.in_channels, train_set.out_channels, items,

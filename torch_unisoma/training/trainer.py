@@ -15,6 +15,7 @@ from typing import Callable, Optional, Sequence
 
 import torch
 from torch_geometric.loader import DataLoader
+from tqdm.auto import tqdm
 
 from . import distributed
 from ..data.validate import MESH_EDGE
@@ -287,73 +288,100 @@ class Trainer:
         return torch.Generator().manual_seed(seed % (1 << 63))
 
     def _train(self) -> TrainState:
-        from tqdm.auto import tqdm
-
-        c = self.config
-        device = c.device
-        self.clock = RunClock(self.state, c.device)
-        governor = ThreadGovernor(log=self.log) if c.threads == "auto" and device == "cpu" else None
-        # one bar for the run: steps when epoch-bound, wall-clock seconds under a budget
-        total = c.budget if c.budget else c.epochs * self.steps_per_epoch
-        bar = tqdm(total=total, initial=min(total, self.state.wall_seconds if c.budget else self.state.step),
-                   desc="training", unit="s" if c.budget else "step",
-                   disable=None if c.progress and self.main else True,
-                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
-        saved_at = self.clock.wall()
-        self._evaluated_at = self.clock.wall()
-        while self.state.epoch < c.epochs and not self._out_of_budget():
-            epoch = self.state.epoch
-            self.predictor.train()
-            self.sampler.set_epoch(epoch)
-            batches = list(self.sampler)
-            first = self.state.batch                 # > 0 when resumed from within this epoch
-            loader = DataLoader(self.train_set, batch_sampler=batches[first:])
+        self.clock = RunClock(self.state, self.config.device)
+        governor = ThreadGovernor(log=self.log) if self.config.threads == "auto" and self.config.device == "cpu" \
+            else None
+        bar = self._progress_bar()
+        self._saved_at = self._evaluated_at = self.clock.wall()
+        while self.state.epoch < self.config.epochs and not self._out_of_budget():
+            batches = self._epoch_batches()
             losses = self.state.epoch_losses
-            for b, data in enumerate(loader, start=first):
+            for b, data in enumerate(DataLoader(self.train_set, batch_sampler=batches[self.state.batch:]),
+                                     start=self.state.batch):      # batch > 0 when resumed within the epoch
                 if self._out_of_budget() or self._stopping():
                     break
-                start = time.perf_counter()
-                loss = self.step(data.to(device), self._noise(epoch, b), batch=b)
-                if device.startswith("cuda"):
-                    torch.cuda.synchronize()
-                self._step_wall = time.perf_counter() - start
-                self.state.seconds += self._step_wall
-                self._agree()
-                self.state.step += 1
-                change = governor.step(self.clock.wall(), self.state.step) if governor is not None else None
-                if change:
-                    self.state.thread_changes.append(change)
-                self.state.batch = b + 1
-                losses.append(loss)
-                bar.update(max(0.0, min(self.state.wall_seconds, total) - bar.n) if c.budget else 1)
-                speed = self.state.step / max(self.state.seconds, 1e-9)
-                bar.set_postfix_str(f"epoch {epoch + 1}, loss {losses[-1]:#.4g}, lr {self.lr():.2e}, "
-                                    f"{speed:.1f} steps/s", refresh=False)
-                if (c.eval_interval and self.main and self.eval_set is not None
-                        and self.clock.wall() - self._evaluated_at >= c.eval_interval
-                        and b + 1 < len(batches) and not self._out_of_budget()):   # the epoch's end evaluates
-                    self._evaluate(f"epoch {epoch + 1}, step {self.state.step}", losses)
-                    saved_at = self.clock.wall()
-                if c.checkpoint_every and self.clock.wall() - saved_at >= c.checkpoint_every:
-                    self.clock.update()
-                    self._save("last.pt")
-                    saved_at = self.clock.wall()
+                losses.append(self._timed_step(data, b, governor))
+                self._show(bar, losses[-1])
+                self._evaluate_within_epoch(b, len(batches), losses)
+                self._checkpoint_within_epoch()
             if self._stopping():
                 bar.close()
                 self._save_interrupted(len(batches))
-            self.state.epoch += 1
-            self.state.batch, self.state.epoch_losses = 0, []
-            self.state.history.append(sum(losses) / max(len(losses), 1))
-            last_epoch = self.state.epoch >= c.epochs or self._out_of_budget()
-            if self.main and self.eval_set is not None and (self.state.epoch % c.eval_every == 0 or last_epoch):
-                self._evaluate(f"epoch {self.state.epoch}", [self.state.history[-1]])
-            self.clock.update()
-            self._save("last.pt")
-            saved_at = self.clock.wall()
-            distributed.barrier()          # the other ranks wait for rank 0's evaluation and checkpoint
+            self._end_epoch(losses)
         bar.close()
         self.clock.update()
         return self.state
+
+    def _progress_bar(self):
+        r"""One bar for the run: steps when epoch-bound, wall-clock seconds under a budget."""
+        c = self.config
+        self._bar_total = c.budget if c.budget else c.epochs * self.steps_per_epoch
+        return tqdm(total=self._bar_total,
+                    initial=min(self._bar_total, self.state.wall_seconds if c.budget else self.state.step),
+                    desc="training", unit="s" if c.budget else "step",
+                    disable=None if c.progress and self.main else True,
+                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} {unit} [{elapsed}<{remaining}{postfix}]")
+
+    def _epoch_batches(self) -> list:
+        r"""The batches of the epoch under way, in this rank's order for it."""
+        self.predictor.train()
+        self.sampler.set_epoch(self.state.epoch)
+        return list(self.sampler)
+
+    def _timed_step(self, data, b: int, governor: Optional[ThreadGovernor]) -> float:
+        r"""One optimiser step on batch ``b``, timed (the compute alone: what ``ms/step``
+        reports), counted, and shown to the thread governor; returns its loss."""
+        start = time.perf_counter()
+        loss = self.step(data.to(self.config.device), self._noise(self.state.epoch, b), batch=b)
+        if self.config.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        self._step_wall = time.perf_counter() - start
+        self.state.seconds += self._step_wall
+        self._agree()
+        self.state.step += 1
+        change = governor.step(self.clock.wall(), self.state.step) if governor is not None else None
+        if change:
+            self.state.thread_changes.append(change)
+        self.state.batch = b + 1
+        return loss
+
+    def _show(self, bar, loss: float) -> None:
+        c = self.config
+        bar.update(max(0.0, min(self.state.wall_seconds, self._bar_total) - bar.n) if c.budget else 1)
+        speed = self.state.step / max(self.state.seconds, 1e-9)
+        bar.set_postfix_str(f"epoch {self.state.epoch + 1}, loss {loss:#.4g}, lr {self.lr():.2e}, "
+                            f"{speed:.1f} steps/s", refresh=False)
+
+    def _evaluate_within_epoch(self, b: int, num_batches: int, losses: Sequence[float]) -> None:
+        r"""An evaluation every ``eval_interval`` seconds of wall-clock, for epochs that
+        outlast it (the epoch's end evaluates anyway)."""
+        c = self.config
+        if (c.eval_interval and self.main and self.eval_set is not None
+                and self.clock.wall() - self._evaluated_at >= c.eval_interval
+                and b + 1 < num_batches and not self._out_of_budget()):
+            self._evaluate(f"epoch {self.state.epoch + 1}, step {self.state.step}", losses)
+            self._saved_at = self.clock.wall()
+
+    def _checkpoint_within_epoch(self) -> None:
+        r"""``last.pt`` every ``checkpoint_every`` seconds, so that a killed run loses little."""
+        if self.config.checkpoint_every and self.clock.wall() - self._saved_at >= self.config.checkpoint_every:
+            self.clock.update()
+            self._save("last.pt")
+            self._saved_at = self.clock.wall()
+
+    def _end_epoch(self, losses: Sequence[float]) -> None:
+        r"""The epoch's mean loss, its evaluation (every ``eval_every`` epochs, and the last),
+        and ``last.pt``."""
+        self.state.epoch += 1
+        self.state.batch, self.state.epoch_losses = 0, []
+        self.state.history.append(sum(losses) / max(len(losses), 1))
+        last_epoch = self.state.epoch >= self.config.epochs or self._out_of_budget()
+        if self.main and self.eval_set is not None and (self.state.epoch % self.config.eval_every == 0 or last_epoch):
+            self._evaluate(f"epoch {self.state.epoch}", [self.state.history[-1]])
+        self.clock.update()
+        self._save("last.pt")
+        self._saved_at = self.clock.wall()
+        distributed.barrier()          # the other ranks wait for rank 0's evaluation and checkpoint
 
     def _evaluate(self, when: str, losses: Sequence[float]) -> None:
         """One evaluation: a point of the curve, the log line, and best.pt if it is the best."""

@@ -1,6 +1,5 @@
-r"""Scenes from the mesh files CAE users have: solids through meshio (VTU, XDMF,
-Abaqus ``.inp``, Gmsh ``.msh``, legacy VTK, ...), rigid tools through trimesh
-(STL, OBJ, PLY, including point clouds) or meshio.
+r"""Solids from the mesh files CAE users have, through meshio (VTU, XDMF,
+Abaqus ``.inp``, Gmsh ``.msh``, legacy VTK, Exodus II, ...).
 
 What the readers promise, whatever the file:
 
@@ -19,32 +18,21 @@ What the readers promise, whatever the file:
 """
 from __future__ import annotations
 
-import os
+import contextlib
+import io
 import urllib.parse
 import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Optional, Sequence
 
 import numpy as np
-import torch
-from torch_geometric.data import HeteroData
 
-from ..data.scene import make_scene
-from ..data.schema import SceneSchema
+from .abaqus import has_assembly, read_assembly
 from .exodus import is_exodus, read_exodus
+from .files import check_file, unreadable
 
-__all__ = ["SolidMesh", "read_mesh", "read_solid", "read_tool", "scene_from_files", "check_motion",
-           "TOOL_SURFACE_FORMATS"]
-
-# Tools in these formats are read with trimesh (surfaces and point clouds); others with meshio.
-TOOL_SURFACE_FORMATS = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf")
-
-
-def _exists(path: str, what: str) -> None:
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{what}: file {path!r} does not exist")
-    if os.path.getsize(path) == 0:
-        raise ValueError(f"{what}: file {path!r} is empty")
+__all__ = ["SolidMesh", "read_mesh", "read_solid", "solid_mesh", "exodus_frames", "check_finite_points",
+           "warn_orphans"]
 
 
 def _field_key(name: str) -> str:
@@ -156,49 +144,7 @@ class SolidMesh:
         return (total / np.maximum(count, 1)[:, None])[self.used]
 
 
-def cut_short(path: str) -> Optional[str]:
-    r"""How ``path`` shows that it ends before its data does, or ``None``: an XML file
-    (VTK, XDMF) without its closing tag, a binary STL shorter than its triangle count
-    says. A reader's own message for such a file rarely says so."""
-    try:
-        size = os.path.getsize(path)
-        with open(path, "rb") as f:
-            head = f.read(84)
-            f.seek(max(0, size - 256))
-            tail = f.read().rstrip()
-    except OSError:
-        return None
-    text = head.lstrip()
-    if text.startswith(b"<"):
-        for root in (b"VTKFile", b"Xdmf"):
-            if root in head and not tail.endswith(b"</" + root + b">"):
-                return f"it ends without the closing </{root.decode()}> tag"
-        return None
-    if path.lower().endswith(".stl") and not text.lower().startswith(b"solid") and len(head) == 84:
-        triangles = int(np.frombuffer(head[80:84], dtype="<u4")[0])
-        if size < 84 + 50 * triangles:
-            return (f"its header counts {triangles} triangles, {84 + 50 * triangles} bytes, but it has {size}; "
-                    "or it is corrupt")
-    return None
-
-
-def unreadable(what: str, path: str, reader: str, detail: str = "") -> ValueError:
-    r"""The error for a file that ``reader`` could not read, saying so plainly when the
-    file is cut short (a truncated copy, or one still being written)."""
-    short = cut_short(path)
-    if short:
-        return ValueError(f"{what}: {path!r} is cut short ({short}): a truncated copy, or a file still "
-                          "being written?")
-    ended = any(word in detail.lower() for word in ("eof", "end of file", "unexpected end", "cannot reshape",
-                                                     "buffer is smaller", "truncat"))
-    return ValueError(f"{what}: {reader} cannot read {path!r}" + (f": {detail}" if detail else "")
-                      + (" (the file may be cut short: fewer values than it announces)" if ended else ""))
-
-
 def _meshio_read(path: str, what: str):
-    import contextlib
-    import io
-
     import meshio
 
     # meshio prints its readers' complaints (stdout) and its verdict (stderr); they belong in the one error
@@ -219,9 +165,7 @@ def read_mesh(path: str, what: str = "read_solid", instance: Optional[str] = Non
     r"""The whole mesh of ``path`` (see :class:`SolidMesh`). ``instance`` picks one
     ``*Instance`` of an Abaqus deck with an assembly (default: all of them); ``step``
     the time step of an Exodus file whose fields are read (``-1``: the last)."""
-    from .abaqus import has_assembly, read_assembly
-
-    _exists(path, what)
+    check_file(path, what)
     if is_exodus(path):       # meshio would read its first time step only, with a warning
         return exodus_frames(path, what, steps=slice(step, step + 1 if step != -1 else None))[0]
     if step != 0:
@@ -300,7 +244,7 @@ def check_finite_points(points: np.ndarray, path: str, what: str) -> None:
                          f"(the first: point {int(np.flatnonzero(bad)[0])} of those its cells use)")
 
 
-def _warn_orphans(mesh: SolidMesh) -> None:
+def warn_orphans(mesh: SolidMesh) -> None:
     if mesh.num_orphans:
         warnings.warn(f"{mesh.path}: {mesh.num_orphans} point(s) used by no cell (orphans or reference nodes) "
                       f"dropped; the solid has {len(mesh.used)} points", stacklevel=3)
@@ -311,160 +255,5 @@ def read_solid(path: str, fields: Sequence[str] = (), instance: Optional[str] = 
     r"""Points ``[N, 3]`` (float64) of a solid mesh, orphans dropped, and the named
     fields on them, each ``[N, C]`` (point data, or cell data averaged onto points)."""
     mesh = read_mesh(path, "read_solid", instance)
-    _warn_orphans(mesh)
+    warn_orphans(mesh)
     return mesh.points[mesh.used], {name: mesh.field(name) for name in fields}
-
-
-def _load_trimesh(path: str, what: str = "read_tool"):
-    import trimesh
-
-    short = cut_short(path)     # trimesh reads a cut-short binary STL as fewer triangles, without a word
-    if short:
-        raise unreadable(what, path, "trimesh")
-    try:
-        loaded = trimesh.load(path)
-    except SystemExit:
-        raise unreadable(what, path, "trimesh") from None
-    except Exception as error:
-        raise unreadable(what, path, "trimesh", f"{type(error).__name__}: {error}") from None
-    if isinstance(loaded, trimesh.Scene):
-        geometries = list(loaded.dump()) if len(loaded.geometry) else []
-        meshes = [g for g in geometries if isinstance(g, trimesh.Trimesh)]
-        if meshes:
-            return trimesh.util.concatenate(meshes)
-        clouds = [np.asarray(g.vertices) for g in geometries if len(getattr(g, "vertices", ()))]
-        return trimesh.PointCloud(np.concatenate(clouds)) if clouds else trimesh.PointCloud(np.zeros((0, 3)))
-    return loaded
-
-
-def read_tool(path: str, num_points: Optional[int] = None, seed: int = 0, what: str = "read_tool") -> np.ndarray:
-    r"""Points ``[M, 3]`` (float64) of a rigid tool.
-
-    Surfaces (STL, OBJ, PLY, ...) give their vertices, or with ``num_points``
-    exactly that many points on the surface: trimesh's even sampling, topped up
-    by area-weighted sampling where it returns fewer. Point clouds (a PLY of
-    vertices only) give their points, or ``num_points`` of them drawn without
-    replacement. Other formats are read with meshio (their used points). ``what``
-    names the tool in errors.
-    """
-    import trimesh
-
-    _exists(path, what)
-    if num_points is not None and (not isinstance(num_points, (int, np.integer)) or num_points < 1):
-        raise ValueError(f"{what}: {path!r}: num_points must be a positive integer, got {num_points!r}")
-    if not path.lower().endswith(TOOL_SURFACE_FORMATS):
-        mesh = read_mesh(path, what)
-        vertices = mesh.points[mesh.used]
-        faces = None
-    else:
-        loaded = _load_trimesh(path, what)
-        vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-        faces = getattr(loaded, "faces", None)
-        if faces is not None and len(faces) == 0:
-            faces = None
-    if len(vertices) == 0:
-        raise ValueError(f"{what}: {path!r} has no vertices")
-    check_finite_points(vertices, path, what)
-    if num_points is None:
-        return vertices
-    rng = np.random.default_rng(seed)
-    if faces is None:
-        if num_points > len(vertices):
-            raise ValueError(f"{what}: {path!r} is a point cloud of {len(vertices)} points; "
-                             f"cannot take {num_points}")
-        return vertices[np.sort(rng.choice(len(vertices), num_points, replace=False))]
-    surface = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    if not surface.area > 0:
-        raise ValueError(f"{what}: {path!r}: the surface has zero area; cannot sample points on it")
-    points, _ = trimesh.sample.sample_surface_even(surface, num_points, seed=seed)
-    points = np.asarray(points, dtype=np.float64)[:num_points]
-    if len(points) < num_points:
-        extra, _ = trimesh.sample.sample_surface(surface, num_points - len(points), seed=seed + 1)
-        points = np.concatenate([points, np.asarray(extra, dtype=np.float64)])
-    return points
-
-
-def check_motion(name: str, motion, num_points: int) -> np.ndarray:
-    r"""A tool's motion as ``[M, 3]`` float64: a vector ``[3]`` for all points, or one per point."""
-    value = np.asarray(motion, dtype=np.float64)
-    if value.shape == (3,):
-        return np.broadcast_to(value, (num_points, 3)).copy()
-    if value.shape == (num_points, 3):
-        return value
-    raise ValueError(f"motion of tool {name!r}: expected a vector [3] or one per point [{num_points}, 3], "
-                     f"got shape {list(value.shape)}")
-
-
-def scene_from_files(schema: SceneSchema, solids: Mapping[str, str], tools: Mapping[str, str] = {},
-                     motions: Mapping[str, Sequence[float]] = {}, features: Sequence[str] = (),
-                     targets: Sequence[str] = (), tool_points: Optional[int] = None,
-                     origin: Optional[Sequence[float]] = None, length_scale: float = 1.0,
-                     length_targets: Sequence[str] = (), step: int = 0) -> HeteroData:
-    r"""One scene of ``schema`` from files.
-
-    Coordinates are read in float64; the scene's positions are ``(points -
-    origin) * length_scale`` in float32, and the scene keeps ``data.origin``
-    ([1, 3] float64, in file units) and ``data.length_scale`` for export.
-    ``data['deformable'].node_id`` gives each point's index in its file.
-
-    Args:
-        schema (SceneSchema): the scene's solids, loads, contacts.
-        solids (dict): deformable name → mesh file (meshio).
-        tools (dict): rigid name → surface file (trimesh) or solid mesh (meshio).
-        motions (dict): for each load's solid, its motion (file units): a vector [3]
-            or per point [M, 3].
-        features (list[str]): fields appended to the coordinates as input features.
-        targets (list[str]): fields stacked as targets ``y``.
-        tool_points (int, optional): sample exactly this many surface points per tool
-            instead of taking its vertices.
-        origin (list[float], optional): subtracted from every coordinate; default the
-            centre of the first deformable's bounding box.
-        length_scale (float, optional): metres (or the unit you train in) per file
-            unit; it scales coordinates, motions and the ``length_targets``.
-            (default: ``1.0``)
-        length_targets (list[str], optional): the targets that are lengths
-            (a displacement field), scaled with the coordinates. (default: ``()``)
-        step (int, optional): the time step of the solids' Exodus files at which
-            ``features`` and ``targets`` are read (``-1``: the last; the points are
-            the mesh's either way). (default: ``0``)
-    """
-    for kind, names, given in (("deformable", schema.deformable, solids), ("rigid", schema.rigid, tools)):
-        missing = [n for n in names if n not in given]
-        if missing:
-            raise ValueError(f"scene_from_files: no file for {kind} solid(s) {missing}")
-    meshes = {name: read_mesh(solids[name], "scene_from_files", step=step) for name in schema.deformable}
-    for mesh in meshes.values():
-        _warn_orphans(mesh)
-    first = meshes[schema.deformable[0]]
-    points0 = first.points[first.used]
-    centre = np.asarray(origin, dtype=np.float64) if origin is not None else (points0.min(0) + points0.max(0)) / 2
-    to_scene = lambda p: torch.from_numpy(((p - centre) * length_scale).astype(np.float32))  # noqa: E731
-    deformable, positions, ys, node_ids = [], [], [], []
-    for name in schema.deformable:
-        mesh = meshes[name]
-        pos = to_scene(mesh.points[mesh.used])
-        extra = [torch.from_numpy(mesh.field(f, "scene_from_files").astype(np.float32)) for f in features]
-        deformable.append(torch.cat([pos] + extra, dim=1))
-        positions.append(pos)
-        node_ids.append(torch.from_numpy(mesh.used))
-        if targets:
-            columns = [mesh.field(t, "scene_from_files") * (length_scale if t in length_targets else 1.0)
-                       for t in targets]
-            ys.append(torch.from_numpy(np.concatenate(columns, axis=1).astype(np.float32)))
-    rigid = {}
-    for name in schema.rigid:
-        rigid[name] = read_tool(tools[name], tool_points)
-    loads = []
-    for name in schema.loads:
-        if name not in rigid:
-            raise ValueError(f"scene_from_files: load from {name!r}, which is not a rigid tool of the schema")
-        if name not in motions:
-            raise ValueError(f"scene_from_files: no motion given for the load of {name!r}")
-        motion = check_motion(name, motions[name], len(rigid[name])) * length_scale
-        loads.append(torch.cat([to_scene(rigid[name]), torch.from_numpy(motion.astype(np.float32))], dim=1))
-    data = make_scene(schema, deformable, [to_scene(rigid[n]) for n in schema.rigid], loads,
-                      deformable_pos=positions, targets=ys or None)
-    data["deformable"].node_id = torch.cat(node_ids)
-    data.origin = torch.from_numpy(centre).view(1, 3)
-    data.length_scale = torch.tensor([float(length_scale)], dtype=torch.float64)
-    return data
