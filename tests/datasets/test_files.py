@@ -1,6 +1,7 @@
 r"""FileRuns: a folder of FE runs, described by a manifest, as a dataset."""
 import os
 import shutil
+import signal
 
 import meshio
 import numpy as np
@@ -113,6 +114,58 @@ def test_processed_per_run_and_only_the_changed_run_again(tmp_path, monkeypatch)
     open(manifest, "w").write(text.replace("length_scale = 1e-3", "length_scale = 1e-2"))
     FileRuns(manifest, "train", progress=False)
     assert sorted(read[2:]) == ["run_000", "run_002", "run_003", "run_004"]
+
+
+def test_ctrl_c_while_reading_runs_keeps_every_run_already_read(tmp_path, monkeypatch):
+    manifest = write_runs(str(tmp_path), 4, 3)
+    real = run_reader.read_run
+    read = []
+
+    def interrupted_at_the_second(manifest, name, *args, **kwargs):
+        if read:
+            raise KeyboardInterrupt                     # Ctrl-C while the second run is read
+        read.append(name)
+        return real(manifest, name, *args, **kwargs)
+
+    monkeypatch.setattr(files, "read_run", interrupted_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        FileRuns(manifest, "train", progress=False)
+    assert read == ["run_000"]
+    again = []
+
+    def counting(manifest, name, *args, **kwargs):
+        again.append(name)
+        return real(manifest, name, *args, **kwargs)
+
+    monkeypatch.setattr(files, "read_run", counting)
+    rerun = FileRuns(manifest, "train", progress=False)
+    assert again == ["run_001", "run_002", "run_003"]           # run_000 is kept, not read again
+    assert rerun.run_names == ["run_000", "run_001"] and len(rerun) == 2
+
+
+def test_ctrl_c_just_as_a_run_is_saved_waits_until_the_index_lists_it(tmp_path, monkeypatch):
+    manifest = write_runs(str(tmp_path), 4, 3)
+    real_save = torch.save
+
+    def save_then_ctrl_c(obj, path, *args, **kwargs):
+        real_save(obj, path, *args, **kwargs)
+        if os.path.basename(path).startswith("run_000"):
+            os.kill(os.getpid(), signal.SIGINT)          # between the run's file and the index
+
+    monkeypatch.setattr(torch, "save", save_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        FileRuns(manifest, "train", progress=False)
+    monkeypatch.setattr(torch, "save", real_save)
+    read = []
+    real = run_reader.read_run
+
+    def counting(manifest, name, *args, **kwargs):
+        read.append(name)
+        return real(manifest, name, *args, **kwargs)
+
+    monkeypatch.setattr(files, "read_run", counting)
+    FileRuns(manifest, "train", progress=False)
+    assert read == ["run_001", "run_002", "run_003"]
 
 
 def test_the_cache_can_go_elsewhere_and_an_unwritable_one_is_named(tmp_path):

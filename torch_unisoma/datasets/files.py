@@ -73,10 +73,12 @@ from typing import Callable, Iterator, Optional
 
 import torch
 from torch_geometric.data import HeteroData
+from tqdm.auto import tqdm
 
 from ..data.units import unit_name
 from ..io.write import export_scene
 from ..utils.atomic import atomic_path
+from ..utils.signals import interrupts_deferred
 from .base import SPLITS, SceneDataset, load_processed
 from .manifest import processing_key, read_manifest, run_folders, split_runs
 from .run_reader import original_meshes, read_run, target_frame, with_file_frame
@@ -213,8 +215,6 @@ class FileRuns(SceneDataset):
     def _refresh(self) -> None:
         r"""Reprocesses the runs whose files or reading settings changed (only those), removes
         what no matched run needs, and checks that every run gives the same fields."""
-        from tqdm.auto import tqdm
-
         self._refreshed = True
         settings = processing_key(self.manifest)
         runs = self._read_index().get("runs", {})
@@ -224,12 +224,14 @@ class FileRuns(SceneDataset):
         index = {"format": _FORMAT, "manifest": self.manifest["path"], "runs": runs}
         for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
             item = read_run(self.manifest, name, folder)
-            with self._writing():
+            # after every run, its file and the index that lists it: Ctrl-C waits for both,
+            # so an interruption loses at most the run being read
+            with self._writing(), interrupts_deferred():
                 with atomic_path(self._run_path(name)) as tmp:
                     torch.save(item, tmp)
                 runs[name] = {"key": keys[name], "info": json.loads(json.dumps(item["info"])),
                               "fields": item["fields"]}
-                self._write_index(index)          # after every run: an interruption loses at most one
+                self._write_index(index)
         with self._writing():
             self._remove_stale(runs)
             self._write_index(index)
