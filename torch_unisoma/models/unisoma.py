@@ -14,7 +14,6 @@ from ..nn import EdgeAugmentedSlice, FFN, SliceDecoder, UnisomaProcessor
 from ..nn import fast as fast_path
 from ..nn import low_memory
 from ..nn.init import reset_linear
-from ..nn.precision import autocast_off, float32
 from ..nn.segment import Segments
 from ..utils.checks import check_positive_ints
 from .base import SchemaModel
@@ -70,11 +69,11 @@ class Unisoma(SchemaModel):
         mlp_ratio (int, optional): FFN hidden width over :math:`C`. (default: ``4``)
         use_edges (bool, optional): slice deformables with their mesh edges
             (paper Eq. 1). (default: ``True``)
-        fast (bool or FastPath, optional): compute by the exact rewrites of
-            :mod:`torch_unisoma.nn.fast` (folded slice maps, stacked rigid and load
-            slices and contacts, blocked FFNs); ``False`` runs every layer's equations
-            as written. The thresholds are :class:`~torch_unisoma.nn.FastPath`'s fields.
-            (default: ``True``)
+        fast (bool or FastPath, optional): the shorthand passed down to every layer,
+            which then picks its own form (:mod:`torch_unisoma.nn.fast`: folded slice maps,
+            stacked rigid and load slices and contacts, blocked FFNs with a recomputed
+            GELU); ``False`` runs every layer's equations as written. The thresholds are
+            :class:`~torch_unisoma.nn.FastPath`'s fields. (default: ``True``)
         memory (str, optional): ``"default"`` keeps each deformable point's activations
             for the backward pass (fastest on small scenes); ``"low"`` keeps none: the
             points go in blocks of ``block_points`` and the backward pass recomputes them
@@ -217,20 +216,12 @@ class Unisoma(SchemaModel):
 
     def encode_linear(self, data: HeteroData, node_type: str, encoders: Sequence[nn.Linear],
                       slices: Sequence[EdgeAugmentedSlice], objects: Sequence[int], num_scenes: int) -> list[Tensor]:
-        """Tokens [S, M, C] of each rigid or load object in ``objects`` (its points never change)."""
+        """Tokens [S, M, C] of each rigid or load object in ``objects`` (its points never
+        change), in the form the slices choose (:meth:`EdgeAugmentedSlice.slice_objects`)."""
         part = self._partition(data, node_type, num_scenes)
         inputs, index = part.split(data[node_type].x), part.scene_index()
-        if self.fast is None:
-            return [slicer(encoder(inputs[o]), index[o], ptr=part.scene_ptr(o))[0]
-                    for encoder, slicer, o in zip(encoders, slices, objects)]
-        # the encoders are linear: folded into the slices, and from stack_min_objects
-        # objects all of them in one pass (EdgeAugmentedSlice.linear_slice, .stacked_linear_slices)
-        segments = [Segments.of(index[o], part.scene_ptr(o)) for o in objects]
-        with autocast_off(data[node_type].x.device.type):
-            us = [float32(inputs[o]) for o in objects]
-            if len(objects) >= self.fast.stack_min_objects:
-                return list(EdgeAugmentedSlice.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
-            return [s.linear_slice(e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
+        return EdgeAugmentedSlice.slice_objects(slices, encoders, [inputs[o] for o in objects],
+                                                [index[o] for o in objects], [part.scene_ptr(o) for o in objects])
 
     def streams(self, num_points: int) -> bool:
         """Whether a deformable object of ``num_points`` points (over the batch) takes

@@ -7,8 +7,12 @@ they return tokens [S, M, C] and what the next layer needs. Never ``HeteroData``
 In the paper's order: :class:`EdgeAugmentedSlice` (Eq. 1), :class:`TokenAttention`,
 :class:`ContactModule`, :class:`AdaptiveAllocation`, :class:`DeformationModule`,
 :class:`UnisomaProcessor`, :class:`SliceDecoder`; :class:`SliceAttention` is slice →
-attention → deslice in one call. Every layer takes ``fast`` (:mod:`.fast`): the exact
-rewrites by default, the equations as written with ``fast=False``.
+attention → deslice in one call. Each layer's ``forward`` is its equation as written;
+its exact rewrites are methods of the same class behind options named for what they do
+(``EdgeAugmentedSlice(fold_maps=, stack_objects_from=)``,
+``ContactModule(stack_contacts_from=)``, ``FFN(recompute_gelu=, pad_autocast_rows=)``),
+and the layer picks its form from them. ``fast`` is the shorthand that sets them all
+(:mod:`.fast`): on by default, the equations as written with ``fast=False``.
 """
 from .allocation import AdaptiveAllocation
 from .attention import TokenAttention

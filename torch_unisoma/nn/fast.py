@@ -1,35 +1,42 @@
-r"""Which exact rewrites the layers compute by: :class:`FastPath`.
+r"""The exact rewrites of the layers, and the ``fast`` shorthand that sets them.
 
-Every layer of :mod:`torch_unisoma.nn` takes ``fast`` (default ``True``): a
-:class:`FastPath`, ``True`` for the default one, or ``False`` for the readable
-form, which computes the paper's equations as written. Both compute the same
-function; the tests hold them equal, forward and backward. Each rewrite is a method
-of the layer it rewrites, beside its readable ``forward``:
+Each layer of :mod:`torch_unisoma.nn` holds its equation as its readable ``forward``
+and its exact rewrites as methods of the same class, behind constructor options named
+for what they do; the layer picks its form from those options and its inputs, and the
+tests hold every form equal to the readable one, forward and backward:
 
-- **Slice** (:meth:`EdgeAugmentedSlice.slice_weights <torch_unisoma.nn.EdgeAugmentedSlice.slice_weights>`,
-  ``point_sums``, ``edge_sums``): the chain
-  :math:`\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) / \tau` is
-  folded into one :math:`C \to M` map; :math:`\mathbf{W}_f` acts on the :math:`M`
-  weighted sums instead of the :math:`N` points; the edge branch's width-1 input is
-  summed before it is widened. No :math:`N \times C` feature or :math:`E \times C`
-  edge tensor is formed.
-- **Linear encoder + slice** (rigids and loads: ``EdgeAugmentedSlice.linear_slice``,
-  ``.stacked_linear_slices``): the encoder folds into the slice map as well, and from
-  ``stack_min_objects`` objects of a kind all of them are sliced in one pass of batched
-  products (weights stacked at run time, segments zero-padded).
-- **Contacts** (``ContactModule.stacked``, ``TokenAttention.stacked``): from
-  ``stack_min_contacts`` pairs, a processor's contact modules run as one stacked pass.
-- **FFN** (``FFN._fast_forward``): the GELU output is recomputed in the backward pass
-  instead of stored, and both passes go through blocks of rows (from
-  ``ffn_min_elements`` hidden values), whose temporaries on CPU are buffers kept between
-  calls (fresh memory costs more to touch than the GELU); under CPU autocast the rows
-  are zero-padded to a multiple of ``autocast_row_bucket`` so that scenes of varying
-  sizes reuse a few bf16 kernels.
+- :class:`~torch_unisoma.nn.EdgeAugmentedSlice`, ``fold_maps``: the chain
+  :math:`\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) / \tau` folded
+  into one :math:`C \to M` map (:meth:`~torch_unisoma.nn.EdgeAugmentedSlice.folded_slice_map`),
+  :math:`\mathbf{W}_f` on the :math:`M` weighted sums instead of the :math:`N` points, the
+  edge branch's width-1 input summed before it is widened, and a linear encoder folded
+  into the slice map as well (``linear_slice``: rigids and loads). No :math:`N \times C`
+  feature or :math:`E \times C` edge tensor is formed.
+- :class:`~torch_unisoma.nn.EdgeAugmentedSlice`, ``stack_objects_from``: from this many
+  objects of a kind (rigids, loads), all of them are sliced in one pass of batched
+  products (``stacked_linear_slices``, weights stacked at run time, segments
+  zero-padded); :meth:`~torch_unisoma.nn.EdgeAugmentedSlice.slice_objects` chooses.
+- :class:`~torch_unisoma.nn.ContactModule`, ``stack_contacts_from``: from this many
+  contact pairs, a processor's contact modules run as one stacked pass
+  (``ContactModule.stacked``, with ``TokenAttention.stacked``);
+  :meth:`~torch_unisoma.nn.ContactModule.constraints` chooses.
+- :class:`~torch_unisoma.nn.FFN`, ``recompute_gelu``: from ``ffn_min_elements`` hidden
+  values in training, the GELU is recomputed in the backward pass instead of stored, and
+  both passes go through blocks of rows, whose temporaries on CPU are buffers kept
+  between calls; ``pad_autocast_rows``: under CPU autocast the rows are zero-padded to a
+  multiple of ``autocast_row_bucket``, so that scenes of varying sizes reuse a few bf16
+  kernels.
 
-The thresholds are this dataclass's fields; what each rewrite bought, and how the
-defaults were chosen, is measured in ``benchmarks/RESULTS.md`` ("The fast form's thresholds").
-The stacked modules keep their weights in their own modules, so the ``state_dict``
-keeps the authors' layout; autograd routes each gradient back to its module.
+``fast`` is a shorthand, on every layer that has rewrites and on the models, that sets
+these options at once: ``True`` (the default) turns each on with the thresholds of the
+default :class:`FastPath`, a :class:`FastPath` (or a dict of its fields) with its
+thresholds, ``False`` turns every rewrite off (the paper's equations as written). An
+option named beside it wins over what ``fast`` says for it. Setting ``layer.fast``
+later sets them again. The thresholds, and what each rewrite bought, are measured in
+``benchmarks/RESULTS.md``. The stacked forms keep their weights in their own modules, so
+the ``state_dict`` keeps the authors' layout; autograd routes each gradient back to its
+module. The low-memory form of a deformable's point stage, which spans its encoder,
+slice and decoder, is the model's ``memory`` option (:mod:`torch_unisoma.nn.low_memory`).
 """
 from __future__ import annotations
 
@@ -39,12 +46,13 @@ from typing import Iterable, Optional, Union
 import torch
 from torch import Tensor
 
-__all__ = ["FastPath", "resolve"]
+__all__ = ["FastPath", "resolve", "FastOption"]
 
 
 @dataclasses.dataclass(frozen=True)
 class FastPath:
-    r"""Which exact rewrites run, and from what size.
+    r"""The sizes from which the layers' exact rewrites run: what ``fast`` gives each
+    layer's options (see the module's docstring).
 
     Args:
         stack_min_objects (int, optional): rigid or load objects of a model from which

@@ -22,8 +22,8 @@ class NormedMLP(nn.Sequential):
         norm (bool, optional): LayerNorm on the output. (default: ``True``)
 
     Shapes:
-        - **input:** [*, in_channels]
-        - **output:** [*, out_channels]
+        - **input:** ``[*, in_channels]``
+        - **output:** ``[*, out_channels]``
     """
 
     def __init__(self, in_channels: int, hidden_channels: int, out_channels: int,

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import threading
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -97,11 +98,17 @@ class FFN(nn.Module):
         in_channels (int): input width.
         hidden_channels (int): hidden width.
         out_channels (int): output width.
-        fast (bool or FastPath, optional): in training, recompute the GELU in the
-            backward pass over blocks of rows instead of storing it (lower peak memory),
-            and pad rows under CPU autocast (:meth:`_fast_forward`); the function
-            and its gradients are the same, but not a second derivative (use
-            ``False`` for one). (default: ``True``)
+        recompute_gelu (bool, optional): in training, from ``ffn_min_elements`` hidden
+            values, recompute the GELU in the backward pass instead of storing it, both
+            passes over blocks of rows (:meth:`_blocked`: one [N, hidden] tensor less held,
+            the same function and gradients, but not a second derivative).
+            (default: ``True``, or as ``fast`` says)
+        pad_autocast_rows (bool, optional): under CPU autocast, pad the rows to a
+            multiple of ``autocast_row_bucket`` (:meth:`_fast_forward`: oneDNN builds a
+            bf16 kernel per new shape). (default: ``True``, or as ``fast`` says)
+        fast (bool or FastPath, optional): the shorthand that sets both options and
+            their thresholds (:mod:`torch_unisoma.nn.fast`); ``False`` turns both off.
+            (default: ``True``)
 
     Shapes:
         - **input:** :math:`(*, C_{in})`
@@ -109,9 +116,16 @@ class FFN(nn.Module):
     """
 
     def __init__(self, in_channels: int, hidden_channels: int, out_channels: int,
-                 fast: fast_path.FastOption = True) -> None:
+                 fast: fast_path.FastOption = True, recompute_gelu: Optional[bool] = None,
+                 pad_autocast_rows: Optional[bool] = None) -> None:
         super().__init__()
-        self.fast = fast_path.resolve(fast)
+        self.fast = fast
+        if recompute_gelu is not None:
+            self.recompute_gelu = bool(recompute_gelu)
+        if pad_autocast_rows is not None:
+            self.pad_autocast_rows = bool(pad_autocast_rows)
+        if self._fast is None and (self.recompute_gelu or self.pad_autocast_rows):
+            self._fast = fast_path.FastPath()        # a rewrite named beside fast=False: the default thresholds
         self.lin1 = nn.Linear(in_channels, hidden_channels)
         self.lin2 = nn.Linear(hidden_channels, out_channels)
         self.reset_parameters()
@@ -119,6 +133,17 @@ class FFN(nn.Module):
     def reset_parameters(self) -> None:
         reset_linear(self.lin1)
         reset_linear(self.lin2)
+
+    @property
+    def fast(self) -> Optional[fast_path.FastPath]:
+        r"""The thresholds of the rewrites (``None``: the readable form). Setting it sets
+        ``recompute_gelu`` and ``pad_autocast_rows`` from the shorthand again."""
+        return self._fast if self.recompute_gelu or self.pad_autocast_rows else None
+
+    @fast.setter
+    def fast(self, value: fast_path.FastOption) -> None:
+        self._fast = fast_path.resolve(value)
+        self.recompute_gelu = self.pad_autocast_rows = self._fast is not None
 
     def forward(self, x: Tensor) -> Tensor:
         if x.dim() == 0 or x.size(-1) != self.lin1.in_features:
@@ -134,8 +159,8 @@ class FFN(nn.Module):
         ``autocast_row_bucket`` (oneDNN builds a bf16 kernel per new shape); in training,
         from ``ffn_min_elements`` hidden values, the GELU recomputed in backward over
         blocks of rows (:class:`_LinearGeluLinear`)."""
-        fast = self.fast
-        if x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and x.dim() == 2:
+        fast = self._fast
+        if self.pad_autocast_rows and x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and x.dim() == 2:
             n, pad = x.size(0), -x.size(0) % fast.autocast_row_bucket
             if pad:
                 x = F.pad(x.to(torch.get_autocast_dtype("cpu")), (0, 0, 0, pad))
@@ -146,8 +171,8 @@ class FFN(nn.Module):
         # Under autocast the plain path lets autocast pick the dtypes of each product;
         # a few rows (the token FFNs) save no memory worth the custom function's overhead.
         rows = x.numel() // max(1, x.size(-1))
-        fast = self.fast
-        if (torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type)
+        fast = self._fast
+        if (self.recompute_gelu and torch.is_grad_enabled() and not torch.is_autocast_enabled(x.device.type)
                 and rows * self.lin1.out_features > fast.ffn_min_elements):
             budget = fast.ffn_block_elements if x.device.type == "cpu" else fast.ffn_block_elements_accelerator
             return _LinearGeluLinear.apply(x, self.lin1.weight, self.lin1.bias, self.lin2.weight, self.lin2.bias,

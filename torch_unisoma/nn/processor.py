@@ -28,9 +28,9 @@ class UnisomaProcessor(nn.Module):
         num_loads (int): loads in the scene.
         heads (int, optional): attention heads. (default: ``8``)
         mlp_ratio (int, optional): FFN hidden width over ``channels``. (default: ``4``)
-        fast (bool or FastPath, optional): from ``stack_min_contacts`` pairs, the contact
-            modules run as one stacked pass (:mod:`torch_unisoma.nn.fast`); the FFNs'
-            fast form. (default: ``True``)
+        fast (bool or FastPath, optional): the shorthand passed to its contact modules
+            (whether they run as one stacked pass: :meth:`ContactModule.constraints`) and
+            to its FFNs (:mod:`torch_unisoma.nn.fast`). (default: ``True``)
 
     Shapes:
         - **input:** ``deformable``, ``rigid`` (the rigid solids in contact) and ``loads``
@@ -51,7 +51,7 @@ class UnisomaProcessor(nn.Module):
         super().__init__()
         self.fast = fast_path.resolve(fast)
         self.contact_pairs = [tuple(p) for p in contact_pairs]
-        self.contacts = nn.ModuleList([ContactModule(channels, heads) for _ in self.contact_pairs])
+        self.contacts = nn.ModuleList([ContactModule(channels, heads, fast=fast) for _ in self.contact_pairs])
         self.deformations = nn.ModuleList(
             [
                 DeformationModule(channels, heads, mlp_ratio, num_loads=num_loads,
@@ -72,14 +72,7 @@ class UnisomaProcessor(nn.Module):
             check_tokens(self.__class__.__name__, dtype, deformable[0].size(-1), deformable=deformable,
                          rigid=rigid, loads=loads)
         with autocast_off(deformable[0].device.type):
-            solids = deformable + rigid
-            if self.fast is not None and len(self.contacts) >= self.fast.stack_min_contacts:
-                # [K, S, M, C]: the allocation stacks them anyway
-                constraints = ContactModule.stacked(
-                    self.contacts, fast_path.stack(solids[a] for a, _ in self.contact_pairs),
-                    fast_path.stack(solids[b] for _, b in self.contact_pairs))
-            else:
-                constraints = [contact(solids[a], solids[b]) for contact, (a, b) in zip(self.contacts, self.contact_pairs)]
+            constraints = ContactModule.constraints(self.contacts, deformable + rigid, self.contact_pairs)
             return [deform(loads, constraints, d) for deform, d in zip(self.deformations, deformable)]
 
     def __repr__(self) -> str:

@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from ..utils.checks import check_dtypes, check_edges_within, check_positive_ints
 from . import fast as fast_path
 from .init import reset_linear, reset_placeholder
-from .precision import in_float32
+from .precision import autocast_off, float32, in_float32
 from .segment import Segments, pad_segments
 
 __all__ = ["EdgeAugmentedSlice", "TEMPERATURE_MIN", "TEMPERATURE_MAX", "TOKEN_EPS"]
@@ -21,11 +21,38 @@ def inverse_temperature(temperature: Tensor) -> Tensor:
     return temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX).reciprocal()
 
 
+def map_sums(sums: Tensor, den: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """(Σ_i w_im v_i) Wᵀ + (Σ_i w_im) b = Σ_i w_im (W v_i + b): a linear map applied to the
+    M weighted sums instead of the N points. One map (``weight`` [C, C_in], ``bias`` [C])
+    on ``sums`` [S, M, C_in], ``den`` [S, M, 1]; or one per stacked object (``weight``
+    [K, C, C_in], ``bias`` [K, C]) on ``sums`` [K, R, C_in], ``den`` [K, R, 1]."""
+    if weight.dim() == 2:
+        return sums @ weight.t() + den * bias                                            # [S, M, C]
+    return torch.baddbmm(den * bias.unsqueeze(1), sums, weight.transpose(1, 2))          # [K, R, C]
+
+
+def fold_linear(weight: Tensor, bias: Tensor, w_in: Tensor, b_in: Tensor) -> tuple[Tensor, Tensor]:
+    """``W (W_in u + b_in) + b`` as one map of ``u``: weight [..., C, C_in], bias [..., C]
+    (leading dims broadcast: one map per stacked object)."""
+    shift = weight @ b_in if b_in.dim() == 1 else (weight @ b_in.unsqueeze(-1)).squeeze(-1)        # [..., C]
+    return weight @ w_in, shift + bias
+
+
 def weighted_sums(w: Tensor, v: Tensor, points: Segments, weight: Tensor, bias: Tensor) -> tuple[Tensor, Tensor]:
-    """Per segment Σ_i w_im (W v_i + b) = (Σ_i w_im v_i) Wᵀ + (Σ_i w_im) b, and Σ_i w_im:
-    the map acts on the M sums, not the N points. [S, M, C] and [S, M, 1]."""
+    """Per segment Σ_i w_im (W v_i + b) and Σ_i w_im (:func:`map_sums` of the segment
+    sums): [S, M, C] and [S, M, 1]."""
     den = points.sum(w).unsqueeze(-1)                                                    # [S, M, 1]
-    return points.outer(w, v) @ weight.t() + den * bias, den
+    return map_sums(points.outer(w, v), den, weight, bias), den
+
+
+def fold_slice_map(w_slice: Tensor, b_slice: Tensor, w_x: Tensor, b_x: Tensor, placeholder: Tensor,
+                   temperature: Tensor) -> tuple[Tensor, Tensor]:
+    r"""The slice logits :math:`(\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p})
+    + \mathbf{b}_s) / \tau` as one :math:`C \to M` map: weight [..., M, C], bias [..., M].
+    The parameters may carry a leading dim (one map per stacked object)."""
+    inv_tau = inverse_temperature(temperature)                                                    # [..., M]
+    weight, bias = fold_linear(w_slice, b_slice, w_x, b_x + placeholder)                          # [..., M, C]
+    return weight * inv_tau.unsqueeze(-1), bias * inv_tau
 
 
 class EdgeAugmentedSlice(nn.Module):
@@ -58,13 +85,23 @@ class EdgeAugmentedSlice(nn.Module):
             no edge parameters and takes no edges. (default: ``False``)
         edge_channels (int, optional): width of ``edge_attr`` (the paper: 1, the edge
             length). (default: ``1``)
-        fast (bool or FastPath, optional): compute by the exact rewrites below (no
+        fold_maps (bool, optional): compute by the exact rewrites that form no
             :math:`N \times C` feature tensor: the chain
             :math:`\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) / \tau`
-            folded into one :math:`C \to M` map, :math:`\mathbf{W}_f` on the :math:`M`
-            weighted sums instead of the :math:`N` points, the edge input summed before it is
-            widened); ``False`` computes the equations above as written; the tests hold
-            the two equal, forward and backward. (default: ``True``)
+            folded into one :math:`C \to M` map (:meth:`folded_slice_map`),
+            :math:`\mathbf{W}_f` on the :math:`M` weighted sums instead of the :math:`N`
+            points, the edge input summed before it is widened, and a linear encoder folded
+            into the map as well (:meth:`linear_slice`). ``False`` computes the equations
+            above as written; the tests hold the two equal, forward and backward.
+            (default: ``True``, or as ``fast`` says)
+        stack_objects_from (int, optional): in :meth:`slice_objects`, from this many
+            objects of a kind (with linear encoders: rigids, loads), all of them are sliced
+            in one pass of batched products (:meth:`stacked_linear_slices`); ``False``:
+            never. (default: ``3``, or as ``fast`` says)
+        fast (bool or FastPath, optional): the shorthand that sets the two options above
+            (:mod:`torch_unisoma.nn.fast`): ``True`` both on with the default thresholds,
+            a :class:`~torch_unisoma.nn.FastPath` with its thresholds, ``False`` both off.
+            (default: ``True``)
 
     Shapes:
         - **input:** ``x`` [N, C]; ``index`` [N] the instance of every point (``ptr``
@@ -74,7 +111,8 @@ class EdgeAugmentedSlice(nn.Module):
     """
 
     def __init__(self, hidden_channels: int, num_slices: int, use_edges: bool = False,
-                 edge_channels: int = 1, fast: fast_path.FastOption = True) -> None:
+                 edge_channels: int = 1, fast: fast_path.FastOption = True, fold_maps: Optional[bool] = None,
+                 stack_objects_from: Optional[int] = None) -> None:
         super().__init__()
         check_positive_ints("EdgeAugmentedSlice", hidden_channels=hidden_channels, num_slices=num_slices,
                             edge_channels=edge_channels)
@@ -82,7 +120,11 @@ class EdgeAugmentedSlice(nn.Module):
         self.num_slices = num_slices
         self.use_edges = use_edges
         self.edge_channels = edge_channels
-        self.fast = fast_path.resolve(fast)
+        self.fast = fast
+        if fold_maps is not None:
+            self.fold_maps = bool(fold_maps)
+        if stack_objects_from is not None:
+            self.stack_objects_from = stack_objects_from
         self.lin_x = nn.Linear(hidden_channels, hidden_channels)
         self.lin_fx = nn.Linear(hidden_channels, hidden_channels)
         self.lin_slice = nn.Linear(hidden_channels, num_slices)
@@ -105,6 +147,18 @@ class EdgeAugmentedSlice(nn.Module):
             reset_linear(self.lin_edge_slice)
             nn.init.constant_(self.temperature_edge, 0.5)
             reset_placeholder(self.placeholder_edge)
+
+    @property
+    def fast(self) -> Optional[fast_path.FastPath]:
+        r"""The thresholds of the rewrites (``None``: the readable form). Setting it sets
+        ``fold_maps`` and ``stack_objects_from`` from the shorthand again."""
+        return self._fast if self.fold_maps else None
+
+    @fast.setter
+    def fast(self, value: fast_path.FastOption) -> None:
+        self._fast = fast_path.resolve(value)
+        self.fold_maps = self._fast is not None
+        self.stack_objects_from = self._fast.stack_min_objects if self._fast is not None else False
 
     @in_float32
     def forward(self, x: Tensor, index: Optional[Tensor] = None, edge_index: Optional[Tensor] = None,
@@ -130,7 +184,7 @@ class EdgeAugmentedSlice(nn.Module):
 
     def slice_weights(self, x: Tensor) -> Tensor:
         r"""The point weights :math:`w` [N, M] of ``x`` [N, C]."""
-        if self.fast is not None:                     # one folded C -> M map
+        if self.fold_maps:                            # one folded C -> M map
             weight, bias = self.folded_slice_map()
             return torch.addmm(bias, x, weight.t()).softmax(dim=-1)
         tau = self.temperature.clamp(TEMPERATURE_MIN, TEMPERATURE_MAX)                     # [M]
@@ -139,17 +193,15 @@ class EdgeAugmentedSlice(nn.Module):
     def folded_slice_map(self) -> tuple[Tensor, Tensor]:
         r""":math:`(\mathbf{W}_s(\mathbf{W}_x \mathbf{x} + \mathbf{b}_x + \mathbf{p}) + \mathbf{b}_s) / \tau`
         as one :math:`C \to M` map: weight [M, C], bias [M] (the fast form)."""
-        inv_tau = inverse_temperature(self.temperature)                                         # [M]
-        weight = (self.lin_slice.weight @ self.lin_x.weight) * inv_tau[:, None]                 # [M, C]
-        bias = (self.lin_slice.weight @ (self.lin_x.bias + self.placeholder) + self.lin_slice.bias) * inv_tau  # [M]
-        return weight, bias
+        return fold_slice_map(self.lin_slice.weight, self.lin_slice.bias, self.lin_x.weight, self.lin_x.bias,
+                              self.placeholder, self.temperature)                               # [M, C], [M]
 
     def point_sums(self, x: Tensor, points: Segments) -> tuple[Tensor, Tensor, Tensor]:
         r"""Step (1): per instance :math:`\sum_i w_{im} \mathbf{W}_f \mathbf{x}_i` [S, M, C] and
         :math:`\sum_i w_{im}` [S, M, 1], and the weights :math:`w` [N, M]. Sums over disjoint
         sets of points add up, which lets the low-memory mode take the points in blocks."""
         w = self.slice_weights(x)                                                     # [N, M]
-        if self.fast is not None:
+        if self.fold_maps:
             # Σ_i w_im x_i first, then W_f on the M sums; both factors are saved for
             # backward by the layers that made them, so this stores nothing new
             return (*weighted_sums(w, x, points, self.lin_fx.weight, self.lin_fx.bias), w)
@@ -165,7 +217,7 @@ class EdgeAugmentedSlice(nn.Module):
         r"""Step (2): per instance :math:`\sum_e w^e_{em} (\mathbf{W}_e \mathbf{l}_e + \mathbf{p}_e)`
         [S, M, C] and :math:`\sum_e w^e_{em}` [S, M, 1], from ``w_pair`` [E, M], the sum
         :math:`w_p + w_q` of the point weights of both ends of every edge."""
-        if self.fast is not None:
+        if self.fold_maps:
             # 1/tau_e folded into W_es, and the width-F edge input summed before W_e widens it:
             # Σ_e w_em (W_e l_e + b_e + p_e) = (Σ_e w_em l_e) W_eᵀ + (Σ_e w_em)(b_e + p_e)
             scaled = (self.lin_edge_slice.weight * inverse_temperature(self.temperature_edge)).t()
@@ -230,42 +282,57 @@ class EdgeAugmentedSlice(nn.Module):
                             name=f"{name}: edge_index", num_rows=edge_index.size(1))
         return points, edges
 
-    # -- a linear encoder folded into the slice (rigids and loads: the fast form) ----------
+    # -- objects with linear encoders (rigids and loads) ------------------------------------
+    @classmethod
+    def slice_objects(cls, slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear],
+                      inputs: Sequence[Tensor], index: Sequence[Tensor], ptr: Sequence[Tensor]) -> list[Tensor]:
+        r"""Tokens [S, M, C] of ``slices[k](encoders[k](inputs[k]), index[k], ptr=ptr[k])``
+        for K objects of one kind whose encoders are linear (rigids and loads), in the
+        form the slices' options choose: as written without ``fold_maps``; with it each
+        encoder folded into its slice map (:meth:`linear_slice`), and from
+        ``stack_objects_from`` objects all K in one pass (:meth:`stacked_linear_slices`)."""
+        first = slices[0]
+        if not first.fold_maps:
+            return [s(e(u), i, ptr=p)[0] for s, e, u, i, p in zip(slices, encoders, inputs, index, ptr)]
+        segments = [Segments.of(i, p) for i, p in zip(index, ptr)]
+        with autocast_off(inputs[0].device.type):       # the slice computes in float32, as its forward does
+            us = [float32(u) for u in inputs]
+            if first.stack_objects_from and len(slices) >= first.stack_objects_from:
+                return list(cls.stacked_linear_slices(slices, encoders, us, segments).unbind(0))
+            return [s.linear_slice(e, u, seg) for s, e, u, seg in zip(slices, encoders, us, segments)]
+
     def linear_slice(self, encoder: nn.Linear, u: Tensor, points: Segments) -> Tensor:
         """Tokens [S, M, C] of ``self(encoder(u))``, the linear encoder folded into the slice map."""
-        weight, bias = self.folded_slice_map()
-        w = torch.addmm(weight @ encoder.bias + bias, u, (weight @ encoder.weight).t()).softmax(dim=-1)   # [N, M]
-        # W_f (W_e u + b_e) + b_f as one C_in -> C map
-        num, den = weighted_sums(w, u, points, self.lin_fx.weight @ encoder.weight,
-                                 self.lin_fx.weight @ encoder.bias + self.lin_fx.bias)           # [S, M, C]
+        weight, bias = fold_linear(*self.folded_slice_map(), encoder.weight, encoder.bias)            # [M, C_in]
+        w = torch.addmm(bias, u, weight.t()).softmax(dim=-1)                                          # [N, M]
+        # W_f (W_e u + b_e) + b_f as one C_in -> C map, on the M weighted sums
+        num, den = weighted_sums(w, u, points, *fold_linear(self.lin_fx.weight, self.lin_fx.bias,
+                                                             encoder.weight, encoder.bias))          # [S, M, C]
         return self.tokens(num, den)
 
     @staticmethod
     def stacked_linear_slices(slices: Sequence["EdgeAugmentedSlice"], encoders: Sequence[nn.Linear],
                               inputs: Sequence[Tensor], points: Sequence[Segments]) -> Tensor:
         r"""Tokens [K, S, M, C] of ``slices[k](encoders[k](u_k))`` for K objects of one kind
-        (the same S instances each), in one pass: each object's encoder and
-        :math:`\mathbf{W}_f` act on the :math:`M` weighted sums of its raw inputs, and all K
-        objects share each batched product (every (object, instance) segment zero-padded to
-        the longest). The weights stay in their own modules (stacked at run time), so the
-        ``state_dict`` keeps the authors' layout and autograd routes each gradient back."""
+        (the same S instances each), in one pass: :meth:`linear_slice`'s folded maps for all
+        K objects at once, from their stacked weights, and all K objects sharing each
+        batched product (every (object, instance) segment zero-padded to the longest). The
+        weights stay in their own modules (stacked at run time), so the ``state_dict``
+        keeps the authors' layout and autograd routes each gradient back."""
         stack = fast_path.stack
         K, S = len(slices), points[0].num_segments
         M, C = slices[0].num_slices, slices[0].hidden_channels
         u = torch.cat([p.sort(x) for p, x in zip(points, inputs)])
-        w_slice = stack(s.lin_slice.weight for s in slices)                                  # [K, M, C]
-        w_x = stack(s.lin_x.weight for s in slices)                                          # [K, C, C]
-        w_f = stack(s.lin_fx.weight for s in slices)                                         # [K, C, C]
-        w_e = stack(e.weight for e in encoders)                                              # [K, C, C_in]
-        b_e = stack(e.bias for e in encoders).unsqueeze(-1)                                  # [K, C, 1]
-        inv_tau = inverse_temperature(stack(s.temperature for s in slices))                  # [K, M]
-        # (1) maps: the slice logits (W_s (W_x (W_e u + b_e) + b_x + p) + b_s) / tau, and
-        # W_f (W_e u + b_e) + b_f, each as one C_in -> M or C_in -> C map per object
-        x_bias = w_x @ b_e + stack(s.lin_x.bias + s.placeholder for s in slices).unsqueeze(-1)    # [K, C, 1]
-        logit_w = (w_slice @ (w_x @ w_e)) * inv_tau.unsqueeze(-1)                                  # [K, M, C_in]
-        logit_b = ((w_slice @ x_bias).squeeze(-1) + stack(s.lin_slice.bias for s in slices)) * inv_tau  # [K, M]
-        feat_w = w_f @ w_e                                                                         # [K, C, C_in]
-        feat_b = (w_f @ b_e).squeeze(-1) + stack(s.lin_fx.bias for s in slices)                    # [K, C]
+        w_e = stack(e.weight for e in encoders)                                                    # [K, C, C_in]
+        b_e = stack(e.bias for e in encoders)                                                      # [K, C]
+        # (1) maps: the folded slice logits and W_f (W_e u + b_e) + b_f, one C_in -> M and
+        # one C_in -> C map per object, as linear_slice folds them
+        slice_map = fold_slice_map(stack(s.lin_slice.weight for s in slices), stack(s.lin_slice.bias for s in slices),
+                                   stack(s.lin_x.weight for s in slices), stack(s.lin_x.bias for s in slices),
+                                   stack(s.placeholder for s in slices), stack(s.temperature for s in slices))
+        logit_w, logit_b = fold_linear(*slice_map, w_e, b_e)                                      # [K, M, C_in], [K, M]
+        feat_w, feat_b = fold_linear(stack(s.lin_fx.weight for s in slices), stack(s.lin_fx.bias for s in slices),
+                                     w_e, b_e)                                                     # [K, C, C_in], [K, C]
         # (2) slice: every (object, instance) segment padded to the longest, padding weights zeroed
         u_runs, mask = pad_segments(u, [n for p in points for n in p.sizes])                      # [K*S, L, C_in]
         L, C_in = u_runs.size(1), u.size(1)
@@ -276,10 +343,11 @@ class EdgeAugmentedSlice(nn.Module):
         den = w.sum(1).view(K, S * M, 1)                                                           # [K, S*M, 1]
         sums = (w.transpose(1, 2) @ u_runs).view(K, S * M, C_in)                                   # [K, S*M, C_in]
         # (3) tokens: the feature map on the M weighted sums
-        num = torch.baddbmm(den * feat_b.unsqueeze(1), sums, feat_w.transpose(1, 2))              # [K, S*M, C]
-        return EdgeAugmentedSlice.tokens(num, den).view(K, S, M, C)
+        return EdgeAugmentedSlice.tokens(map_sums(sums, den, feat_w, feat_b), den).view(K, S, M, C)
 
     def __repr__(self) -> str:
         edges = f", use_edges=True, edge_channels={self.edge_channels}" if self.use_edges else ""
+        stacking = self._fast.stack_min_objects if self._fast is not None and self.fold_maps else False
+        named = f", stack_objects_from={self.stack_objects_from}" if self.stack_objects_from != stacking else ""
         return (f"{self.__class__.__name__}({self.hidden_channels}, num_slices={self.num_slices}"
-                f"{edges}, fast={self.fast is not None})")
+                f"{edges}, fast={self.fast is not None}{named})")
