@@ -3,7 +3,7 @@ from . import compat, data, datasets, io, models, nn, ops, training, transforms
 from .data import SceneSchema, make_scene, random_scene, validate_scene
 from .models import GraphSAGE, MeshGraphNet, Transolver, Unisoma
 
-__version__ = "0.1.0.dev0"
+__version__ = "0.1.0"      # the one place the version is kept (pyproject reads it)
 
 __all__ = [
     "SceneSchema",
