@@ -55,7 +55,7 @@ class ContactModule(nn.Module):
 
     @property
     def fast(self) -> Optional[fast_path.FastPath]:
-        r"""The threshold of the stacked form (``None``: never stacked). Setting it sets
+        r"""The threshold of the stacked form, or ``None`` where it never stacks. Setting it sets
         ``stack_contacts_from`` from the shorthand again."""
         return self._fast if self.stack_contacts_from else None
 

@@ -136,7 +136,7 @@ class FFN(nn.Module):
 
     @property
     def fast(self) -> Optional[fast_path.FastPath]:
-        r"""The thresholds of the rewrites (``None``: the readable form). Setting it sets
+        r"""The thresholds of the rewrites, or ``None`` for the readable form. Setting it sets
         ``recompute_gelu`` and ``pad_autocast_rows`` from the shorthand again."""
         return self._fast if self.recompute_gelu or self.pad_autocast_rows else None
 

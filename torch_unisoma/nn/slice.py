@@ -150,7 +150,7 @@ class EdgeAugmentedSlice(nn.Module):
 
     @property
     def fast(self) -> Optional[fast_path.FastPath]:
-        r"""The thresholds of the rewrites (``None``: the readable form). Setting it sets
+        r"""The thresholds of the rewrites, or ``None`` for the readable form. Setting it sets
         ``fold_maps`` and ``stack_objects_from`` from the shorthand again."""
         return self._fast if self.fold_maps else None
 
