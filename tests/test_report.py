@@ -99,7 +99,7 @@ def test_a_best_checkpoint_that_is_the_last_is_one_row(tmp_path):
 
 
 def test_the_report_states_how_each_run_chose_its_best_checkpoint(tmp_path):
-    from torch_unisoma.training.trainer import selection_rule
+    from torch_unisoma.training.selection import selection_rule
 
     def chosen(select_on=None, **changes):
         r = result(**changes, **({"train__select_on": select_on} if select_on else {}))

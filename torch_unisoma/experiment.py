@@ -20,7 +20,7 @@ from .training import (TrivialPredictor, Trainer, build_predictor, distributed, 
                        predictor_from_checkpoint)
 from .training.clock import starvation
 from .training.threads import mean_threads
-from .training.trainer import selection_rule
+from .training.selection import selection_rule
 from .utils.fingerprint import code_fingerprint
 from .utils.lock import run_lock
 

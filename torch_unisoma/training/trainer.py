@@ -10,7 +10,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Callable, Optional, Sequence
 
 import torch
@@ -23,10 +23,11 @@ from .augment import check_turnable, turn_about_z
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
 from .ema import WeightAverage
-from .engineering import ENGINEERING
-from .evaluate import evaluate, evaluate_rollout, metric_name
+from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss
 from .predictor import Predictor
+from .selection import SELECTION_RULE, check_select_on, displacement_words, selected_error, smoothed
+from .state import TrainState
 from .threads import ThreadGovernor
 from .train_config import OPTIMIZERS, TrainConfig
 
@@ -53,57 +54,6 @@ class TrainingInterrupted(KeyboardInterrupt):
     def __init__(self, message: str, signum: int = signal.SIGINT) -> None:
         super().__init__(message)
         self.signum = int(signum)
-
-
-# best.pt is chosen on the validation error smoothed by an exponential moving average
-# over evaluations, which a few lucky scenes of a small validation split cannot move much.
-SMOOTHING = 0.3
-
-
-def _displacement_words(metrics: dict, dataset) -> str:
-    r"""``, displacement 0.1234 (max 0.5678 mm)`` for the epoch log: the displacement's own
-    relative L2 and largest nodal error, worst over the solids."""
-    rows = [m for m in metrics.values() if "displacement" in m]
-    if not rows:
-        return ""
-    units = getattr(dataset, "units", "scene units")
-    return (f", displacement {max(m['displacement'] for m in rows):#.4g} "
-            f"(max {max(m['displacement_max'] for m in rows):#.4g} {units})")
-
-
-def selection_rule(select_on: Optional[Sequence[str]] = None) -> str:
-    r"""How ``best.pt`` is chosen, in words (the report prints it)."""
-    error = (f"validation error of {' and '.join(select_on)} (mean over the solids)" if select_on
-             else "validation error (the paper's metrics: geometry and each target's relative L2)")
-    return (f"best.pt: the lowest {error} smoothed by an exponential moving average over evaluations "
-            f"(weight {SMOOTHING} on the newest); last.pt: the final weights")
-
-
-SELECTION_RULE = selection_rule()
-
-
-@dataclass
-class TrainState:
-    epoch: int = 0                 # epochs finished
-    step: int = 0
-    batch: int = 0                 # batches done of the unfinished epoch (a checkpoint taken within it)
-    epoch_losses: list = field(default_factory=list)   # their losses
-    seconds: float = 0.0           # compute: time inside training steps
-    wall_seconds: float = 0.0      # wall-clock of the training loop (what train.budget counts)
-    cpu_seconds: float = 0.0       # this process's CPU time over the loop
-    others_seconds: float = 0.0    # CPU time other processes used meanwhile (Linux)
-    threads: int = 0
-    cpus: int = 0
-    load_start: Optional[float] = None
-    load_end: Optional[float] = None
-    gpu_utilisation: list = field(default_factory=list)   # percent, sampled at epoch ends (CUDA with NVML)
-    thread_changes: list = field(default_factory=list)    # train.threads = 'auto': what the governor did
-    best: float = math.inf         # the lowest smoothed validation error
-    smoothed: Optional[float] = None
-    best_epoch: int = 0            # the epoch best.pt was taken in (1-based; within it, with eval_interval)
-    best_step: Optional[int] = None    # the step best.pt was taken at (None: checkpoints of before)
-    curve: list = field(default_factory=list)       # per evaluation: {step, seconds, wall_seconds, error, metrics}
-    history: list = field(default_factory=list)     # per epoch: mean train loss
 
 
 def _seconds(value: float) -> str:
@@ -166,7 +116,7 @@ class Trainer:
         self.average = WeightAverage(self.predictor, config.ema) if config.ema else None
         self.steps_per_epoch = len(self.sampler)
         if config.select_on:
-            self._check_select_on(config.select_on)
+            check_select_on(self.task, self.quantities, config.select_on)
 
     # -- schedule -------------------------------------------------------------------
     def progress(self) -> float:
@@ -390,12 +340,12 @@ class Trainer:
             error, metrics = self.evaluate_error()
         self._eval_wall = self.clock.wall() - began
         s = self.state
-        s.smoothed = error if s.smoothed is None else SMOOTHING * error + (1 - SMOOTHING) * s.smoothed
+        s.smoothed = smoothed(s.smoothed, error)
         s.curve.append({"step": s.step, "seconds": s.seconds, "wall_seconds": self.clock.wall(),
                         "error": error, "smoothed": s.smoothed, "metrics": metrics})
         loss = sum(losses) / max(len(losses), 1)
         self.log(f"{when}: train loss {loss:#.4g}, eval error {error:#.4g} "
-                 f"(smoothed {s.smoothed:#.4g}){_displacement_words(metrics, self.eval_set)}, "
+                 f"(smoothed {s.smoothed:#.4g}){displacement_words(metrics, self.eval_set)}, "
                  f"{_seconds(self.clock.wall())} wall, {_seconds(s.seconds)} in steps")
         self._evaluated_at = self.clock.wall()
         if s.smoothed < s.best:
@@ -436,16 +386,6 @@ class Trainer:
         that would pass its budget, rather than after it."""
         return bool(self.config.budget) and self.state.wall_seconds + self._ahead >= self.config.budget
 
-    def _check_select_on(self, names: Sequence[str]) -> None:
-        if self.task == "rollout":
-            raise ValueError(f"Trainer: select_on = {list(names)} applies to long-time runs; a rollout's "
-                             "best.pt is chosen on its RMSE (unset train.select_on)")
-        known = list(ENGINEERING) + [n for q in self.quantities for n in (metric_name(q.name), f"{q.name}_at_peak")
-                                     if n != "displacement_at_peak"]
-        unknown = [n for n in names if n not in known]
-        if unknown:
-            raise ValueError(f"Trainer: select_on names {unknown}, but the evaluation's quantities are {known}")
-
     def evaluate_error(self) -> tuple[float, dict]:
         r"""The validation error (over ``select_on``'s quantities where it is set) and,
         for long-time runs, the metrics per solid and quantity."""
@@ -454,11 +394,7 @@ class Trainer:
                                       max_trajectories=self.config.eval_items)
             return result["rmse_all"], {}
         result = evaluate(self.predictor, self.eval_set, self.config.device, max_items=self.config.eval_items)
-        if not self.config.select_on:
-            return result["error"], result["metrics"]
-        # a quantity a solid has none of (an elastic part's PEEQ) is absent from its metrics
-        chosen = [m[n] for m in result["metrics"].values() for n in self.config.select_on if n in m]
-        return (sum(chosen) / len(chosen) if chosen else result["error"]), result["metrics"]
+        return selected_error(result, self.config.select_on), result["metrics"]
 
     # -- checkpoints ---------------------------------------------------------------------
     def _path(self, name: str) -> Optional[str]:
