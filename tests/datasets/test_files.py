@@ -13,6 +13,19 @@ from torch_unisoma import validate_scene
 from torch_unisoma.datasets import FileRuns, files, read_manifest, run_reader
 
 
+def count_reads(monkeypatch) -> list:
+    r"""The names of the runs read from their files from now on (not from ``processed/``)."""
+    read = []
+    real = run_reader.read_run
+
+    def counting(manifest, name, *args, **kwargs):
+        read.append(name)
+        return real(manifest, name, *args, **kwargs)
+
+    monkeypatch.setattr(files, "read_run", counting)
+    return read
+
+
 def test_runs_become_scenes_in_metres_about_a_local_origin(tmp_path):
     manifest = write_runs(str(tmp_path), count=4, frames=4)
     train = FileRuns(manifest, "train", progress=False)
@@ -84,14 +97,7 @@ def test_processed_per_run_and_only_the_changed_run_again(tmp_path, monkeypatch)
     first = FileRuns(manifest, "train", progress=False)
     processed = first.processed_dir
     assert sorted(f for f in os.listdir(processed) if f.startswith("run_")) == [f"run_{i:03d}.pt" for i in range(4)]
-    read = []
-    real = run_reader.read_run
-
-    def counting(manifest, name, *args, **kwargs):
-        read.append(name)
-        return real(manifest, name, *args, **kwargs)
-
-    monkeypatch.setattr(files, "read_run", counting)
+    read = count_reads(monkeypatch)
     assert len(FileRuns(manifest, "eval", progress=False)) == 1 and read == []         # all from processed/
     # another split of the same runs reads nothing again either
     text = open(manifest).read()
@@ -131,13 +137,7 @@ def test_ctrl_c_while_reading_runs_keeps_every_run_already_read(tmp_path, monkey
     with pytest.raises(KeyboardInterrupt):
         FileRuns(manifest, "train", progress=False)
     assert read == ["run_000"]
-    again = []
-
-    def counting(manifest, name, *args, **kwargs):
-        again.append(name)
-        return real(manifest, name, *args, **kwargs)
-
-    monkeypatch.setattr(files, "read_run", counting)
+    again = count_reads(monkeypatch)
     rerun = FileRuns(manifest, "train", progress=False)
     assert again == ["run_001", "run_002", "run_003"]           # run_000 is kept, not read again
     assert rerun.run_names == ["run_000", "run_001"] and len(rerun) == 2
@@ -156,14 +156,7 @@ def test_ctrl_c_just_as_a_run_is_saved_waits_until_the_index_lists_it(tmp_path, 
     with pytest.raises(KeyboardInterrupt):
         FileRuns(manifest, "train", progress=False)
     monkeypatch.setattr(torch, "save", real_save)
-    read = []
-    real = run_reader.read_run
-
-    def counting(manifest, name, *args, **kwargs):
-        read.append(name)
-        return real(manifest, name, *args, **kwargs)
-
-    monkeypatch.setattr(files, "read_run", counting)
+    read = count_reads(monkeypatch)
     FileRuns(manifest, "train", progress=False)
     assert read == ["run_001", "run_002", "run_003"]
 
