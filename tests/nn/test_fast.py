@@ -231,3 +231,64 @@ def test_fast_option_is_saved_and_restored():
     assert rebuilt.fast == FastPath(stack_min_contacts=2)
     with pytest.raises(TypeError, match="fast must be"):
         Unisoma(STAMP, IN_CHANNELS, 3, fast="yes")
+
+
+def test_a_named_option_wins_over_the_shorthand_and_setting_fast_sets_them_again():
+    slicer = EdgeAugmentedSlice(8, 5, fold_maps=False)
+    assert (slicer.fold_maps, slicer.stack_objects_from, slicer.fast) == (False, 3, None)
+    assert EdgeAugmentedSlice(8, 5, fast=False, stack_objects_from=2).stack_objects_from == 2
+    contact = ContactModule(16, heads=4, stack_contacts_from=False)
+    assert contact.stack_contacts_from is False and contact.fast is None
+    ffn = FFN(5, 11, 4, fast=False, recompute_gelu=True)
+    assert (ffn.recompute_gelu, ffn.pad_autocast_rows) == (True, False) and ffn.fast == FastPath()
+    slicer.fast = True
+    assert (slicer.fold_maps, slicer.stack_objects_from) == (True, FastPath().stack_min_objects)
+    slicer.fast = FastPath(stack_min_objects=7)
+    assert slicer.stack_objects_from == 7 and slicer.fast.stack_min_objects == 7
+    ffn.fast = False
+    assert (ffn.recompute_gelu, ffn.pad_autocast_rows, ffn.fast) == (False, False, None)
+
+
+def test_a_named_rewrite_runs_beside_fast_false():
+    torch.manual_seed(0)
+    ffn = FFN(5, 11, 4, fast=False, recompute_gelu=True).double()
+    ffn._fast = FastPath(ffn_min_elements=0)             # every call large enough for the rewrite
+    x = torch.randn(7, 5, dtype=torch.float64, requires_grad=True)
+    assert type(ffn(x).grad_fn).__name__.startswith("_LinearGeluLinear")
+    assert type(FFN(5, 11, 4, fast=False).double()(x).grad_fn).__name__ == "AddmmBackward0"
+
+
+@pytest.mark.parametrize("stack_from", [2, 3, False], ids=["stacked from 2", "from 3: alone", "never"])
+def test_the_slices_choose_their_form_for_objects_of_one_kind(stack_from, monkeypatch):
+    torch.manual_seed(0)
+    sizes = [[9, 4], [2, 5]]
+    slices = [warmed(EdgeAugmentedSlice(8, 5, stack_objects_from=stack_from).double(), seed=i) for i in range(2)]
+    encoders = [torch.nn.Linear(3, 8).double() for _ in sizes]
+    u = [torch.randn(sum(s), 3, dtype=torch.float64) for s in sizes]
+    index = [torch.repeat_interleave(torch.arange(len(s)), torch.tensor(s)) for s in sizes]
+    ptr = [torch.tensor([0] + s).cumsum(0) for s in sizes]
+    stacked, calls = EdgeAugmentedSlice.__dict__["stacked_linear_slices"].__func__, []
+
+    def counting(*args):
+        calls.append(len(args[0]))
+        return stacked(*args)
+
+    monkeypatch.setattr(EdgeAugmentedSlice, "stacked_linear_slices", staticmethod(counting))
+    tokens = EdgeAugmentedSlice.slice_objects(slices, encoders, u, index, ptr)
+    assert calls == ([2] if stack_from == 2 else [])
+    readable = [readable_twin(s)(e(x), i, ptr=p)[0] for s, e, x, i, p in zip(slices, encoders, u, index, ptr)]
+    for a, b in zip(tokens, readable):
+        torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("stack_from", [3, 4, False], ids=["stacked", "below the threshold", "never"])
+def test_the_contact_modules_choose_their_form(stack_from):
+    torch.manual_seed(0)
+    contacts = [warmed(ContactModule(16, heads=4, stack_contacts_from=stack_from), seed=i) for i in range(3)]
+    solids = [torch.randn(2, 5, 16) for _ in range(3)]
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    out = ContactModule.constraints(contacts, solids, pairs)
+    assert torch.is_tensor(out) == (stack_from == 3)
+    for got, (c, (a, b)) in zip(out, zip(contacts, pairs)):
+        torch.testing.assert_close(got, c(solids[a], solids[b]))
+    assert ContactModule.constraints([], solids, []) == []
