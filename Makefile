@@ -26,7 +26,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install "torch==2.13.0"
 	$(PIP) install --no-build-isolation "torch-scatter==2.1.2" "torch-cluster==1.6.3"
-	$(PIP) install --no-build-isolation -e ".[test,sim,io,fast]"
+	$(PIP) install --no-build-isolation -e ".[test,sim,io,fast,rom]"
 	touch $(STAMP)
 
 $(DOCS_STAMP): pyproject.toml | $(STAMP)

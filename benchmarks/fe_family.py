@@ -80,6 +80,8 @@ target_frame = "max_load"
 file = "job.{frame}.vtu"
 displacement = "U"
 targets = ["MISES"]          # von Mises per element (cell data), MPa
+deck = "job.inp"             # the run's own deck: its *MATERIAL gives every point its material
+constants = ["young", "yield"]
 
 [tools.punch]
 file = "punch.stl"
@@ -261,7 +263,7 @@ def write_family(out: str, runs: int, seed: int = 0, workers: int = 2, mesh=MESH
     if slim:
         for folder, _ in jobs:
             for name in os.listdir(folder):
-                if not (name.endswith(".vtu") or name in ("punch.stl", "punch.csv", "design.json")):
+                if not (name.endswith(".vtu") or name in ("punch.stl", "punch.csv", "design.json", "job.inp")):
                     os.remove(os.path.join(folder, name))
     path = os.path.join(out, "runs.toml")
     with open(path, "w") as f:

@@ -69,13 +69,27 @@ def _train(args: argparse.Namespace) -> int:
         distributed.teardown()
     if "metrics" in result:
         best, epochs = result["best_epoch"], result["epochs"]
-        rows = [("last.pt", result["last"]), ("trivial", result["trivial"])]
+        rows = [("last.pt", result["last"])] + _references(result)
         if best:    # without a validation split there is no best.pt, and result is last.pt's
             rows.insert(0, (f"best.pt (epoch {best}{f' of {epochs}' if best != epochs else ', the last'})", result))
         _print_metrics(rows, result["split"])
+        _print_rom(result)
         if best:
             print(result["selection"])
     return 0
+
+
+def _references(result: dict) -> list[tuple[str, dict]]:
+    r"""The rows a model is read against: doing nothing, and the engineer's ROM where it applies."""
+    rows = [("trivial", result["trivial"])]
+    if "metrics" in (result.get("rom") or {}):
+        rows.append(("rom (POD + GP)", result["rom"]))
+    return rows
+
+
+def _print_rom(result: dict) -> None:
+    if result.get("rom"):
+        print(f"engineer's reference: {result['rom']['note']}")
 
 
 def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
@@ -104,7 +118,8 @@ def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     config = _config(args)
     result = run_evaluation(config, args.checkpoint, split=args.split)
-    _print_metrics([(os.path.basename(args.checkpoint), result), ("trivial", result["trivial"])], args.split)
+    _print_metrics([(os.path.basename(args.checkpoint), result)] + _references(result), args.split)
+    _print_rom(result)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

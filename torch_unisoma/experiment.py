@@ -17,14 +17,14 @@ import torch
 from .config import dumps, train_config
 from .datasets import make_dataset
 from .training import (TrivialPredictor, Trainer, build_predictor, distributed, evaluate, evaluate_rollout,
-                       predictor_from_checkpoint)
+                       predictor_from_checkpoint, rom_row)
 from .training.clock import starvation
 from .training.threads import mean_threads
 from .training.selection import selection_rule
 from .utils.fingerprint import code_fingerprint
 from .utils.lock import run_lock
 
-__all__ = ["run_training", "run_evaluation", "machine_info", "finished_run"]
+__all__ = ["run_training", "run_evaluation", "engineers_reference", "machine_info", "finished_run"]
 
 
 def machine_info(device: str) -> dict:
@@ -110,7 +110,7 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     result.update(run_evaluation(config, best if os.path.exists(best) else os.path.join(out, "last.pt")))
     # best.pt from the final evaluation holds the final weights: no second test pass
     final = state.best_step == state.step if state.best_step is not None else state.best_epoch == state.epoch
-    last = result if final else run_evaluation(config, os.path.join(out, "last.pt"))
+    last = result if final else run_evaluation(config, os.path.join(out, "last.pt"), rom=False)
     kept = ("metrics", "error", "median_metrics") + (("rollout",) if "rollout" in last else ())
     result["last"] = {k: last[k] for k in kept}
     with open(os.path.join(out, "result.json"), "w") as f:
@@ -157,10 +157,25 @@ def finished_run(config: dict, log: Callable[[str], None] = print) -> Optional[d
     return None
 
 
-def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
+_ROMS: dict[str, dict] = {}     # the ROM row per dataset and split, fitted once in a process (the demo's models share it)
+
+
+def engineers_reference(config: dict, split: str, test_set=None) -> dict:
+    r"""The ``rom`` row (:func:`~torch_unisoma.training.rom.rom_row`) of the configured data
+    on ``split``: POD + GP fitted on the training split, chosen on the validation split."""
+    key = json.dumps([config["data"], split], sort_keys=True, default=str)
+    if key not in _ROMS:
+        test_set = test_set if test_set is not None else make_dataset(config, split)
+        _ROMS[key] = rom_row(make_dataset(config, "train", progress=False), make_dataset(config, "eval", progress=False),
+                             test_set)
+    return _ROMS[key]
+
+
+def run_evaluation(config: dict, checkpoint: str, split: str = "test", rom: bool = True) -> dict:
     r"""Test metrics of a checkpoint: ``{"metrics": {solid: {name: value}}, "median_metrics",
-    "units", "infer_ms", "error", "trivial": {...}}`` plus ``"rollout"`` for rollout runs
-    (see :func:`~torch_unisoma.training.evaluate` for the names)."""
+    "units", "infer_ms", "error", "trivial": {...}, "rom": {...}}`` plus ``"rollout"`` for
+    rollout runs (see :func:`~torch_unisoma.training.evaluate` for the names; ``rom`` is the
+    engineer's reference, :func:`engineers_reference`, left out with ``rom=False``)."""
     device = config["train"]["device"]
     test_set = make_dataset(config, split)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=test_set)
@@ -181,4 +196,6 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test") -> dict:
     if rollout is not None:
         out["rollout"] = rollout
         out["trivial"]["rollout"] = trivial_rollout
+    if rom:
+        out["rom"] = engineers_reference(config, split, test_set)
     return out

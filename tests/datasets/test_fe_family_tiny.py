@@ -6,6 +6,8 @@ import pathlib
 
 import meshio
 import numpy as np
+import pytest
+import torch
 
 from helpers import benchmark_module
 from torch_unisoma.cli import main
@@ -42,6 +44,10 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     result = json.loads((tmp_path / "m.json").read_text())
     block = result["metrics"]["block"]
     assert result["units"] == "mm" and 0 < block["displacement_max"] < 10      # in mm, for a ~1 mm indentation
+    # the engineer's reference beside it: the runs share one mesh, so a POD + GP of their fields
+    rom = result["rom"]
+    assert rom["layout"] == {"block": "shared"} and set(rom["metrics"]["block"]) == set(block)
+    assert rom["fit_seconds"] > 0 and "shared mesh" in rom["note"]
     # the test run's prediction onto its own hexahedra: run_<n>_frame<target>_block.vtu
     vtu = next(p for p in sorted((tmp_path / "vtu").iterdir()) if p.name.endswith("_block.vtu"))
     mesh = meshio.read(str(vtu))
@@ -80,3 +86,24 @@ def test_the_reference_regressor_trains_and_reports_the_test_runs(tmp_path, monk
     figures = json.loads(out.read_text())
     assert figures["train_runs"] == 2 and figures["test_runs"] == 1
     assert 0 < figures["test_displacement"] < 10 and 0 < figures["train_displacement"] < 10
+
+
+def test_a_manifest_gives_each_run_its_constants_from_its_design_file(tmp_path):
+    text = (FAMILY / "runs.toml").read_text().replace('folders = "run_*"', f'folders = "{FAMILY}/run_*"')
+    with_yield = text.replace('targets = ["MISES"]', 'targets = ["MISES"]\nconstants = ["yield", "size"]')
+    manifest = tmp_path / "runs.toml"
+    manifest.write_text(with_yield)
+    with pytest.raises(ValueError, match=r"'solids.block.constants' names \['yield', 'size'\], which no file gives"):
+        FileRuns(str(manifest), split="train", progress=False, root=str(tmp_path / "p0"))
+    manifest.write_text(with_yield.replace("seed = 0", 'seed = 0\ndesign = "design.json"'))
+    with pytest.raises(ValueError, match=r"constant 'size' in .*design.json' must be a finite number"):
+        FileRuns(str(manifest), split="train", progress=False, root=str(tmp_path / "p1"))
+    manifest.write_text(with_yield.replace("seed = 0", 'seed = 0\ndesign = "design.json"')
+                        .replace('"yield", "size"', '"yield", "depth"'))
+    runs = FileRuns(str(manifest), split="train", progress=False, root=str(tmp_path / "p2"))
+    for i in range(len(runs)):
+        item = runs[i]
+        design = json.loads((FAMILY / runs.run_names[int(item.trajectory)] / "design.json").read_text())
+        x = item["deformable"].x
+        assert x.shape[1] == 5                      # the coordinates, then the two constants at every point
+        assert torch.allclose(x[:, 3:], torch.tensor([design["yield"], design["depth"]]).expand(len(x), 2))

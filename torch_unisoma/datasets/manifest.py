@@ -24,15 +24,18 @@ from typing import Any, Callable
 import numpy as np
 
 from ..data.schema import SceneSchema
+from ..io.decks import DECK_CONSTANTS
 from ..io.exodus import is_exodus
 from .base import TASKS
 
-__all__ = ["read_manifest", "manifest_reference", "run_folders", "split_runs", "processing_key", "per_frame_files"]
+__all__ = ["read_manifest", "manifest_reference", "run_folders", "split_runs", "processing_key", "per_frame_files",
+           "design_table_path"]
 
 _SECTIONS = {"schema", "runs", "samples", "solids", "tools"}
-_RUNS = {"folders": None, "eval": 0.0, "test": 0.0, "seed": 0, "length_scale": 1.0}
+_RUNS = {"folders": None, "eval": 0.0, "test": 0.0, "seed": 0, "length_scale": 1.0, "design": None}
 _SAMPLES = {"task": "longtime", "input_frame": 0, "target_frame": "last"}
-_SOLID = {"file": None, "displacement": None, "targets": [], "inputs": [], "block": None, "instance": None}
+_SOLID = {"file": None, "displacement": None, "targets": [], "inputs": [], "constants": [], "deck": None,
+          "block": None, "instance": None}
 _TOOL = {"file": None, "points": None, "translation": None, "transform": None, "displacement": None,
          "block": None, "seed": 0}
 
@@ -76,6 +79,9 @@ _CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
                   "a fraction in [0, 1) of the runs, or a list of run names"),
     "runs.seed": (_is_int, "an integer"),
     "runs.length_scale": (lambda v: _is_number(v) and v > 0, "a number > 0: metres per file unit (1e-3 for mm)"),
+    "runs.design": (lambda v: v is None or _is_name(v),
+                    "a file of each run's numbers: a JSON object in each run folder (\"design.json\"), or a CSV "
+                    "beside the manifest with a 'run' column and a row per run"),
     "samples.input_frame": (lambda v: _is_int(v) and v >= 0, "a frame number >= 0, as the files number them"),
     "samples.target_frame": (lambda v: v in ("last", "max_load") or (_is_int(v) and v >= 0),
                              "'last', 'max_load' or a frame number, as the files number them"),
@@ -83,6 +89,10 @@ _CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "displacement": (lambda v: v is None or _is_name(v), "a field name (a string)"),
     "targets": (_is_names, "a list of distinct field names"),
     "inputs": (_is_names, "a list of distinct field names"),
+    "constants": (_is_names, "a list of distinct names of per-run numbers, given to every point as inputs: "
+                             "young, poisson, yield, hardening from the deck, others from runs.design"),
+    "deck": (lambda v: v is None or _is_name(v), "the solver's input deck (.inp) in each run folder, whose "
+                                                 "*MATERIAL gives the solid's young, poisson, yield, hardening"),
     "block": (lambda v: v is None or _is_block(v), "a block name or id, or a list of them"),
     "instance": (lambda v: v is None or _is_name(v), "an Abaqus instance name (a string)"),
     "points": (lambda v: v is None or (_is_int(v) and v >= 1), "a positive number of surface points"),
@@ -220,7 +230,7 @@ def read_manifest(path: str) -> dict:
     runs = _section(path, "runs", raw.get("runs", {}), _RUNS)
     if runs["folders"] is None:
         raise _fail(path, "'runs.folders' is required (a glob such as \"run_*\" or a list)")
-    for key in ("folders", "eval", "test", "seed", "length_scale"):
+    for key in ("folders", "eval", "test", "seed", "length_scale", "design"):
         _check(path, f"runs.{key}", runs[key], f"runs.{key}")
     samples = _section(path, "samples", raw.get("samples", {}), _SAMPLES)
     _check(path, "samples.task", samples["task"], "samples.task")
@@ -243,6 +253,12 @@ def read_manifest(path: str) -> dict:
         if name not in tools:
             raise _fail(path, f"no [tools.{name}] for rigid solid {name!r}")
         out_tools[name] = _tool(path, name, tools[name], schema)
+    for name, spec in out_solids.items():
+        unread = [c for c in spec["constants"] if not (spec["deck"] and c in DECK_CONSTANTS)]
+        if unread and runs["design"] is None:
+            deck = "" if spec["deck"] else f", or 'solids.{name}.deck' for {', '.join(DECK_CONSTANTS)}"
+            raise _fail(path, f"'solids.{name}.constants' names {unread}, which no file gives: set 'runs.design' "
+                              f"(a file of each run's numbers){deck}")
     for where, table, known in (("solids", solids, schema.deformable), ("tools", tools, schema.rigid)):
         for name in table:
             if name not in known:
@@ -256,8 +272,18 @@ def processing_key(manifest: dict) -> str:
     r"""A digest of what the reading of a run depends on: everything but the splits."""
     relevant = {"schema": manifest["schema"].to_dict(), "samples": manifest["samples"],
                 "solids": manifest["solids"], "tools": manifest["tools"],
-                "length_scale": manifest["runs"]["length_scale"]}
+                "length_scale": manifest["runs"]["length_scale"], "design": manifest["runs"]["design"]}
+    table = design_table_path(manifest)
+    if table is not None and osp.isfile(table):     # a table beside the manifest: its rows are read into every run
+        with open(table, "rb") as f:
+            relevant["design_table"] = hashlib.sha1(f.read()).hexdigest()
     return hashlib.sha1(json.dumps(relevant, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def design_table_path(manifest: dict):
+    r"""The path of a ``runs.design`` CSV beside the manifest (``None`` for a per-run file or none)."""
+    design = manifest["runs"]["design"]
+    return osp.join(manifest["folder"], design) if design and design.lower().endswith(".csv") else None
 
 
 def _usable_folder(path: str, manifest: dict) -> bool:

@@ -24,6 +24,7 @@ from ..data.validate import validate_scene
 from ..io.solids import SolidMesh
 from ..io.tools import read_tool
 from ..io.series import frame_numbers, read_frames
+from .constants import run_constants
 from .manifest import per_frame_files
 from ..data.quantity import Quantity
 from .scenes import scene_from_frames, trajectory_length
@@ -238,6 +239,9 @@ def _read_run(manifest: dict, name: str, folder: str, design: bool) -> dict:
         targets = [] if design else spec["targets"]
         extra = [_field(frames, key, what) for key in targets]
         inputs = [_field(frames, key, what) for key in spec["inputs"]]
+        if spec["constants"]:       # per-run numbers, the same at every point and frame
+            constants = run_constants(m, solid, name, folder)
+            inputs.append(np.broadcast_to(constants, positions.shape[:2] + constants.shape))
         for key, value in zip([*targets, *spec["inputs"]], [*extra, *inputs]):
             fields[f"{solid}.{key}"] = [int(value.shape[-1]), base.path]
         q = [("displacement", [0, 1, 2])]

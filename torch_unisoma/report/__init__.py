@@ -10,7 +10,9 @@ into rows), :mod:`.tables` (``report.md``), :mod:`.curves` and :mod:`.error_maps
 seconds, wall_seconds, error, smoothed, metrics}, ...]}], "selection" (the rule that
 chose ``best.pt``, or ``{label: rule}`` where the runs differ), "comparable", "dataset",
 "machine"}``; a row ``"model": "trivial"`` (no motion,
-mean stress) shows what doing nothing scores. ``clocks`` holds the run's CPU
+mean stress) shows what doing nothing scores, and a row ``"model": "rom"`` what the
+engineer's reduced-order model scores (POD + GP, :mod:`torch_unisoma.training.rom`), its
+``wall_seconds`` its fit; ``"rom"`` says what it was, or why there is none. ``clocks`` holds the run's CPU
 share and whether it was starved by other work (see
 :mod:`torch_unisoma.training.clock`).
 """
@@ -20,7 +22,7 @@ import json
 import os
 from typing import Sequence
 
-from .aggregate import check_one_dataset, convergence, timings_comparable, rows_of, selection_of
+from .aggregate import check_one_dataset, convergence, rom_note, rows_of, selection_of, timings_comparable
 from .curves import plot_curves
 from .error_maps import error_map_panels, plot_error_maps
 from .tables import markdown
@@ -40,10 +42,10 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     selection = selection_of(rows)
     comparable, starved = timings_comparable(rows)
     report = {"models": rows, "selection": selection, "comparable": comparable, "starved": starved,
-              "dataset": dataset, "machine": machine}
+              "dataset": dataset, "machine": machine, "rom": rom_note(results)}
     with open(os.path.join(out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     with open(os.path.join(out_dir, "report.md"), "w") as f:
-        f.write(markdown(rows, dataset, machine, selection, error_map))
+        f.write(markdown(rows, dataset, machine, selection, error_map, report["rom"]))
     plot_curves(rows, out_dir)
     return report

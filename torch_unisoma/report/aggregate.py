@@ -166,7 +166,19 @@ def rows_of(results: Sequence[dict]) -> list[dict]:
             row["rollout"] = {"rmse_all": trivial["rollout"]["rmse_all"],
                               "rmse_per_step": trivial["rollout"]["rmse_per_step"]}
         rows.append(row)
+    rom = results[0].get("rom") if results else None
+    if rom and "metrics" in rom:
+        rows.append({"model": "rom", "label": "rom (POD + GP)", "checkpoint": None, "seeds": None, "params": None,
+                     "wall_seconds": rom["fit_seconds"], "train_seconds": rom["fit_seconds"], "step_ms": None,
+                     "infer_ms": None, "clocks": None, "metrics": rom["metrics"], "metrics_std": None,
+                     "median_metrics": rom.get("median_metrics"), "curve": [], "curves": [], "note": rom["note"]})
     return rows
+
+
+def rom_note(results: Sequence[dict]) -> Optional[str]:
+    r"""What the engineer's reference (the ``rom`` row) was, or why there is none."""
+    rom = results[0].get("rom") if results else None
+    return rom["note"] if rom else None
 
 
 def selection_of(rows: list[dict]):

@@ -94,7 +94,8 @@ def _header(solid: str, name: str, units: Optional[str]) -> str:
     return f"{solid} {name.replace('_at_peak', ' at its peak').replace('_peak', ' peak')}"
 
 
-def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map: bool) -> str:
+def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map: bool,
+             rom: Optional[str] = None) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
     units = next((r["units"] for r in rows if r.get("units")), None)
     head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
@@ -113,10 +114,14 @@ def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map
              "PEEQ) has its relative L2 and its relative error at the node where it peaks. *geometry (paper)* "
              "is the paper's metric, the relative L2 of absolute positions, which the coordinates dominate: "
              "compare it with the paper's tables, not with a tolerance. `trivial` predicts no motion and the "
-             "training mean of every other quantity. *wall s* is the whole training loop (what `train.budget` "
+             "training mean of every other quantity; `rom (POD + GP)` is the reduced-order model a CAE engineer "
+             "builds from the same training runs (its *wall s* is its fit, modes and kernel chosen on the "
+             "validation runs). *wall s* is the whole training loop (what `train.budget` "
              "counts), *s in steps* "
              "the compute inside training steps; *CPU share* the CPU time the run got over what its threads "
              "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
+    if rom:
+        lines += [f"The engineer's reference: {rom}.", ""]
     if isinstance(selection, dict):
         lines += ["Checkpoints, by run:"] + [f"- {label}: {rule}." for label, rule in selection.items()] + [""]
     elif selection:

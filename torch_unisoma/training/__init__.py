@@ -4,6 +4,7 @@ from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
+from .rom import NotApplicable, ReducedOrderModel, rom_row
 from .rollout import rollout, rollout_rmse, rollout_steps
 from .setup import build_predictor, predictor_for
 from .train_config import TrainConfig
@@ -13,6 +14,9 @@ __all__ = [
     "SceneNormalizer",
     "Predictor",
     "TrivialPredictor",
+    "ReducedOrderModel",
+    "NotApplicable",
+    "rom_row",
     "build_predictor",
     "predictor_for",
     "relative_l2_loss",
