@@ -46,6 +46,8 @@ def _smoke(args: argparse.Namespace) -> int:
 def _config(args: argparse.Namespace) -> dict:
     path = args.config
     checkpoint = getattr(args, "checkpoint", None)
+    if isinstance(checkpoint, list):     # an ensemble's members: the first one's run
+        checkpoint = checkpoint[0]
     if path is None and checkpoint:      # the run's own configuration, which train wrote beside it
         saved = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "config.json")
         if os.path.isfile(saved):
@@ -87,6 +89,15 @@ def _references(result: dict) -> list[tuple[str, dict]]:
     return rows
 
 
+def _print_uncertainty(result: dict) -> None:
+    r"""How far an ensemble's spread can be trusted, per solid and quantity."""
+    for solid, quantities in (result.get("uncertainty") or {}).items():
+        for name, c in quantities.items():
+            print(f"{solid} {name}: {100 * c['within_2sigma']:.1f} % of the nodal errors within the predicted 2σ "
+                  f"(0.95 if calibrated); rank correlation of spread and error across scenes "
+                  f"{c['rank_correlation']:.2f}")
+
+
 def _print_rom(result: dict) -> None:
     if result.get("rom"):
         print(f"engineer's reference: {result['rom']['note']}")
@@ -117,14 +128,18 @@ def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
 
 def _evaluate(args: argparse.Namespace) -> int:
     config = _config(args)
-    result = run_evaluation(config, args.checkpoint, split=args.split)
-    _print_metrics([(os.path.basename(args.checkpoint), result)] + _references(result), args.split)
+    label = os.path.basename(args.checkpoint[0]) if len(args.checkpoint) == 1 else \
+        f"ensemble of {len(args.checkpoint)}"
+    checkpoint = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
+    result = run_evaluation(config, checkpoint, split=args.split)
+    _print_metrics([(label, result)] + _references(result), args.split)
+    _print_uncertainty(result)
     _print_rom(result)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
     if args.vtu:
-        written = export_predictions(config, args.checkpoint, args.vtu, split=args.split, limit=args.vtu_limit,
+        written = export_predictions(config, checkpoint, args.vtu, split=args.split, limit=args.vtu_limit,
                                      progress=True)
         print(f"{sum(p.endswith('.vtm') for p in written)} scenes written to {args.vtu} (open the .vtm files in ParaView)")
     return 0
@@ -168,7 +183,8 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _predict(args: argparse.Namespace) -> int:
-    written = predict_designs(_config(args), args.checkpoint, args.runs, args.vtu, task=args.task, progress=True,
+    checkpoint = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
+    written = predict_designs(_config(args), checkpoint, args.runs, args.vtu, task=args.task, progress=True,
                               log=print)
     kind = ".pvd" if any(p.endswith(".pvd") for p in written) else ".vtm"      # a rollout, or one frame
     print(f"{len(args.runs)} design(s) predicted into {args.vtu} (open the {kind} files in ParaView)")
@@ -247,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_train)
     p = sub.add_parser("evaluate", help="test metrics of a checkpoint")
     _add_config_flags(p, training=False)
-    p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
+    p.add_argument("--checkpoint", required=True, nargs="+", help="a best.pt or last.pt that train wrote; several "
+                   "(the seeds of one experiment) are an ensemble: their mean, and their spread as std_* in --vtu")
     p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--json", help="also write the metrics here")
     p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
@@ -270,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(p, training=False)
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders laid out as the manifest says; each "
                    "solid's input frame and each tool's motion are read, no results needed")
-    p.add_argument("--checkpoint", required=True, help="a best.pt or last.pt that train wrote")
+    p.add_argument("--checkpoint", required=True, nargs="+", help="a best.pt or last.pt that train wrote; several "
+                   "are an ensemble, which writes its spread (std_*) and prints how sure it is of each design")
     p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
     p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
     p.set_defaults(run=_predict)

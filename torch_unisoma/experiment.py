@@ -171,11 +171,12 @@ def engineers_reference(config: dict, split: str, test_set=None) -> dict:
     return _ROMS[key]
 
 
-def run_evaluation(config: dict, checkpoint: str, split: str = "test", rom: bool = True) -> dict:
+def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = True) -> dict:
     r"""Test metrics of a checkpoint: ``{"metrics": {solid: {name: value}}, "median_metrics",
     "units", "infer_ms", "error", "trivial": {...}, "rom": {...}}`` plus ``"rollout"`` for
     rollout runs (see :func:`~torch_unisoma.training.evaluate` for the names; ``rom`` is the
-    engineer's reference, :func:`engineers_reference`, left out with ``rom=False``)."""
+    engineer's reference, :func:`engineers_reference`, left out with ``rom=False``). Several
+    checkpoints (a list) are scored as an ensemble, with ``"uncertainty"``."""
     device = config["train"]["device"]
     test_set = make_dataset(config, split)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=test_set)
@@ -196,6 +197,8 @@ def run_evaluation(config: dict, checkpoint: str, split: str = "test", rom: bool
     if rollout is not None:
         out["rollout"] = rollout
         out["trivial"]["rollout"] = trivial_rollout
+    if "uncertainty" in result:                 # an ensemble: how far its spread can be trusted
+        out["uncertainty"] = result["uncertainty"]
     if rom:
         out["rom"] = engineers_reference(config, split, test_set)
     return out

@@ -44,9 +44,33 @@ def export_predictions(config: dict, checkpoint: str, directory: str, split: str
     count = len(dataset) if limit is None else min(limit, len(dataset))
     for i in progress_bar(range(count), progress, "writing", "scene"):
         data = dataset[i]
-        prediction = predictor.predict(data.to(device)).cpu()
-        written += dataset.export(data.cpu(), prediction, directory)
+        prediction, spread = _predict(predictor, data.to(device))
+        written += dataset.export(data.cpu(), prediction, directory, spread=spread)
     return written
+
+
+def _predict(predictor, data) -> tuple:
+    r"""``(prediction, spread)`` on the CPU; the spread is ``None`` but for an ensemble."""
+    if hasattr(predictor, "predict_with_spread"):
+        mean, spread = predictor.predict_with_spread(data)
+        return mean.cpu(), spread.cpu()
+    return predictor.predict(data).cpu(), None
+
+
+def _confidence_line(name: str, spread, data, solids, quantities, units: str) -> str:
+    r"""How sure an ensemble is of one design: each quantity's largest and mean spread per solid."""
+    store = data["deformable"]
+    scale = float(data.length_scale) if getattr(data, "length_scale", None) is not None else 1.0
+    parts = []
+    for o, solid in enumerate(solids):
+        mine = store.object_id.cpu() == o
+        for q in quantities:
+            sigma = spread[mine][:, list(q.columns)].double().norm(dim=1)
+            unit = f" {units}" if q.name == "displacement" else ""
+            factor = 1.0 / scale if q.name == "displacement" else 1.0
+            parts.append(f"{solid} {q.name} ±{2 * float(sigma.max()) * factor:.3g}{unit} at most "
+                         f"(2σ; mean ±{2 * float(sigma.mean()) * factor:.3g}{unit})")
+    return f"design {name!r}: the ensemble's spread: " + "; ".join(parts)
 
 
 def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], steps, quantities,
@@ -180,8 +204,12 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
         if task == "longtime":
             data = scene(0, target_frame(manifest, sample), knn)
             warn_if_far([data])
-            prediction = predictor.predict(data.to(device)).cpu()
-            written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes)
+            prediction, spread = _predict(predictor, data.to(device))
+            written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes,
+                                    spread=spread)
+            if spread is not None and log is not None:
+                log(_confidence_line(name, spread, data.cpu(), schema.deformable, quantities,
+                                     unit_name(float(manifest["runs"]["length_scale"]))))
             known = _known_errors(manifest, name, folder, data, prediction, quantities)
             if known is not None:
                 errors[name] = known

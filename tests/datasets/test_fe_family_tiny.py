@@ -55,6 +55,17 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     assert mesh.cells[0].type == "hexahedron" and len(mesh.cells[0].data) == 6 * 6 * 3
     np.testing.assert_array_equal(mesh.points, original.points)           # the site's coordinates, exactly
     assert "prediction_MISES" in mesh.cell_data and "prediction_displacement" in mesh.point_data
+    # two seeds as an ensemble: their mean, their spread per node, and how far it can be trusted
+    assert main(["train", "--config", cfg, "--seed", "1", "--out", str(tmp_path / "seed1")]) == 0
+    other = str(tmp_path / "seed1" / "best.pt")
+    assert main(["evaluate", "--config", cfg, "--checkpoint", best, other, "--json", str(tmp_path / "e.json"),
+                 "--vtu", str(tmp_path / "ensemble")]) == 0
+    result = json.loads((tmp_path / "e.json").read_text())
+    assert 0 <= result["uncertainty"]["block"]["displacement"]["within_2sigma"] <= 1
+    vtu = next(p for p in sorted((tmp_path / "ensemble").iterdir()) if p.name.endswith("_block.vtu"))
+    spread = meshio.read(str(vtu)).point_data["std_displacement"]
+    assert spread.shape == (196, 1) and (spread >= 0).all() and spread.max() > 0
+    assert "ensemble of 2" in capsys.readouterr().out
 
 
 def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(tmp_path):

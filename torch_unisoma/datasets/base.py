@@ -165,18 +165,19 @@ class SceneDataset(Dataset):
         return self._scene(i, t, t)
 
     def export(self, data: HeteroData, prediction: torch.Tensor, directory: str,
-               stem: Optional[str] = None) -> list[str]:
+               stem: Optional[str] = None, spread: Optional[torch.Tensor] = None) -> list[str]:
         r"""Writes ``prediction`` for item ``data`` as VTU files ParaView opens
         (:func:`~torch_unisoma.io.export_scene`): the scene points, with the sample's
         tetrahedra where it has them. ``stem`` names the files (default: the split and
-        the trajectory, and the frame for a rollout item, ``test003_frame007``)."""
+        the trajectory, and the frame for a rollout item, ``test003_frame007``); ``spread``
+        an ensemble's standard deviation, written as ``std_*``."""
         i = int(data.trajectory)
         if stem is None:
             stem = f"{self.split}{i:03d}"
             if self.task == "rollout" or self._every_increment:
                 stem += f"_frame{int(data.frame):03d}"
         return export_scene(data, self.schema, directory, prediction, self.quantities, stem=stem,
-                            tets=self.samples[i].get("tets"))
+                            tets=self.samples[i].get("tets"), spread=spread)
 
     @property
     def num_trajectories(self) -> int:

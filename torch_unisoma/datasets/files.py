@@ -317,15 +317,17 @@ class FileRuns(SceneDataset):
         r"""The original meshes (:class:`~torch_unisoma.io.solids.SolidMesh`) of run ``i`` of this split."""
         return original_meshes(self._meshes[i], self.samples[i], self.schema)
 
-    def export(self, data: HeteroData, prediction: torch.Tensor, directory: str, stem: Optional[str] = None) -> list[str]:
+    def export(self, data: HeteroData, prediction: torch.Tensor, directory: str, stem: Optional[str] = None,
+               spread: Optional[torch.Tensor] = None) -> list[str]:
         r"""Writes ``prediction`` for item ``data`` onto its run's original meshes
         (every cell, the file's numbering, coordinates and units); see
         :func:`~torch_unisoma.io.export_scene`; ``stem`` names the files (default: the
-        run's name and the item's frame, ``run_003_frame000``)."""
+        run's name and the item's frame, ``run_003_frame000``); ``spread`` an ensemble's
+        standard deviation, written as ``std_*``."""
         i = int(data.trajectory)
         stem = stem or f"{self.samples[i]['name']}_frame{int(data.frame):03d}"
         return export_scene(data, self.schema, directory, prediction, self.quantities, stem=stem,
-                            meshes=self.meshes(i))
+                            meshes=self.meshes(i), spread=spread)
 
     def __repr__(self) -> str:
         return (f"FileRuns({osp.basename(self.manifest['path'])!r}, split={self.split!r}, task={self.task!r}, "

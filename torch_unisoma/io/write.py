@@ -124,7 +124,8 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                  quantities: Optional[Sequence[Quantity]] = None, stem: str = "scene",
                  tets: Optional[Sequence[Tensor]] = None, multiblock: bool = True,
                  meshes: Optional[Mapping[str, object]] = None,
-                 length_quantities: Sequence[str] = ("displacement",)) -> list[str]:
+                 length_quantities: Sequence[str] = ("displacement",),
+                 spread: Optional[Tensor] = None) -> list[str]:
     r"""Writes one scene: per deformable a VTU with fields ``prediction_*`` and,
     where the scene has targets, ``target_*`` and ``error_*`` (absolute, per
     quantity; the norm for vectors; ParaView's *Warp By Vector* on
@@ -147,6 +148,9 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
             their difference.
         length_quantities (list[str], optional): quantities that are lengths,
             divided by the scene's length scale to go back to file units.
+        spread (Tensor, optional): an ensemble's standard deviation [N, C] beside its
+            mean ``prediction``, written as ``std_*`` per quantity (the norm over a
+            vector's components), in the prediction's units.
     """
     os.makedirs(directory, exist_ok=True)
     data = data.to("cpu")
@@ -169,6 +173,7 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
         fields: dict[str, Tensor] = {}
         y = store.y[mask] if "y" in store else None
         p = prediction.detach().cpu()[mask] if prediction is not None else None
+        sd = spread.detach().cpu()[mask] if spread is not None else None
         # computed in float64 (units, differences), written in float32: the model's
         # outputs are float32, and float64 files would only be twice the size
         for q in quantities:
@@ -180,6 +185,8 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
                 if y is not None:
                     error = (p[:, cols].double() - y[:, cols].double()).norm(dim=1, keepdim=True)
                     fields[f"error_{q.name}"] = (error * unit[q.name]).float()
+            if sd is not None:
+                fields[f"std_{q.name}"] = (sd[:, cols].double().norm(dim=1, keepdim=True) * unit[q.name]).float()
         mesh = _original_mesh(name, meshes[name]) if meshes and meshes.get(name) is not None else None
         path = os.path.join(directory, f"{safe_name(stem)}_{safe_name(name)}.vtu")
         if mesh is not None:

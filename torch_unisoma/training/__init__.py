@@ -1,5 +1,6 @@
 r"""Normalisation, losses, metrics, the trainer, rollout and checkpoints."""
 from .checkpoint import load_checkpoint, predictor_from_checkpoint, save_checkpoint
+from .ensemble import Calibration, Ensemble
 from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
@@ -15,6 +16,8 @@ __all__ = [
     "Predictor",
     "TrivialPredictor",
     "ReducedOrderModel",
+    "Ensemble",
+    "Calibration",
     "NotApplicable",
     "rom_row",
     "build_predictor",

@@ -10,6 +10,7 @@ import torch
 
 from ..data.schema import SceneSchema
 from ..models import MODELS
+from .ensemble import Ensemble
 from .normalize import SceneNormalizer
 from .predictor import Predictor
 from ..utils.atomic import atomic_path
@@ -99,13 +100,21 @@ def check_mesh_edges(payload: dict, k: Optional[int], path: str) -> None:
                          f"{_edges(k)}: set data.k = {progress['k'] or 'false'} (ObjectKNNGraph(k={progress['k']}))")
 
 
-def predictor_from_checkpoint(path: str, map_location: str = "cpu", schema: Optional[SceneSchema] = None,
+def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[SceneSchema] = None,
                               dataset: Optional[Any] = None) -> tuple[Predictor, dict]:
-    r"""Rebuilds the predictor saved in ``path``. With ``schema``, a checkpoint of
+    r"""Rebuilds the predictor saved in ``path``; several paths (a list, the seeds of one
+    experiment) give an :class:`~torch_unisoma.training.ensemble.Ensemble` of them, with the
+    first one's payload. With ``schema``, a checkpoint of
     another schema raises a ``ValueError`` naming both; ``dataset`` (one of
     :mod:`torch_unisoma.datasets`) checks its schema and that it builds the mesh
     edges the checkpoint was trained on (:func:`check_mesh_edges`), and warns when
     its items are of another task than the one the checkpoint learnt."""
+    if not isinstance(path, (str, os.PathLike)):
+        paths = list(path)
+        if len(paths) == 1:
+            return predictor_from_checkpoint(paths[0], map_location, schema, dataset)
+        built = [predictor_from_checkpoint(p, map_location, schema, dataset) for p in paths]
+        return Ensemble([predictor for predictor, _ in built]), built[0][1]
     payload = load_checkpoint(path, map_location)
     config = dict(payload["config"])
     saved = SceneSchema.from_dict(config.pop("schema"))

@@ -9,6 +9,7 @@ import torch
 from torch_geometric.loader import DataLoader
 
 from .engineering import ENGINEERING, EngineeringErrors, is_paper_metric
+from .ensemble import Calibration
 from .losses import present_quantities, scene_metrics
 from ..utils.progress import progress_bar
 from .rollout import rollout_positions, rollout_rmse, rollout_steps
@@ -39,7 +40,10 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     ``median_metrics`` is the typical scene's error beside it. A quantity whose
     targets are all zero for a solid (the PEEQ of an elastic insert) has no relative
     error and is left out of that solid's metrics. ``error`` and ``per_scene`` are
-    the paper's metrics only. ``progress`` shows a bar of scenes (on a terminal)."""
+    the paper's metrics only. ``progress`` shows a bar of scenes (on a terminal).
+
+    An :class:`~torch_unisoma.training.ensemble.Ensemble` is also scored on its spread:
+    ``"uncertainty": {solid: {quantity: {"within_2sigma", "rank_correlation"}}}``."""
     if hasattr(predictor, "eval"):
         predictor.eval()
     items = range(len(dataset)) if max_items is None else range(min(max_items, len(dataset)))
@@ -48,10 +52,16 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     num_q = len(dataset.quantities)
     present = torch.zeros(dataset.schema.num_deformable, num_q, dtype=torch.bool)
     engineering = EngineeringErrors(dataset.schema.deformable, dataset.quantities)
+    # an ensemble says how sure it is: how often its spread covers the error is measured too
+    calibration = Calibration(dataset.schema.deformable, dataset.quantities) \
+        if hasattr(predictor, "predict_with_spread") else None
     for data in progress_bar(loader, progress, "evaluating", "batch"):
         data = data.to(device)
         start = time.perf_counter()
-        pred = predictor.predict(data)
+        if calibration is not None:
+            pred, spread = predictor.predict_with_spread(data)
+        else:
+            pred = predictor.predict(data)
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         seconds += time.perf_counter() - start
@@ -60,6 +70,8 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
                                   dataset.schema.deformable, dataset.quantities).cpu())
         engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None),
                            getattr(data, "length_scale", None))
+        if calibration is not None:
+            calibration.update(pred, spread, store.y, store.object_id, getattr(store, "batch", None))
         count += data.num_graphs
         present |= present_quantities(store.y, store.object_id, len(present), dataset.quantities).cpu()
     per_scene = torch.cat(rows).double()                                   # [B, O, Q]
@@ -81,9 +93,12 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
 
     metrics = per_quantity(per_scene.mean(dim=0), ours)
     values = [v for m in metrics.values() for k, v in m.items() if is_paper_metric(k)]
-    return {"metrics": metrics, "error": sum(values) / len(values),
-            "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0), our_medians), "per_scene": per_scene,
-            "units": getattr(dataset, "units", "scene units"), "infer_ms": 1e3 * seconds / max(count, 1)}
+    out = {"metrics": metrics, "error": sum(values) / len(values),
+           "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0), our_medians), "per_scene": per_scene,
+           "units": getattr(dataset, "units", "scene units"), "infer_ms": 1e3 * seconds / max(count, 1)}
+    if calibration is not None:
+        out["uncertainty"] = calibration.result()
+    return out
 
 
 @torch.no_grad()

@@ -1,0 +1,66 @@
+r"""An ensemble's spread: its mean and standard deviation where they are known, and the
+calibration measures on errors whose distribution is known."""
+import pytest
+import torch
+from torch import nn
+
+from torch_unisoma.data import Quantity
+from torch_unisoma.training import Calibration, Ensemble
+from torch_unisoma.training.ensemble import spearman
+
+
+class Offset(nn.Module):
+    r"""A member that predicts the scene's targets shifted by ``shift``."""
+
+    def __init__(self, shift: float) -> None:
+        super().__init__()
+        self.shift = shift
+
+    def predict(self, data):
+        return data["deformable"].y + self.shift
+
+
+class Scene(dict):
+    def __init__(self, y):
+        super().__init__(deformable=type("Store", (), {"y": y})())
+
+
+def test_the_mean_and_spread_of_members_whose_offsets_are_known():
+    y = torch.randn(50, 4)
+    ensemble = Ensemble([Offset(-0.3), Offset(0.0), Offset(0.3), Offset(0.6)])
+    mean, spread = ensemble.predict_with_spread(Scene(y))
+    assert torch.allclose(mean, y + 0.15, atol=1e-6)
+    expected = torch.tensor([-0.3, 0.0, 0.3, 0.6]).std()          # the sample standard deviation, K - 1
+    assert torch.allclose(spread, expected.expand_as(y), atol=1e-6)
+    assert torch.equal(ensemble.predict(Scene(y)), mean)
+    with pytest.raises(ValueError, match="at least 2 members"):
+        Ensemble([Offset(0.0)])
+
+
+@pytest.mark.parametrize("claimed, inside", [(1.0, 0.9545), (0.5, 0.6827), (2.0, 0.99994)])
+def test_the_share_within_two_sigma_is_the_gaussian_one_for_the_spread_claimed(claimed, inside):
+    g = torch.Generator().manual_seed(0)
+    n = 40000
+    sigma = 0.1 + torch.rand(n, 1, generator=g)                     # each node its own, known, error scale
+    y = torch.randn(n, 1, generator=g)
+    pred = y + sigma * torch.randn(n, 1, generator=g)
+    calibration = Calibration(["plate"], [Quantity("stress", (0,))])
+    calibration.update(pred, claimed * sigma, y, torch.zeros(n, dtype=torch.long))
+    assert calibration.result()["plate"]["stress"]["within_2sigma"] == pytest.approx(inside, abs=0.006)
+
+
+def test_the_rank_correlation_follows_whether_a_larger_spread_marks_a_larger_error():
+    g = torch.Generator().manual_seed(1)
+    a = torch.rand(30, generator=g)
+    assert spearman(a, 3 * a + 1) == pytest.approx(1.0)
+    assert spearman(a, -a) == pytest.approx(-1.0)
+    assert abs(spearman(a, torch.rand(30, generator=g))) < 0.4
+    # across scenes of one batch: the scene with the larger spread has the larger error
+    scales = torch.tensor([0.1, 0.2, 0.4, 0.8])
+    batch = torch.arange(4).repeat_interleave(100)
+    y = 1 + torch.rand(400, 1, generator=g)
+    pred = y + scales[batch, None] * torch.randn(400, 1, generator=g).sign()
+    calibration = Calibration(["plate"], [Quantity("stress", (0,))])
+    calibration.update(pred, scales[batch, None].expand(400, 1), y, torch.zeros(400, dtype=torch.long), batch)
+    result = calibration.result()["plate"]["stress"]
+    assert result["rank_correlation"] == pytest.approx(1.0) and result["within_2sigma"] == 1.0
