@@ -75,9 +75,9 @@ def _train(args: argparse.Namespace) -> int:
         if best:    # without a validation split there is no best.pt, and result is last.pt's
             rows.insert(0, (f"best.pt (epoch {best}{f' of {epochs}' if best != epochs else ', the last'})", result))
         _print_metrics(rows, result["split"])
-        _print_rom(result)
         if best:
             print(result["selection"])
+        _print_rom(result)
     return 0
 
 
