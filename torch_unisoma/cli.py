@@ -263,8 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_train)
     p = sub.add_parser("evaluate", help="test metrics of a checkpoint")
     _add_config_flags(p, training=False)
-    p.add_argument("--checkpoint", required=True, nargs="+", help="a best.pt or last.pt that train wrote; several "
-                   "(the seeds of one experiment) are an ensemble: their mean, and their spread as std_* in --vtu")
+    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote; "
+                   "given again (--checkpoint s0/best.pt --checkpoint s1/best.pt: the seeds of one experiment) an "
+                   "ensemble: their mean, and their spread as std_* in --vtu")
     p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--json", help="also write the metrics here")
     p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
@@ -287,8 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(p, training=False)
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders laid out as the manifest says; each "
                    "solid's input frame and each tool's motion are read, no results needed")
-    p.add_argument("--checkpoint", required=True, nargs="+", help="a best.pt or last.pt that train wrote; several "
-                   "are an ensemble, which writes its spread (std_*) and prints how sure it is of each design")
+    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote; "
+                   "given again, an ensemble, which writes its spread (std_*) and prints how sure it is of each design")
     p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
     p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
     p.set_defaults(run=_predict)

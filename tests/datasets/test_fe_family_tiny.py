@@ -58,7 +58,7 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     # two seeds as an ensemble: their mean, their spread per node, and how far it can be trusted
     assert main(["train", "--config", cfg, "--seed", "1", "--out", str(tmp_path / "seed1")]) == 0
     other = str(tmp_path / "seed1" / "best.pt")
-    assert main(["evaluate", "--config", cfg, "--checkpoint", best, other, "--json", str(tmp_path / "e.json"),
+    assert main(["evaluate", "--config", cfg, "--checkpoint", best, "--checkpoint", other, "--json", str(tmp_path / "e.json"),
                  "--vtu", str(tmp_path / "ensemble")]) == 0
     result = json.loads((tmp_path / "e.json").read_text())
     assert 0 <= result["uncertainty"]["block"]["displacement"]["within_2sigma"] <= 1
