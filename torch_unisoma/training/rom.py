@@ -134,7 +134,7 @@ def _layout(runs: Sequence[np.ndarray]) -> _Solid:
 class _Fields:
     r"""One solid's scenes as numpy: positions, target fields and design numbers."""
 
-    def __init__(self, scenes: Sequence[HeteroData], schema, o: int) -> None:
+    def __init__(self, scenes: Sequence[HeteroData], o: int) -> None:
         self.pos, self.fields = [], []
         for data in scenes:
             nodes = _nodes(data, o)
@@ -264,7 +264,7 @@ class ReducedOrderModel:
         rom.inputs = design_names(train[0], schema)
         z_train, z_val = rom._design(train), rom._design(validation)
         for o, solid in enumerate(schema.deformable):
-            fitted, checked = _Fields(train, schema, o), _Fields(validation, schema, o)
+            fitted, checked = _Fields(train, o), _Fields(validation, o)
             layout = _layout(fitted.pos + checked.pos)
             rom.solids[solid] = layout
             on_ref = lambda f: np.stack([layout.onto_reference(p, y).reshape(-1)  # noqa: E731
