@@ -7,7 +7,7 @@ from torch_geometric.loader import DataLoader
 from cae_runs import write_runs
 from torch_unisoma.datasets import FileRuns, Quantity
 from torch_unisoma.training import TrainConfig
-from torch_unisoma.training.augment import check_turnable, turn_about_z
+from torch_unisoma.training.augment import AUGMENTS, check_turnable, map_about_z, turn_about_z, turn_and_mirror
 from torch_unisoma.training.train_config import RECIPES
 
 
@@ -77,3 +77,28 @@ def test_every_increment_leaves_out_the_frames_before_a_solid_has_moved(tmp_path
     for item in every:
         assert item["deformable"].y[:, :3].abs().amax() > 0     # no item of a frame that has not moved
     assert train._loaded_frames(train.samples[0])[-1] == target
+
+
+def test_a_mirrored_scene_keeps_every_distance_and_flips_the_horizontal_displacement(tmp_path):
+    train = FileRuns(write_runs(str(tmp_path), 4, 3), "train", progress=False)
+    batch = next(iter(DataLoader(train, batch_size=2)))
+    flips = torch.diag_embed(torch.tensor([[-1.0, 1.0], [1.0, -1.0]]))        # scene 0 in x, scene 1 in y
+    mirrored = map_about_z(batch, flips)
+    for kind in ("deformable", "rigid", "load"):
+        a, b = batch[kind].pos.double(), mirrored[kind].pos.double()
+        one = batch[kind].batch == 0
+        torch.testing.assert_close(torch.cdist(a[one], a[one]), torch.cdist(b[one], b[one]), atol=1e-6, rtol=0)
+        torch.testing.assert_close(a[one, 1:], b[one, 1:])                     # scene 0: y and z kept
+        torch.testing.assert_close(a[~one][:, [0, 2]], b[~one][:, [0, 2]])     # scene 1: x and z kept
+    y, z = batch["deformable"].y, mirrored["deformable"].y
+    first = batch["deformable"].batch == 0
+    torch.testing.assert_close(z[first, 0], -y[first, 0])
+    torch.testing.assert_close(z[~first, 1], -y[~first, 1])
+    torch.testing.assert_close(z[:, 2:], y[:, 2:])                             # heights and the scalars kept
+    # the drawn maps: orthogonal, and with the generator fixed, the same twice
+    drawn = turn_and_mirror(batch, torch.Generator().manual_seed(3))
+    again = turn_and_mirror(batch, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(drawn["deformable"].pos, again["deformable"].pos)
+    a, b = batch["deformable"].pos.double(), drawn["deformable"].pos.double()
+    torch.testing.assert_close(torch.cdist(a[first], a[first]), torch.cdist(b[first], b[first]), atol=1e-6, rtol=0)
+    assert set(AUGMENTS) == {"rotate_z", "mirror_xy", "rotate_mirror_z"}

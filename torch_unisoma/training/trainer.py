@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from . import distributed
 from ..data.validate import MESH_EDGE
-from .augment import check_turnable, turn_about_z
+from .augment import AUGMENTS, check_turnable
 from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
 from .clock import RunClock
 from .ema import WeightAverage
@@ -82,7 +82,7 @@ class Trainer:
                 raise ValueError(f"Trainer: the {name} set has {dataset.schema!r}, but the model was built for "
                                  f"{predictor.model.schema!r}")
         self.predictor = predictor.to(config.device)
-        if config.augment == "rotate_z":
+        if config.augment != "none":
             sample = train_set[0]
             edges = sample[MESH_EDGE].edge_attr.size(1) if MESH_EDGE in sample.edge_types else None
             check_turnable(train_set.quantities, edges)
@@ -138,8 +138,8 @@ class Trainer:
     # -- one step --------------------------------------------------------------------
     def _loss(self, data, generator: Optional[torch.Generator]):
         norm = self.predictor.normalizer
-        if self.config.augment == "rotate_z":
-            data = turn_about_z(data, generator)
+        if self.config.augment != "none":
+            data = AUGMENTS[self.config.augment](data, generator)
         store = data["deformable"]
         target = norm.targets(store.y, store.object_id)
         if self.task == "rollout" and self.config.noise_std > 0:
