@@ -10,8 +10,8 @@ material and its yield stress. ``--features gap`` adds the node's distance to th
 footprint, which is where the deck prescribes the punch's motion.
 
 It trains on the manifest's own training split (or its first ``--train-runs`` runs) and
-reports the displacement's relative L2 on the test runs, as ``train`` and ``evaluate``
-report it, so its figures stand beside Unisoma's in ``RESULTS.md``: how far the error
+reports the displacement's relative L2 on the test runs as ``train`` and ``evaluate``
+report it (pooled over every test node, and the median over test runs of each run's own), so its figures stand beside Unisoma's in ``RESULTS.md``: how far the error
 can fall with this many runs, and how it falls with more.
 
     python benchmarks/fe_reference.py --manifest data/fe_indent/runs.toml --features gap --train-runs 80
@@ -71,8 +71,18 @@ def load(manifest: str, split: str, gap: bool, limit: int | None = None,
 
 
 def relative_l2(model: nn.Module, runs, mean: Tensor, std: Tensor, scale: Tensor) -> float:
+    r"""The package's definition: relative L2 pooled over every node of the runs."""
+    return errors(model, runs, mean, std, scale)[0]
+
+
+def errors(model: nn.Module, runs, mean: Tensor, std: Tensor, scale: Tensor) -> tuple[float, float]:
+    r"""(pooled over every node of the runs, median over runs of each run's own ratio), as
+    ``evaluate`` gives ``metrics`` and ``median_metrics``."""
     with torch.no_grad():
-        return statistics.fmean(float((model((x - mean) / std) * scale - y).norm() / y.norm()) for x, y in runs)
+        pairs = [(float((model((x - mean) / std) * scale - y).square().sum()), float(y.square().sum()))
+                 for x, y in runs]
+    pooled = (sum(e for e, _ in pairs) / sum(t for _, t in pairs)) ** 0.5
+    return pooled, statistics.median((e / t) ** 0.5 for e, t in pairs)
 
 
 def main() -> None:
@@ -113,6 +123,7 @@ def main() -> None:
     figures = {"features": args.features, "material": not args.no_material, "train_runs": len(train),
                "test_runs": len(test), "seed": args.seed,
                "steps": args.steps, "test_displacement": relative_l2(model, test, mean, std, scale),
+               "test_displacement_median": errors(model, test, mean, std, scale)[1],
                "train_displacement": relative_l2(model, train, mean, std, scale)}
     print(json.dumps(figures))
     if args.json:

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from cae_runs import write_runs
+from helpers import benchmark_module
 from torch_unisoma.datasets import FileRuns, Quantity
 from torch_unisoma.training import evaluate
 from torch_unisoma.training.convergence import verdict
@@ -125,3 +126,31 @@ def test_the_verdict_rarely_calls_noise_a_trend(n):
     alarms = sum(verdict(list(zip(t, 0.3 * np.exp(0.03 * rng.standard_normal(n)))))["verdict"] != "flat"
                  for _ in range(200))
     assert alarms <= 20
+
+
+def test_a_peak_that_is_the_tools_prescribed_motion_is_left_out_and_named():
+    target, object_id, batch = scenes()
+    peaks = target[:, :3].norm(dim=1).view(2, 4).amax(dim=1)                   # each scene's true peak
+    still = target.clone()
+    still[:, :3] = 0
+    for motion, set_by in ((peaks * (1 + 5e-4), True), (peaks * torch.tensor([1.0, 1.1], dtype=torch.float64), False),
+                           (None, False)):
+        e = EngineeringErrors(["plate"], QUANTITIES)
+        e.update(still, target, object_id, batch, motion=motion)
+        mean, median = e.result()
+        assert ("displacement_peak" not in mean["plate"]) == set_by == ("displacement_peak" not in median["plate"])
+        assert e.set_by_motion == (["plate"] if set_by else [])
+        assert mean["plate"]["displacement"] == pytest.approx(1.0)             # the field's error is kept
+    # in the data's units: a motion in metres against peaks in mm compares once scaled
+    e = EngineeringErrors(["plate"], QUANTITIES)
+    e.update(still, target, object_id, batch, scale=torch.tensor([1e-3, 1e-3], dtype=torch.float64), motion=peaks)
+    e.result()
+    assert e.set_by_motion == ["plate"]
+
+
+def test_the_reference_regressors_errors_are_pooled_over_nodes_with_the_median_over_runs():
+    reference = benchmark_module("fe_reference")
+    y_small, y_large = torch.ones(4, 3) / 2, torch.ones(4, 3) * 5                 # |y|^2: 3 and 300
+    runs = [(2 * y_small, y_small), (y_large, y_large)]                           # ratios 1 and 0
+    pooled, median = reference.errors(torch.nn.Identity(), runs, torch.zeros(3), torch.ones(3), torch.ones(3))
+    assert pooled == pytest.approx(math.sqrt(3 / 303)) and median == pytest.approx(0.5)

@@ -42,10 +42,11 @@ def write_report(results: Sequence[dict], out_dir: str, dataset: str, machine: d
     selection = selection_of(rows)
     comparable, starved = timings_comparable(rows)
     report = {"models": rows, "selection": selection, "comparable": comparable, "starved": starved,
-              "dataset": dataset, "machine": machine, "rom": rom_note(results)}
+              "dataset": dataset, "machine": machine, "rom": rom_note(results),
+              "peak_set_by_motion": results[0].get("peak_set_by_motion", []) if results else []}
     with open(os.path.join(out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     with open(os.path.join(out_dir, "report.md"), "w") as f:
-        f.write(markdown(rows, dataset, machine, selection, error_map, report["rom"]))
+        f.write(markdown(rows, dataset, machine, selection, error_map, report["rom"], report["peak_set_by_motion"]))
     plot_curves(rows, out_dir)
     return report

@@ -8,7 +8,7 @@ from typing import Callable, Optional
 import torch
 from torch_geometric.loader import DataLoader
 
-from .engineering import ENGINEERING, EngineeringErrors, is_paper_metric
+from .engineering import ENGINEERING, EngineeringErrors, is_paper_metric, prescribed_motion
 from .ensemble import Calibration
 from .losses import present_quantities, scene_metrics
 from ..utils.progress import progress_bar
@@ -42,6 +42,10 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     error and is left out of that solid's metrics. ``error`` and ``per_scene`` are
     the paper's metrics only. ``progress`` shows a bar of scenes (on a terminal).
 
+    ``"peak_set_by_motion"`` lists the solids whose peak displacement is, in every scene,
+    their tool's prescribed motion: their ``displacement_peak`` is left out (it would
+    say how well a boundary condition is copied).
+
     An :class:`~torch_unisoma.training.ensemble.Ensemble` is also scored on its spread:
     ``"uncertainty": {solid: {quantity: {"within_2sigma", "rank_correlation"}}}``."""
     if hasattr(predictor, "eval"):
@@ -69,7 +73,7 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
         rows.append(scene_metrics(pred, store.y, store.pos, store.object_id, getattr(store, "batch", None),
                                   dataset.schema.deformable, dataset.quantities).cpu())
         engineering.update(pred, store.y, store.object_id, getattr(store, "batch", None),
-                           getattr(data, "length_scale", None))
+                           getattr(data, "length_scale", None), prescribed_motion(data))
         if calibration is not None:
             calibration.update(pred, spread, store.y, store.object_id, getattr(store, "batch", None))
         count += data.num_graphs
@@ -96,6 +100,8 @@ def evaluate(predictor, dataset, device: str = "cpu", batch_size: int = 8, max_i
     out = {"metrics": metrics, "error": sum(values) / len(values),
            "median_metrics": per_quantity(per_scene.quantile(0.5, dim=0), our_medians), "per_scene": per_scene,
            "units": getattr(dataset, "units", "scene units"), "infer_ms": 1e3 * seconds / max(count, 1)}
+    if engineering.set_by_motion:               # their peak is a boundary condition: displacement_peak left out
+        out["peak_set_by_motion"] = engineering.set_by_motion
     if calibration is not None:
         out["uncertainty"] = calibration.result()
     return out
