@@ -19,7 +19,7 @@ from . import __version__, ops
 from .config import load_config
 from .datasets import make_dataset
 from .demo import demo_overrides, run_demo
-from .experiment import machine_info, run_evaluation, run_training
+from .experiment import engineers_model, machine_info, run_evaluation, run_training
 from .export import RolloutWriter, export_predictions, predict_designs
 from .report import write_report
 from .smoke import loss_fell, smoke_run
@@ -48,8 +48,9 @@ def _config(args: argparse.Namespace) -> dict:
     checkpoint = getattr(args, "checkpoint", None)
     if isinstance(checkpoint, list):     # an ensemble's members: the first one's run
         checkpoint = checkpoint[0]
-    if path is None and checkpoint:      # the run's own configuration, which train wrote beside it
-        saved = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "config.json")
+    if path is None and checkpoint:      # the run's own configuration, which train wrote beside it (or in it)
+        folder = checkpoint if os.path.isdir(checkpoint) else os.path.dirname(os.path.abspath(checkpoint))
+        saved = os.path.join(folder, "config.json")
         if os.path.isfile(saved):
             path = saved
             print(f"config: {saved} (the run's own; --config gives another)", file=sys.stderr)
@@ -69,7 +70,14 @@ def _train(args: argparse.Namespace) -> int:
             result = run_training(_config(args), resume=args.resume)
     finally:
         distributed.teardown()
-    if "metrics" in result:
+    if "members" in result:            # train.ensemble: the members' mean, and how far their spread holds
+        count = len(result["members"])
+        _print_metrics([(f"ensemble of {count} (best.pt)", result), (f"ensemble of {count} (last.pt)", result["last"])]
+                       + _references(result), result["split"])
+        print(result["selection"])
+        _print_uncertainty(result)
+        _print_rom(result)
+    elif "metrics" in result:
         best, epochs = result["best_epoch"], result["epochs"]
         rows = [("last.pt", result["last"])] + _references(result)
         if best:    # without a validation split there is no best.pt, and result is last.pt's
@@ -121,6 +129,9 @@ def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
         print(f"{solid:{width + 2}s}" + "".join(f"{q:{w}s}" for q, w in zip(headers, widths)).rstrip())
         for (label, _), row in zip(rows, cells):
             print(f"  {label:{width}s}" + "".join(f"{c:{w}s}" for c, w in zip(row, widths)).rstrip())
+    for solid in rows[0][1].get("peak_set_by_motion", []):
+        print(f"{solid}: no displacement_peak: in every {split} scene its peak displacement is its tool's prescribed "
+              "motion (a boundary condition), so its error would say nothing; read the targets' errors at their peak")
     if "rollout" in rows[0][1]:
         print("rollout RMSE-all: " + ", ".join(f"{label} {entry['rollout']['rmse_all']:.4g}"
                                               for label, entry in rows if "rollout" in entry))
@@ -128,7 +139,7 @@ def _print_metrics(rows: list[tuple[str, dict]], split: str = "test") -> None:
 
 def _evaluate(args: argparse.Namespace) -> int:
     config = _config(args)
-    label = os.path.basename(args.checkpoint[0]) if len(args.checkpoint) == 1 else \
+    label = os.path.basename(os.path.normpath(args.checkpoint[0])) if len(args.checkpoint) == 1 else \
         f"ensemble of {len(args.checkpoint)}"
     checkpoint = args.checkpoint[0] if len(args.checkpoint) == 1 else args.checkpoint
     result = run_evaluation(config, checkpoint, split=args.split)
@@ -142,6 +153,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         written = export_predictions(config, checkpoint, args.vtu, split=args.split, limit=args.vtu_limit,
                                      progress=True)
         print(f"{sum(p.endswith('.vtm') for p in written)} scenes written to {args.vtu} (open the .vtm files in ParaView)")
+        rom = engineers_model(config, args.split)
+        if rom is not None:            # the engineer's reference on the same scenes, to look at side by side
+            where = os.path.join(args.vtu, "rom")
+            written = export_predictions(config, rom, where, split=args.split, limit=args.vtu_limit)
+            print(f"the ROM's predictions of the same {sum(p.endswith('.vtm') for p in written)} scenes: {where}")
     return 0
 
 
@@ -263,13 +279,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_train)
     p = sub.add_parser("evaluate", help="test metrics of a checkpoint")
     _add_config_flags(p, training=False)
-    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote; "
-                   "given again (--checkpoint s0/best.pt --checkpoint s1/best.pt: the seeds of one experiment) an "
-                   "ensemble: their mean, and their spread as std_* in --vtu")
+    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote, "
+                   "or a run folder (a train.ensemble run's: its members); given again (--checkpoint s0/best.pt "
+                   "--checkpoint s1/best.pt: the seeds of one experiment) an ensemble: their mean, and their "
+                   "spread as std_* in --vtu")
     p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--json", help="also write the metrics here")
     p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
-                   "(your own runs: on their original meshes)")
+                   "(your own runs: on their original meshes), and where the engineer's ROM applies its own in DIR/rom")
     p.add_argument("--vtu-limit", dest="vtu_limit", type=int, help="at most this many scenes in --vtu")
     p.set_defaults(run=_evaluate)
     p = sub.add_parser("rollout", help="autoregressive rollout of a checkpoint from frame 0")
@@ -288,8 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(p, training=False)
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folders laid out as the manifest says; each "
                    "solid's input frame and each tool's motion are read, no results needed")
-    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote; "
-                   "given again, an ensemble, which writes its spread (std_*) and prints how sure it is of each design")
+    p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote, "
+                   "or a run folder (a train.ensemble run's: its members); given again, an ensemble, which writes "
+                   "its spread (std_*) and prints how sure it is of each design")
     p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
     p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
     p.set_defaults(run=_predict)

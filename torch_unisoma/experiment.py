@@ -17,14 +17,17 @@ import torch
 from .config import dumps, train_config
 from .datasets import make_dataset
 from .training import (TrivialPredictor, Trainer, build_predictor, distributed, evaluate, evaluate_rollout,
-                       predictor_from_checkpoint, rom_row)
+                       predictor_from_checkpoint, fit_rom, rom_row)
+from .training.rom import NotApplicable
+from .training.checkpoint import ENSEMBLE_FILE, run_checkpoints
 from .training.clock import starvation
 from .training.threads import mean_threads
 from .training.selection import selection_rule
 from .utils.fingerprint import code_fingerprint
 from .utils.lock import run_lock
 
-__all__ = ["run_training", "run_evaluation", "engineers_reference", "machine_info", "finished_run"]
+__all__ = ["run_training", "run_evaluation", "engineers_reference", "engineers_model", "machine_info",
+           "finished_run"]
 
 
 def machine_info(device: str) -> dict:
@@ -41,8 +44,97 @@ def run_training(config: dict, resume: bool = False, log: Callable[[str], None] 
     r"""Trains the configured model; writes ``out/{config.json,last.pt,best.pt,result.json}``
     and returns the result (see :func:`run_evaluation`). A folder that another training
     is writing to is refused (:class:`~torch_unisoma.utils.lock.RunFolderInUse`)."""
+    if train_config(config).ensemble > 1:
+        return _train_ensemble(config, resume, log)
     with contextlib.ExitStack() as hold:
         return _run_training(config, resume, log, hold)
+
+
+def _member_config(config: dict, k: int) -> dict:
+    r"""Member ``k`` of an ensemble run: one model, seed ``seed + k``, its share of the
+    budget, in ``out/member{k}``."""
+    member = copy.deepcopy(config)
+    train = member["train"]
+    count = train["ensemble"]
+    train.update(ensemble=1, seed=train["seed"] + k,
+                 budget=None if train["budget"] is None else train["budget"] / count)
+    member["out"] = os.path.join(config["out"], f"member{k}")
+    return member
+
+
+def _train_ensemble(config: dict, resume: bool, log: Callable[[str], None]) -> dict:
+    r"""``train.ensemble = K``: K members trained one after another (a finished member is
+    kept on a rerun, an interrupted one resumes), then scored together as one ensemble;
+    ``out/ensemble.json`` names their checkpoints, so the folder is the artifact."""
+    out, count = config["out"], config["train"]["ensemble"]
+    if int(os.environ.get("WORLD_SIZE", 1)) > 1:
+        raise ValueError(f"train.ensemble = {count} under torchrun: train the members as runs of their own "
+                         "(train.seed = 0, 1, ...) and give evaluate / predict each one's --checkpoint")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f"out {out!r} is a file, not a run folder: give the run another out")
+    members = []
+    for k in range(count):
+        member = _member_config(config, k)
+        done = finished_run(member, log)
+        if done is not None:
+            log(f"ensemble member {k + 1} of {count} (seed {member['train']['seed']}): finished before, kept")
+            members.append(done)
+            continue
+        budget = member["train"]["budget"]
+        log(f"ensemble member {k + 1} of {count} (seed {member['train']['seed']})"
+            + (f", {budget:.0f} s of the budget" if budget is not None else ""))
+        members.append(run_training(member, resume=resume, log=log))
+    paths = [run_checkpoints(_member_config(config, k)["out"]) for k in range(count)]
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        f.write(dumps(config))
+    with open(os.path.join(out, ENSEMBLE_FILE), "w") as f:
+        json.dump({"members": [os.path.relpath(p, out) for p in paths]}, f, indent=1)
+    result = {
+        "model": config["model"]["name"],
+        "params": sum(m["params"] for m in members),
+        "train_seconds": sum(m["train_seconds"] for m in members),
+        "wall_seconds": sum(m["wall_seconds"] for m in members),
+        "steps": sum(m["steps"] for m in members),
+        "epochs": sum(m["epochs"] for m in members),
+        "step_ms": sum(m["step_ms"] * m["steps"] for m in members) / max(sum(m["steps"] for m in members), 1),
+        "clocks": _ensemble_clocks([m["clocks"] for m in members], config["train"]["device"]),
+        "selection": members[0]["selection"],
+        "best_epoch": None,
+        "curve": members[0]["curve"],            # the first member's, as a run of its budget draws it
+        "world_size": members[0]["world_size"],
+        "seed": config["train"]["seed"],
+        "config": config,
+        "code": code_fingerprint(),
+        "members": [{"seed": m["seed"], "steps": m["steps"], "metrics": m["metrics"],
+                     "median_metrics": m["median_metrics"]} for m in members],
+    }
+    result.update(run_evaluation(config, paths))
+    # last.pt of every member, scored as an ensemble too: what the run ended with
+    last = run_evaluation(config, [os.path.join(_member_config(config, k)["out"], "last.pt") for k in range(count)],
+                          rom=False)
+    result["last"] = {k: last[k] for k in ("metrics", "error", "median_metrics")}
+    with open(os.path.join(out, "result.json"), "w") as f:
+        json.dump(result, f, indent=2)
+    return result
+
+
+def _ensemble_clocks(clocks: list[dict], device: str) -> dict:
+    r"""The members' clocks as one run's: seconds summed, the governor's thread changes
+    placed on the run's wall-clock, the CPU share over the whole."""
+    out = dict(clocks[0])
+    for key in ("wall_seconds", "train_seconds", "cpu_seconds", "others_seconds"):
+        out[key] = sum(c[key] for c in clocks)
+    changes, since = [], 0.0
+    for c in clocks:
+        changes += [dict(change, wall_seconds=change["wall_seconds"] + since) for change in c["thread_changes"]]
+        since += c["wall_seconds"]
+    out["thread_changes"] = changes
+    out["load_end"] = clocks[-1]["load_end"]
+    asked = mean_threads(out["threads"], changes, out["wall_seconds"])
+    out.update(starvation(out["wall_seconds"], out["cpu_seconds"], out["others_seconds"], asked,
+                          out["cpus"], device.split(":")[0]))
+    return out
 
 
 def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: contextlib.ExitStack) -> dict:
@@ -157,18 +249,36 @@ def finished_run(config: dict, log: Callable[[str], None] = print) -> Optional[d
     return None
 
 
-_ROMS: dict[str, dict] = {}     # the ROM row per dataset and split, fitted once in a process (the demo's models share it)
+_ROMS: dict[str, tuple] = {}     # (the fitted ROM or None, its row) per dataset and split, fitted once in a process
+
+
+def _reference(config: dict, split: str, test_set=None) -> tuple:
+    key = json.dumps([config["data"], split], sort_keys=True, default=str)
+    if key not in _ROMS:
+        test_set = test_set if test_set is not None else make_dataset(config, split)
+        train, validation = make_dataset(config, "train", progress=False), make_dataset(config, "eval", progress=False)
+        rom = None
+        if test_set.task == "longtime":
+            try:
+                rom = fit_rom(train, validation)
+            except NotApplicable as why:
+                _ROMS[key] = (None, {"note": f"the ROM does not apply: {why}"})
+        if key not in _ROMS:
+            _ROMS[key] = (rom, rom_row(train, validation, test_set, rom=rom))
+    return _ROMS[key]
 
 
 def engineers_reference(config: dict, split: str, test_set=None) -> dict:
     r"""The ``rom`` row (:func:`~torch_unisoma.training.rom.rom_row`) of the configured data
     on ``split``: POD + GP fitted on the training split, chosen on the validation split."""
-    key = json.dumps([config["data"], split], sort_keys=True, default=str)
-    if key not in _ROMS:
-        test_set = test_set if test_set is not None else make_dataset(config, split)
-        _ROMS[key] = rom_row(make_dataset(config, "train", progress=False), make_dataset(config, "eval", progress=False),
-                             test_set)
-    return _ROMS[key]
+    return _reference(config, split, test_set)[1]
+
+
+def engineers_model(config: dict, split: str = "test"):
+    r"""The fitted :class:`~torch_unisoma.training.ReducedOrderModel` behind
+    :func:`engineers_reference` (``None`` where it does not apply; the row says why), to
+    predict with as with a model."""
+    return _reference(config, split)[0]
 
 
 def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = True) -> dict:
@@ -197,6 +307,8 @@ def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = Tr
     if rollout is not None:
         out["rollout"] = rollout
         out["trivial"]["rollout"] = trivial_rollout
+    if "peak_set_by_motion" in result:
+        out["peak_set_by_motion"] = result["peak_set_by_motion"]
     if "uncertainty" in result:                 # an ensemble: how far its spread can be trusted
         out["uncertainty"] = result["uncertainty"]
     if rom:

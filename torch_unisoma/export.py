@@ -29,17 +29,22 @@ from .utils.progress import progress_bar
 __all__ = ["export_predictions", "RolloutWriter", "export_rollouts", "predict_designs"]
 
 
-def export_predictions(config: dict, checkpoint: str, directory: str, split: str = "test",
+def export_predictions(config: dict, checkpoint, directory: str, split: str = "test",
                        limit: Optional[int] = None, progress: bool = False) -> list[str]:
     r"""Writes the checkpoint's predictions on ``split`` as VTU files ParaView opens
     (see :func:`torch_unisoma.io.export_scene`): for a dataset of your own runs
     onto each solid's original mesh, cells and numbering; otherwise onto the scene
-    points (and the simulated scenes' tetrahedra). ``progress`` shows a bar of scenes
-    (on a terminal). Returns the paths written."""
+    points (and the simulated scenes' tetrahedra). ``checkpoint`` is a path (or several:
+    an ensemble), or a fitted model with ``predict`` such as the engineer's
+    :class:`~torch_unisoma.training.ReducedOrderModel`. ``progress`` shows a bar of
+    scenes (on a terminal). Returns the paths written."""
 
     device = config["train"]["device"]
     dataset = make_dataset(config, split, progress=False)
-    predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
+    if hasattr(checkpoint, "predict"):
+        predictor, device = checkpoint, "cpu"          # the ROM predicts with numpy, on the CPU
+    else:
+        predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
     written = []
     count = len(dataset) if limit is None else min(limit, len(dataset))
     for i in progress_bar(range(count), progress, "writing", "scene"):

@@ -55,6 +55,13 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     assert mesh.cells[0].type == "hexahedron" and len(mesh.cells[0].data) == 6 * 6 * 3
     np.testing.assert_array_equal(mesh.points, original.points)           # the site's coordinates, exactly
     assert "prediction_MISES" in mesh.cell_data and "prediction_displacement" in mesh.point_data
+    # the ROM's fields of the same scene, on the same cells: its displacement error is the row's
+    rom_mesh = meshio.read(str(tmp_path / "vtu" / "rom" / vtu.name))
+    np.testing.assert_array_equal(rom_mesh.points, original.points)
+    u, true = rom_mesh.point_data["prediction_displacement"], rom_mesh.point_data["target_displacement"]
+    assert not np.allclose(u, mesh.point_data["prediction_displacement"])     # not the model's
+    assert np.linalg.norm(u - true) / np.linalg.norm(true) == pytest.approx(rom["metrics"]["block"]["displacement"],
+                                                                            rel=1e-3)
     # two seeds as an ensemble: their mean, their spread per node, and how far it can be trusted
     assert main(["train", "--config", cfg, "--seed", "1", "--out", str(tmp_path / "seed1")]) == 0
     other = str(tmp_path / "seed1" / "best.pt")
@@ -118,3 +125,31 @@ def test_a_manifest_gives_each_run_its_constants_from_its_design_file(tmp_path):
         x = item["deformable"].x
         assert x.shape[1] == 5                      # the coordinates, then the two constants at every point
         assert torch.allclose(x[:, 3:], torch.tensor([design["yield"], design["depth"]]).expand(len(x), 2))
+
+
+def test_an_ensemble_run_trains_its_members_in_one_budget_and_is_its_own_checkpoint(tmp_path, capsys):
+    cfg = config(tmp_path)
+    assert main(["train", "--config", cfg, "--set", "train.ensemble=2"]) == 0
+    run = tmp_path / "run"
+    members = json.loads((run / "ensemble.json").read_text())["members"]
+    assert members == ["member0/best.pt", "member1/best.pt"]
+    result = json.loads((run / "result.json").read_text())
+    assert [m["seed"] for m in result["members"]] == [0, 1]
+    assert [json.loads((run / f"member{k}" / "config.json").read_text())["train"]["seed"] for k in (0, 1)] == [0, 1]
+    assert result["steps"] == sum(m["steps"] for m in result["members"])
+    scores = result["uncertainty"]["block"]["MISES"]
+    assert 0 <= scores["within_2sigma"] <= 1
+    # the run folder is the checkpoint: evaluate scores the same ensemble
+    assert main(["evaluate", "--checkpoint", str(run), "--json", str(tmp_path / "e.json")]) == 0
+    again = json.loads((tmp_path / "e.json").read_text())
+    assert again["metrics"]["block"] == pytest.approx(result["metrics"]["block"]) and "uncertainty" in again
+    # the members differ (their seeds), and the ensemble is not one of them
+    first, second = (m["metrics"]["block"]["displacement"] for m in result["members"])
+    assert first != second
+    # a rerun keeps the finished members rather than training them again
+    capsys.readouterr()
+    assert main(["train", "--config", cfg, "--set", "train.ensemble=2", "--resume"]) == 0
+    assert capsys.readouterr().out.count("finished before, kept") == 2
+    # the report of the run says how far the spread holds
+    assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
+    assert "within 2σ / rank" in (tmp_path / "report" / "report.md").read_text()

@@ -146,6 +146,8 @@ def rows_of(results: Sequence[dict]) -> list[dict]:
             values = [r["rollout"]["rmse_all"] for r in runs]
             row["rollout"] = {"rmse_all": _mean_std(values)[0], "rmse_all_std": _mean_std(values)[1],
                               "rmse_per_step": first["rollout"]["rmse_per_step"]}
+        if all("uncertainty" in r for r in runs):       # ensembles: how far their spread holds, over seeds
+            row["uncertainty"] = _merge_uncertainty([r["uncertainty"] for r in runs])
         rows.append(row)
         if all("last" in r for r in runs):
             metrics, std = _merge_metrics([r["last"]["metrics"] for r in runs])
@@ -173,6 +175,12 @@ def rows_of(results: Sequence[dict]) -> list[dict]:
                      "infer_ms": None, "clocks": None, "metrics": rom["metrics"], "metrics_std": None,
                      "median_metrics": rom.get("median_metrics"), "curve": [], "curves": [], "note": rom["note"]})
     return rows
+
+
+def _merge_uncertainty(runs: list[dict]) -> dict:
+    r"""``{solid: {quantity: {"within_2sigma", "rank_correlation"}}}`` averaged over seeds."""
+    return {solid: {q: {k: _mean_std([r[solid][q][k] for r in runs])[0] for k in scores}
+                    for q, scores in quantities.items()} for solid, quantities in runs[0].items()}
 
 
 def rom_note(results: Sequence[dict]) -> Optional[str]:

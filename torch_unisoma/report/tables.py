@@ -2,7 +2,7 @@ r"""``report.md``: the tables of a report's rows, with what a reader needs to re
 (what each column is, how checkpoints were chosen, whether the timings compare)."""
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 from ..training.threads import describe_change
 from .aggregate import timings_comparable
@@ -94,8 +94,30 @@ def _header(solid: str, name: str, units: Optional[str]) -> str:
     return f"{solid} {name.replace('_at_peak', ' at its peak').replace('_peak', ' peak')}"
 
 
+def _uncertainty_lines(rows: list[dict], units: Optional[str]) -> list[str]:
+    r"""How far an ensemble's spread can be trusted: per solid and quantity, the share of
+    nodal errors within the predicted 2 sigma and the rank correlation of spread and error
+    across the test scenes."""
+    sure = [(label, r) for label, r in shown(rows) if r.get("uncertainty")]
+    if not sure:
+        return []
+    columns = [(s, q) for s, quantities in sure[0][1]["uncertainty"].items() for q in quantities]
+    lines = ["", "How sure: an ensemble's members' spread against its test errors. *within 2σ* is the share of "
+             "nodal errors inside twice the predicted standard deviation (a calibrated Gaussian spread gives "
+             "0.95; far below it the spread is overconfident), *rank* the rank correlation, across test "
+             "scenes, of the mean predicted spread and the actual error (1: the spread orders the scenes "
+             "by how wrong they are).", "",
+             "| " + " | ".join(["model"] + [f"{_header(s, q, units)} within 2σ / rank" for s, q in columns]) + " |",
+             "|" + "---|" * (1 + len(columns))]
+    for label, r in sure:
+        cells = [f"{_fmt(r['uncertainty'][s][q]['within_2sigma'], 2)} / "
+                 f"{_fmt(r['uncertainty'][s][q]['rank_correlation'], 2)}" for s, q in columns]
+        lines.append("| " + " | ".join([label] + cells) + " |")
+    return lines
+
+
 def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map: bool,
-             rom: Optional[str] = None) -> str:
+             rom: Optional[str] = None, set_by_motion: Sequence[str] = ()) -> str:
     columns = [(solid, q) for solid, quantities in rows[0]["metrics"].items() for q in quantities]
     units = next((r["units"] for r in rows if r.get("units")), None)
     head = ["model", "params", "wall s", "s in steps", "ms/step", "CPU share", "infer ms/scene"] + [
@@ -122,6 +144,10 @@ def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map
              "asked for (and, on a GPU with NVML, the GPU's mean utilisation).", ""]
     if rom:
         lines += [f"The engineer's reference: {rom}.", ""]
+    if set_by_motion:
+        lines += [f"No *displacement peak* for {', '.join(set_by_motion)}: in every test scene its peak displacement "
+                  "is its tool's prescribed motion (a boundary condition, within 0.1 %), which a model can copy "
+                  "with a field error near 1; read each target's error at its peak instead.", ""]
     if isinstance(selection, dict):
         lines += ["Checkpoints, by run:"] + [f"- {label}: {rule}." for label, rule in selection.items()] + [""]
     elif selection:
@@ -164,6 +190,7 @@ def markdown(rows: list[dict], dataset: str, machine: dict, selection, error_map
         for label, r in shown(medians):
             cells = [_fmt(r["median_metrics"].get(s, {}).get(q)) for s, q in columns]
             lines.append("| " + " | ".join([label] + cells) + " |")
+    lines += _uncertainty_lines(rows, units)
     judged = [(label, r) for label, r in shown(rows) if r.get("convergence")]
     if judged:
         lines += ["", "Convergence: is each run's validation curve still falling at the end? (the slope of its "

@@ -5,7 +5,7 @@ from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
-from .rom import NotApplicable, ReducedOrderModel, rom_row
+from .rom import NotApplicable, ReducedOrderModel, fit_rom, rom_row
 from .rollout import rollout, rollout_rmse, rollout_steps
 from .setup import build_predictor, predictor_for
 from .train_config import TrainConfig
@@ -20,6 +20,7 @@ __all__ = [
     "Calibration",
     "NotApplicable",
     "rom_row",
+    "fit_rom",
     "build_predictor",
     "predictor_for",
     "relative_l2_loss",

@@ -2,6 +2,7 @@ r"""Checkpoints that rebuild themselves: model class, constructor kwargs (with t
 schema), normaliser, optimizer and progress in one file, written atomically."""
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from typing import Any, Optional
@@ -16,7 +17,7 @@ from .predictor import Predictor
 from ..utils.atomic import atomic_path
 
 __all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "check_same_model",
-           "check_mesh_edges", "mesh_edges_k", "CHECKPOINT_FORMAT"]
+           "check_mesh_edges", "mesh_edges_k", "run_checkpoints", "ENSEMBLE_FILE", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -100,11 +101,30 @@ def check_mesh_edges(payload: dict, k: Optional[int], path: str) -> None:
                          f"{_edges(k)}: set data.k = {progress['k'] or 'false'} (ObjectKNNGraph(k={progress['k']}))")
 
 
+ENSEMBLE_FILE = "ensemble.json"     # in a run folder of train.ensemble > 1: its members' checkpoints
+
+
+def run_checkpoints(folder: str):
+    r"""What a run folder holds as its trained artifact: the members' checkpoints (a list,
+    from ``ensemble.json``, relative to the folder) of an ensemble run, else its ``best.pt``
+    (or ``last.pt`` where no evaluation chose one). ``FileNotFoundError`` naming the folder
+    where it holds neither."""
+    listed = os.path.join(folder, ENSEMBLE_FILE)
+    if os.path.exists(listed):
+        with open(listed) as f:
+            return [os.path.join(folder, p) for p in json.load(f)["members"]]
+    for name in ("best.pt", "last.pt"):
+        if os.path.exists(os.path.join(folder, name)):
+            return os.path.join(folder, name)
+    raise FileNotFoundError(f"run folder {folder!r} holds no {ENSEMBLE_FILE}, best.pt or last.pt: "
+                            "give a checkpoint that train wrote")
+
+
 def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[SceneSchema] = None,
                               dataset: Optional[Any] = None) -> tuple[Predictor, dict]:
     r"""Rebuilds the predictor saved in ``path``; several paths (a list, the seeds of one
     experiment) give an :class:`~torch_unisoma.training.ensemble.Ensemble` of them, with the
-    first one's payload. With ``schema``, a checkpoint of
+    first one's payload; a run folder gives what it holds (:func:`run_checkpoints`). With ``schema``, a checkpoint of
     another schema raises a ``ValueError`` naming both; ``dataset`` (one of
     :mod:`torch_unisoma.datasets`) checks its schema and that it builds the mesh
     edges the checkpoint was trained on (:func:`check_mesh_edges`), and warns when
@@ -115,6 +135,8 @@ def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[
             return predictor_from_checkpoint(paths[0], map_location, schema, dataset)
         built = [predictor_from_checkpoint(p, map_location, schema, dataset) for p in paths]
         return Ensemble([predictor for predictor, _ in built]), built[0][1]
+    if os.path.isdir(path):
+        return predictor_from_checkpoint(run_checkpoints(path), map_location, schema, dataset)
     payload = load_checkpoint(path, map_location)
     config = dict(payload["config"])
     saved = SceneSchema.from_dict(config.pop("schema"))

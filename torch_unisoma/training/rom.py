@@ -45,7 +45,7 @@ from torch_geometric.data import HeteroData
 from ..data.design import design_names, design_vector
 from .evaluate import evaluate
 
-__all__ = ["ReducedOrderModel", "NotApplicable", "MAX_MAPPING_LOSS", "rom_row"]
+__all__ = ["ReducedOrderModel", "NotApplicable", "MAX_MAPPING_LOSS", "fit_rom", "rom_row"]
 
 MAX_MAPPING_LOSS = 0.05          # the round trip onto the reference mesh may lose 5 % of a field
 _SHARED_TOLERANCE = 1e-3         # a shared mesh's node may move this much of the solid's box
@@ -333,18 +333,27 @@ class ReducedOrderModel:
         return f"POD + GP over {', '.join(self.inputs)}; " + "; ".join(parts) + f"; fit in {self.fit_seconds:.3g} s"
 
 
-def rom_row(train, validation, test, log: Optional[Callable[[str], None]] = None) -> dict:
+def fit_rom(train, validation, log: Optional[Callable[[str], None]] = None) -> ReducedOrderModel:
+    r"""A :class:`ReducedOrderModel` fitted on the dataset ``train`` and chosen on
+    ``validation``; :class:`NotApplicable` says why there is none."""
+    return ReducedOrderModel.fit([train[i] for i in range(len(train))],
+                                 [validation[i] for i in range(len(validation))], train.schema, train.quantities,
+                                 log=log)
+
+
+def rom_row(train, validation, test, log: Optional[Callable[[str], None]] = None,
+            rom: Optional[ReducedOrderModel] = None) -> dict:
     r"""The ``rom`` row of an evaluation: ``{"metrics", "error", "median_metrics",
     "fit_seconds", "note"}`` scored on ``test`` as :func:`~torch_unisoma.training.evaluate`
-    scores a model, or ``{"note": why not}`` where the ROM does not apply."""
+    scores a model, or ``{"note": why not}`` where the ROM does not apply. ``rom``: one
+    :func:`fit_rom` fitted already on ``train`` and ``validation``."""
     if getattr(test, "task", "longtime") != "longtime":
         return {"note": "a ROM predicts one frame per design: it has nothing to say on a rollout"}
-    try:
-        rom = ReducedOrderModel.fit([train[i] for i in range(len(train))],
-                                    [validation[i] for i in range(len(validation))], train.schema, train.quantities,
-                                    log=log)
-    except NotApplicable as why:
-        return {"note": f"the ROM does not apply: {why}"}
+    if rom is None:
+        try:
+            rom = fit_rom(train, validation, log)
+        except NotApplicable as why:
+            return {"note": f"the ROM does not apply: {why}"}
     result = evaluate(rom, test, "cpu")
     return {"metrics": result["metrics"], "error": result["error"], "median_metrics": result["median_metrics"],
             "fit_seconds": rom.fit_seconds, "layout": rom.layout, "floor": rom.floor, "modes": rom.modes,

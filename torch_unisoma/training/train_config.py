@@ -10,6 +10,7 @@ from typing import Optional, Union
 import torch
 
 from ..utils.checks import is_positive_int
+from .augment import AUGMENTS
 
 __all__ = ["TrainConfig", "RECIPES", "OPTIMIZERS", "train_setting_problem"]
 
@@ -56,11 +57,13 @@ class TrainConfig:
             :meth:`~torch_unisoma.datasets.SceneDataset.every_increment`): a run of
             :math:`T` frames teaches :math:`T - 1` loads. Evaluation keeps the target
             frame. (default: the recipe's)
-        augment (str, optional): ``'rotate_z'`` turns each training scene as a whole
+        augment (str, optional): against overfitting a few runs, each training scene
+            as a whole mapped by an exact symmetry of the physics: ``'rotate_z'`` turns it
             by a random angle about the vertical axis
             (:func:`~torch_unisoma.training.augment.turn_about_z`: a rigid motion, so an
-            equally true sample), against overfitting a few runs; ``'none'``.
-            (default: the recipe's)
+            equally true sample), ``'mirror_xy'`` mirrors it in :math:`x` and/or
+            :math:`y` (:func:`~torch_unisoma.training.augment.mirror_xy`; isotropic
+            materials), ``'rotate_mirror_z'`` both; ``'none'``. (default: the recipe's)
         ema (float, optional): evaluate, and keep in ``best.pt`` and ``last.pt``, an
             exponential moving average of the weights with this decay per step (about
             ``1 / (1 - ema)`` steps of memory; :class:`~torch_unisoma.training.ema.WeightAverage`);
@@ -116,6 +119,12 @@ class TrainConfig:
             metrics (the evaluation's error). Long-time runs only; a rollout is chosen
             on its RMSE.
             (default: ``None``)
+        ensemble (int): train this many members, seeds ``seed`` to ``seed + ensemble - 1``,
+            each for ``budget / ensemble`` seconds (the budget is the whole run's), into
+            ``out/member0``, ``out/member1``, …; the run is then scored as one
+            :class:`~torch_unisoma.training.ensemble.Ensemble` (the members' mean, their
+            spread as its uncertainty), and ``evaluate`` / ``predict`` take the run
+            folder as its checkpoint. ``1``: one model. (default: ``1``)
     """
 
     recipe: str = "small-data"
@@ -144,6 +153,7 @@ class TrainConfig:
     progress: bool = True
     balance_points: bool = False
     select_on: Optional[list] = None
+    ensemble: int = 1
 
     def __post_init__(self) -> None:
         if self.recipe not in RECIPES:
@@ -176,7 +186,7 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return None                               # unset: the recipe's
     if name == "clip" and value == 0 and not isinstance(value, bool):
         return None                               # no clipping
-    if name in ("epochs", "batch_size", "eval_every") and not is_positive_int(value):
+    if name in ("epochs", "batch_size", "eval_every", "ensemble") and not is_positive_int(value):
         return f"must be a positive integer, got {value!r}"
     if name == "eval_items" and value is not None and not is_positive_int(value):
         return f"must be a positive integer or None (unset), got {value!r}"
@@ -184,8 +194,8 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be an integer, got {value!r}"
     if name == "lr" and not (_is_number(value) and value > 0):
         return f"must be a number > 0, got {value!r}"
-    if name == "augment" and value not in ("none", "rotate_z"):
-        return f"must be 'none' or 'rotate_z', got {value!r}"
+    if name == "augment" and value != "none" and value not in AUGMENTS:
+        return f"must be one of {['none'] + sorted(AUGMENTS)}, got {value!r}"
     if name == "warmup" and not (_is_number(value) and 0 <= value < 1):
         return f"must be a fraction of the schedule in [0, 1), got {value!r}"
     if name == "every_increment" and not isinstance(value, bool):
