@@ -153,3 +153,13 @@ def test_an_ensemble_run_trains_its_members_in_one_budget_and_is_its_own_checkpo
     # the report of the run says how far the spread holds
     assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
     assert "within 2σ / rank" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_the_rom_benchmark_says_where_the_rom_applies_and_how_good_it_is(tmp_path, monkeypatch):
+    reference = benchmark_module("rom_reference")
+    monkeypatch.setattr(reference, "problem_overrides", lambda problem, manifest: [
+        "data.source=files", f"data.manifest={FAMILY / 'runs.toml'}", f"data.cache={tmp_path / 'processed'}"])
+    figures = reference.measure("fe", str(FAMILY / "runs.toml"))
+    assert figures["applies"] and figures["layout"] == {"block": "shared"}
+    assert figures["runs"] == {"train": 2, "eval": 1, "test": 1}
+    assert 0 < figures["metrics"]["block"]["displacement"] < 2

@@ -87,7 +87,9 @@ def test_a_field_no_mapping_keeps_is_refused_in_one_line_naming_the_solid():
         g = torch.Generator().manual_seed(seed)
         return [block(g, cells=tuple(int(n) for n in torch.randint(4, 8, (3,), generator=g)), noise=True)
                 for _ in range(count)]
-    with pytest.raises(NotApplicable, match="block's meshes differ from run to run.*stress"):
+    with pytest.raises(NotApplicable, match="block's meshes differ from run to run.*stress") as refused:
         ReducedOrderModel.fit(rough(6, 0), rough(3, 1), SCHEMA, QUANTITIES, **FAST)
+    lost = refused.value.floor["block"]                    # what the round trip lost, which the message quotes
+    assert lost["stress"] > 0.05 and f"{lost['stress']:.0%}" in str(refused.value)
     with pytest.raises(NotApplicable, match="at least 2 training runs"):
         ReducedOrderModel.fit(scenes(1, 0), scenes(1, 1), SCHEMA, QUANTITIES, **FAST)

@@ -56,7 +56,10 @@ _SEPARATE = 6                    # modes with a GP of their own
 
 
 class NotApplicable(ValueError):
-    r"""The ROM cannot be built on these scenes; the message says why in one line."""
+    r"""The ROM cannot be built on these scenes; the message says why in one line.
+    ``floor`` (where set) is what mapping the meshes onto a reference mesh lost, solid →
+    quantity → relative L2 on the validation runs."""
+    floor: Optional[dict] = None
 
 
 def _kernel(name: str, dims: int):
@@ -292,9 +295,11 @@ class ReducedOrderModel:
             lost = {q: v for q, v in rom.floor[solid].items() if v == v and v > MAX_MAPPING_LOSS}
             if lost:
                 worst = max(lost, key=lost.get)
-                raise NotApplicable(
+                refused = NotApplicable(
                     f"{solid}'s meshes differ from run to run, and mapping them onto one reference mesh loses "
                     f"{lost[worst]:.0%} of its {worst} (more than {MAX_MAPPING_LOSS:.0%})")
+                refused.floor = rom.floor                  # what the round trip lost, for a benchmark to report
+                raise refused
         rom.fit_seconds = time.perf_counter() - start
         return rom
 
