@@ -99,6 +99,11 @@ def _references(result: dict) -> list[tuple[str, dict]]:
 
 def _print_uncertainty(result: dict) -> None:
     r"""How far an ensemble's spread can be trusted, per solid and quantity."""
+    scales = result.get("spread_scale")
+    if result.get("uncertainty"):
+        print("the members' spread scaled on the validation runs so that 95 % of their nodal errors lie within 2σ: "
+              + ", ".join(f"{q} ×{v:.3g}" for q, v in scales.items()) if scales else
+              "the members' raw spread (no validation runs to scale it on)")
     for solid, quantities in (result.get("uncertainty") or {}).items():
         for name, c in quantities.items():
             print(f"{solid} {name}: {100 * c['within_2sigma']:.1f} % of the nodal errors within the predicted 2σ "

@@ -16,7 +16,7 @@ import torch
 
 from .config import dumps, train_config
 from .datasets import make_dataset
-from .training import (TrivialPredictor, Trainer, build_predictor, distributed, evaluate, evaluate_rollout,
+from .training import (Ensemble, TrivialPredictor, Trainer, build_predictor, distributed, evaluate, evaluate_rollout,
                        predictor_from_checkpoint, fit_rom, rom_row)
 from .training.rom import NotApplicable
 from .training.checkpoint import ENSEMBLE_FILE, run_checkpoints
@@ -26,8 +26,8 @@ from .training.selection import selection_rule
 from .utils.fingerprint import code_fingerprint
 from .utils.lock import run_lock
 
-__all__ = ["run_training", "run_evaluation", "engineers_reference", "engineers_model", "machine_info",
-           "finished_run"]
+__all__ = ["run_training", "run_evaluation", "engineers_reference", "engineers_model", "calibrated_spread",
+           "machine_info", "finished_run"]
 
 
 def machine_info(device: str) -> dict:
@@ -281,6 +281,17 @@ def engineers_model(config: dict, split: str = "test"):
     return _reference(config, split)[0]
 
 
+def calibrated_spread(predictor, config: dict) -> None:
+    r"""An :class:`~torch_unisoma.training.Ensemble`'s spread scaled on the validation runs
+    (:meth:`~torch_unisoma.training.Ensemble.calibrate`), which the test runs then judge;
+    left raw where the data has no validation split. Anything else is left as it is."""
+    if not isinstance(predictor, Ensemble) or predictor.calibrated:
+        return
+    validation = make_dataset(config, "eval", progress=False)
+    if len(validation):
+        predictor.calibrate(validation, device=config["train"]["device"])
+
+
 def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = True) -> dict:
     r"""Test metrics of a checkpoint: ``{"metrics": {solid: {name: value}}, "median_metrics",
     "units", "infer_ms", "error", "trivial": {...}, "rom": {...}}`` plus ``"rollout"`` for
@@ -290,6 +301,7 @@ def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = Tr
     device = config["train"]["device"]
     test_set = make_dataset(config, split)
     predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=test_set)
+    calibrated_spread(predictor, config)
     if test_set.task == "rollout":
         # one-step metrics on the transitions, and the autoregressive rollout
         result = evaluate(predictor, test_set, device, progress=True)
@@ -311,6 +323,7 @@ def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = Tr
         out["peak_set_by_motion"] = result["peak_set_by_motion"]
     if "uncertainty" in result:                 # an ensemble: how far its spread can be trusted
         out["uncertainty"] = result["uncertainty"]
+        out["spread_scale"] = dict(predictor.scales) if predictor.calibrated else None
     if rom:
         out["rom"] = engineers_reference(config, split, test_set)
     return out

@@ -17,6 +17,7 @@ from .datasets import make_dataset
 from .datasets.manifest import read_manifest
 from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
 from .datasets.scenes import scene_from_frames, trajectory_length
+from .experiment import calibrated_spread
 from .io import default_quantities, export_scene, write_pvd
 from .training import evaluate_rollout, predictor_from_checkpoint
 from .training.checkpoint import check_mesh_edges
@@ -45,6 +46,7 @@ def export_predictions(config: dict, checkpoint, directory: str, split: str = "t
         predictor, device = checkpoint, "cpu"          # the ROM predicts with numpy, on the CPU
     else:
         predictor, _ = predictor_from_checkpoint(checkpoint, map_location=device, dataset=dataset)
+        calibrated_spread(predictor, config)         # an ensemble's std_* as the validation runs scaled it
     written = []
     count = len(dataset) if limit is None else min(limit, len(dataset))
     for i in progress_bar(range(count), progress, "writing", "scene"):
@@ -179,6 +181,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
     device = config["train"]["device"]
     predictor, payload = predictor_from_checkpoint(checkpoint, map_location=device, schema=schema)
     check_mesh_edges(payload, config["data"]["k"] or None, checkpoint)
+    calibrated_spread(predictor, config)
     predictor.eval()
     saved = payload["progress"].get("quantities")
     width = predictor.normalizer.out_channels

@@ -64,3 +64,54 @@ def test_the_rank_correlation_follows_whether_a_larger_spread_marks_a_larger_err
     calibration.update(pred, scales[batch, None].expand(400, 1), y, torch.zeros(400, dtype=torch.long), batch)
     result = calibration.result()["plate"]["stress"]
     assert result["rank_correlation"] == pytest.approx(1.0) and result["within_2sigma"] == 1.0
+
+
+class Known(nn.Module):
+    r"""A member that predicts the targets, a noise common to every member (``err``: the
+    ensemble's true error) and its own offset (the members' spread)."""
+
+    def __init__(self, offset: float) -> None:
+        super().__init__()
+        self.offset = offset
+
+    def predict(self, data):
+        return data["deformable"].y + data["deformable"].err + self.offset
+
+
+class Scenes(list):
+    quantities = (Quantity("stress", (0,)),)
+
+
+def scenes(count: int, error_scale: float, seed: int) -> Scenes:
+    from torch_geometric.data import HeteroData
+    g = torch.Generator().manual_seed(seed)
+    out = Scenes()
+    for _ in range(count):
+        data = HeteroData()
+        data["deformable"].y = torch.randn(200, 1, generator=g)
+        data["deformable"].err = error_scale * torch.randn(200, 1, generator=g)
+        data["deformable"].object_id = torch.zeros(200, dtype=torch.long)
+        out.append(data)
+    return out
+
+
+def test_calibration_on_validation_scenes_scales_an_overconfident_spread_to_the_coverage_asked():
+    # the members' spread is 0.1, their common error three times it: raw, 2 sigma holds P(|Z| < 2/3)
+    members = [Known(-0.1 / 2 ** 0.5), Known(0.1 / 2 ** 0.5)]
+    ensemble = Ensemble(members)
+
+    def within(ensemble, test):
+        calibration = Calibration(["plate"], Scenes.quantities)
+        for data in test:
+            mean, spread = ensemble.predict_with_spread(data)
+            calibration.update(mean, spread, data["deformable"].y, data["deformable"].object_id)
+        return calibration.result()["plate"]["stress"]["within_2sigma"]
+
+    test = scenes(40, 0.3, seed=2)
+    assert within(ensemble, test) == pytest.approx(0.495, abs=0.02) and not ensemble.calibrated
+    scales = ensemble.calibrate(scenes(40, 0.3, seed=1))               # other scenes than the test's
+    assert scales["stress"] == pytest.approx(3 * 1.96 / 2, rel=0.04) and ensemble.calibrated
+    assert within(ensemble, test) == pytest.approx(0.95, abs=0.01)
+    assert "stress x2.9" in repr(ensemble)
+    with pytest.raises(ValueError, match="coverage"):
+        ensemble.calibrate(test, coverage=1.0)

@@ -102,7 +102,8 @@ def _uncertainty_lines(rows: list[dict], units: Optional[str]) -> list[str]:
     if not sure:
         return []
     columns = [(s, q) for s, quantities in sure[0][1]["uncertainty"].items() for q in quantities]
-    lines = ["", "How sure: an ensemble's members' spread against its test errors. *within 2σ* is the share of "
+    lines = ["", "How sure: an ensemble's members' spread (scaled per quantity on the validation runs, so that 95 % "
+             "of their nodal errors lie within 2σ there) against its test errors. *within 2σ* is the share of "
              "nodal errors inside twice the predicted standard deviation (a calibrated Gaussian spread gives "
              "0.95; far below it the spread is overconfident), *rank* the rank correlation, across test "
              "scenes, of the mean predicted spread and the actual error (1: the spread orders the scenes "

@@ -12,6 +12,13 @@ per node and column. Whether the spread can be trusted is measured on the test r
 (for a well-calibrated Gaussian error, 0.95), and the rank correlation across runs
 between the predicted spread and the actual error (does a larger spread mark a worse
 prediction?).
+
+A few members agree more with each other than with the truth, so their raw spread is
+overconfident. :meth:`Ensemble.calibrate` scales it per quantity on runs the members did
+not train on (the validation runs, never the test runs), by the factor that puts the
+share ``coverage`` (0.95) of those nodal errors within :math:`2\sigma`: the
+``coverage`` quantile of :math:`\|e\| / 2\sigma` over their nodes. A scale changes how
+wide the spread is, not which predictions it marks as the least sure.
 """
 from __future__ import annotations
 
@@ -20,6 +27,8 @@ from typing import Optional, Sequence
 import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
+
+from torch_geometric.loader import DataLoader
 
 from .losses import group_index
 
@@ -36,23 +45,68 @@ class Ensemble(nn.Module):
         if len(members) < 2:
             raise ValueError(f"Ensemble: needs at least 2 members for a spread, got {len(members)}")
         self.members = nn.ModuleList(members)
+        self.register_buffer("spread_scale", torch.ones(0))       # per output column; empty: not calibrated
+        self.scales: dict[str, float] = {}                          # per quantity, as calibrate found them
 
     @property
     def normalizer(self):
         return self.members[0].normalizer
 
+    @property
+    def calibrated(self) -> bool:
+        return self.spread_scale.numel() > 0
+
     @torch.no_grad()
     def predict_with_spread(self, data: HeteroData) -> tuple[Tensor, Tensor]:
-        r"""``(mean [N, C], standard deviation [N, C])`` over the members."""
+        r"""``(mean [N, C], standard deviation [N, C])`` over the members, the spread scaled
+        by :meth:`calibrate`'s factors where it ran."""
         outputs = torch.stack([m.predict(data).double() for m in self.members])     # [K, N, C]
-        return outputs.mean(dim=0).float(), outputs.std(dim=0, correction=1).float()
+        spread = outputs.std(dim=0, correction=1)
+        if self.calibrated:
+            spread = spread * self.spread_scale.to(spread)
+        return outputs.mean(dim=0).float(), spread.float()
+
+    @torch.no_grad()
+    def calibrate(self, dataset, device: str = "cpu", coverage: float = 0.95, batch_size: int = 8) -> dict:
+        r"""Scales the spread per quantity so that on ``dataset`` (scenes with targets the
+        members did not train on: the validation runs) the share ``coverage`` of nodal
+        errors lies within :math:`2\sigma`; returns ``{quantity: scale}``."""
+        if not 0 < coverage < 1:
+            raise ValueError(f"Ensemble.calibrate: coverage must be in (0, 1), got {coverage!r}")
+        if not len(dataset):
+            raise ValueError("Ensemble.calibrate: the dataset to calibrate on holds no scenes")
+        quantities = list(dataset.quantities)
+        self.spread_scale = torch.ones(0, device=self.spread_scale.device)
+        ratios: list[list[Tensor]] = [[] for _ in quantities]
+        for data in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            data = data.to(device)
+            mean, spread = self.predict_with_spread(data)
+            target = data["deformable"].y
+            for i, q in enumerate(quantities):
+                cols = list(q.columns)
+                error = (mean[:, cols].double() - target[:, cols].double()).norm(dim=1)
+                sigma = spread[:, cols].double().norm(dim=1)
+                ratios[i].append(torch.where(sigma > 0, error / (2 * sigma).clamp(min=1e-300),
+                                             torch.where(error > 0, torch.inf, 0.0)).cpu())
+        scale = torch.ones(1 + max(c for q in quantities for c in q.columns), dtype=torch.float64)
+        self.scales = {}
+        for q, values in zip(quantities, ratios):
+            values = torch.cat(values)
+            factor = float(torch.quantile(values[torch.isfinite(values)], coverage)) if bool(
+                torch.isfinite(values).any()) else 1.0
+            factor = factor if factor > 0 else 1.0                  # members that agree on a field nobody has
+            scale[list(q.columns)] = factor
+            self.scales[q.name] = factor
+        self.spread_scale = scale.to(self.spread_scale.device)
+        return dict(self.scales)
 
     @torch.no_grad()
     def predict(self, data: HeteroData) -> Tensor:
         return self.predict_with_spread(data)[0]
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({len(self.members)} members)"
+        scales = ", ".join(f"{q} x{v:.3g}" for q, v in self.scales.items())
+        return f"{self.__class__.__name__}({len(self.members)} members" + (f", spread {scales}" if scales else "") + ")"
 
 
 def spearman(a: Tensor, b: Tensor) -> float:
