@@ -174,3 +174,26 @@ def test_the_report_says_when_a_run_trained_on_fewer_threads(tmp_path):
             "unisoma, run 2: threads 2 → 1 at 12 s (step 150): other processes used 1.9 of 2 cores.") in text
     write_report([dict(result(seed=0), clocks=quiet)], str(tmp_path), "test data", {"platform": "test"})
     assert "Threads:" not in (tmp_path / "report.md").read_text()
+
+
+def test_the_curves_draw_the_engineers_rom_beside_doing_nothing_where_it_applies(tmp_path, monkeypatch):
+    from torch_unisoma.report import curves
+    drawn = []
+    real = curves._finish
+
+    def finish(plt, fig, ax, *args):
+        drawn.append({line.get_label(): line.get_ydata()[0] for line in ax.get_lines()})
+        real(plt, fig, ax, *args)
+
+    monkeypatch.setattr(curves, "_finish", finish)
+    run = result()
+    run["curve"] = [{"step": 10, "seconds": 1.0, "wall_seconds": 1.5, "error": 0.3,
+                     "metrics": {"plate": {"geometry": 0.03, "stress": 0.6}}}]
+    rom = {"metrics": {"plate": {"geometry": 0.01, "stress": 0.2}}, "fit_seconds": 2.0, "note": "POD + GP"}
+    write_report([dict(run, rom=rom)], str(tmp_path / "with"), "test data", {"platform": "test"})
+    assert all(levels["rom (POD + GP) (test)"] == pytest.approx(0.105) for levels in drawn)    # mean of its errors
+    assert all("trivial (test)" in levels for levels in drawn)
+    drawn.clear()
+    write_report([dict(run, rom={"note": "the ROM does not apply: the meshes differ"})], str(tmp_path / "without"),
+                 "test data", {"platform": "test"})
+    assert drawn and not any("rom (POD + GP) (test)" in levels for levels in drawn)

@@ -33,12 +33,14 @@ def plot_curves(rows: list[dict], out_dir: str) -> None:
                 if points:            # each seed its own line, told apart by its line style
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", alpha=0.8,
                             ls=("-", "--", ":", "-.")[k % 4], label=r["label"] if k == 0 else None)
-        trivial = next((r for r in rows if r["model"] == "trivial"), None)
-        if trivial is not None and trained:
-            level = displacement_error(trivial["metrics"]) if by_displacement else mean_error(trivial["metrics"])
-            ax.axhline(level, color="grey", ls="--", label="trivial (test)")
+        for reference, style in (("trivial", dict(color="grey", ls="--")), ("rom", dict(color="black", ls="-."))):
+            row = next((r for r in rows if r["model"] == reference), None)
+            if row is not None and trained:    # the levels a model is read against, on the test runs
+                level = displacement_error(row["metrics"]) if by_displacement else mean_error(row["metrics"])
+                ax.axhline(level, label=f"{row['label']} (test)", **style)
         _finish(plt, fig, ax, xlabel, ylabel, os.path.join(out_dir, name))
-    _plot_quantities(plt, trained, os.path.join(out_dir, "validation_curves.png"))
+    _plot_quantities(plt, trained, os.path.join(out_dir, "validation_curves.png"),
+                     next((r for r in rows if r["model"] == "rom"), None))
     if any("rollout" in r for r in rows):
         fig, ax = plt.subplots(figsize=(6, 4))
         for label, r in shown(rows):
@@ -51,11 +53,11 @@ def plot_curves(rows: list[dict], out_dir: str) -> None:
 _PLOTTED = ("displacement", "displacement_max", "geometry")
 
 
-def _plot_quantities(plt, rows: list[dict], path: str) -> None:
+def _plot_quantities(plt, rows: list[dict], path: str, rom: Optional[dict] = None) -> None:
     r"""A row of panels per solid, one per quantity: the validation error along training, so
     that a quantity whose error rises while the mean falls (stress, often) is seen. The
-    displacement's own errors and the paper's relative L2 are drawn; the errors at peaks
-    are in the tables."""
+    displacement's own errors and the paper's relative L2 are drawn, with the engineer's
+    ROM's test error on each where it applies; the errors at peaks are in the tables."""
     keys = []
     for r in rows:
         for c in r["curve"]:
@@ -84,6 +86,9 @@ def _plot_quantities(plt, rows: list[dict], path: str) -> None:
                               if solid in (c.get("metrics") or {}) and q in c["metrics"][solid]]
                 if points:
                     ax.plot(*zip(*points), marker="o", ms=2, lw=1, color=f"C{i}", label=r["label"] if k == 0 else None)
+        level = (rom or {}).get("metrics", {}).get(solid, {}).get(q)
+        if level is not None:
+            ax.axhline(level, color="black", ls="-.", lw=1, label=f"{rom['label']} (test)")
         ax.set_title(f"{solid} {q}" + (f" [{units}]" if q == "displacement_max" else
                                        " (paper)" if q == "geometry" else ""), fontsize=9)
         ax.set_xlabel("wall-clock (s)")
