@@ -101,8 +101,10 @@ def _print_uncertainty(result: dict) -> None:
     r"""How far an ensemble's spread can be trusted, per solid and quantity."""
     scales = result.get("spread_scale")
     if result.get("uncertainty"):
-        print("the members' spread scaled on the validation runs so that 95 % of their nodal errors lie within 2σ: "
-              + ", ".join(f"{q} ×{v:.3g}" for q, v in scales.items()) if scales else
+        print("the members' spread scaled on the validation runs so that 95 % of each solid's nodal errors lie within "
+              "2σ there: "
+              + ", ".join(f"{solid} {q} ×{v:.3g}" for solid, qs in scales.items() for q, v in qs.items())
+              if scales else
               "the members' raw spread (no validation runs to scale it on)")
     for solid, quantities in (result.get("uncertainty") or {}).items():
         for name, c in quantities.items():

@@ -323,7 +323,7 @@ def run_evaluation(config: dict, checkpoint, split: str = "test", rom: bool = Tr
         out["peak_set_by_motion"] = result["peak_set_by_motion"]
     if "uncertainty" in result:                 # an ensemble: how far its spread can be trusted
         out["uncertainty"] = result["uncertainty"]
-        out["spread_scale"] = dict(predictor.scales) if predictor.calibrated else None
+        out["spread_scale"] = {k: dict(v) for k, v in predictor.scales.items()} if predictor.calibrated else None
     if rom:
         out["rom"] = engineers_reference(config, split, test_set)
     return out

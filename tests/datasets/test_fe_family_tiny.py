@@ -69,7 +69,7 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
                  "--vtu", str(tmp_path / "ensemble")]) == 0
     result = json.loads((tmp_path / "e.json").read_text())
     assert 0 <= result["uncertainty"]["block"]["displacement"]["within_2sigma"] <= 1
-    assert result["spread_scale"]["displacement"] > 0        # scaled on the validation run, judged on the test run
+    assert result["spread_scale"]["block"]["displacement"] > 0        # scaled on the validation run, judged on the test run
     vtu = next(p for p in sorted((tmp_path / "ensemble").iterdir()) if p.name.endswith("_block.vtu"))
     spread = meshio.read(str(vtu)).point_data["std_displacement"]
     assert spread.shape == (196, 1) and (spread >= 0).all() and spread.max() > 0

@@ -80,6 +80,7 @@ class Known(nn.Module):
 
 class Scenes(list):
     quantities = (Quantity("stress", (0,)),)
+    schema = type("Schema", (), {"deformable": ["plate"]})()
 
 
 def scenes(count: int, error_scale: float, seed: int) -> Scenes:
@@ -110,8 +111,36 @@ def test_calibration_on_validation_scenes_scales_an_overconfident_spread_to_the_
     test = scenes(40, 0.3, seed=2)
     assert within(ensemble, test) == pytest.approx(0.495, abs=0.02) and not ensemble.calibrated
     scales = ensemble.calibrate(scenes(40, 0.3, seed=1))               # other scenes than the test's
-    assert scales["stress"] == pytest.approx(3 * 1.96 / 2, rel=0.04) and ensemble.calibrated
+    assert scales["plate"]["stress"] == pytest.approx(3 * 1.96 / 2, rel=0.04) and ensemble.calibrated
     assert within(ensemble, test) == pytest.approx(0.95, abs=0.01)
-    assert "stress x2.9" in repr(ensemble)
+    assert "plate stress x2.9" in repr(ensemble)
     with pytest.raises(ValueError, match="coverage"):
         ensemble.calibrate(test, coverage=1.0)
+
+
+def test_each_solid_gets_its_own_scale_where_their_errors_differ():
+    from torch_geometric.data import HeteroData
+
+    class TwoSolids(list):
+        quantities = (Quantity("stress", (0,)),)
+        schema = type("Schema", (), {"deformable": ["tube", "insert"]})()
+
+    def scenes(seed):
+        g = torch.Generator().manual_seed(seed)
+        out = TwoSolids()
+        for _ in range(20):
+            data = HeteroData()
+            object_id = torch.arange(2).repeat_interleave(100)
+            data["deformable"].y = torch.randn(200, 1, generator=g)
+            data["deformable"].err = torch.tensor([0.1, 0.4])[object_id, None] * torch.randn(200, 1, generator=g)
+            data["deformable"].object_id = object_id
+            out.append(data)
+        return out
+
+    ensemble = Ensemble([Known(-0.1 / 2 ** 0.5), Known(0.1 / 2 ** 0.5)])        # a spread of 0.1 on both
+    scales = ensemble.calibrate(scenes(0))
+    assert scales["tube"]["stress"] == pytest.approx(0.98, rel=0.08)             # 1.96 sigma / 2 of an error of 0.1
+    assert scales["insert"]["stress"] == pytest.approx(3.92, rel=0.08)
+    data = scenes(1)[0]
+    _, spread = ensemble.predict_with_spread(data)
+    torch.testing.assert_close(spread[:100], torch.full((100, 1), 0.1 * scales["tube"]["stress"]), rtol=1e-5, atol=0)

@@ -14,7 +14,7 @@ between the predicted spread and the actual error (does a larger spread mark a w
 prediction?).
 
 A few members agree more with each other than with the truth, so their raw spread is
-overconfident. :meth:`Ensemble.calibrate` scales it per quantity on runs the members did
+overconfident. :meth:`Ensemble.calibrate` scales it per solid and quantity on runs the members did
 not train on (the validation runs, never the test runs), by the factor that puts the
 share ``coverage`` (0.95) of those nodal errors within :math:`2\sigma`: the
 ``coverage`` quantile of :math:`\|e\| / 2\sigma` over their nodes. A scale changes how
@@ -45,8 +45,8 @@ class Ensemble(nn.Module):
         if len(members) < 2:
             raise ValueError(f"Ensemble: needs at least 2 members for a spread, got {len(members)}")
         self.members = nn.ModuleList(members)
-        self.register_buffer("spread_scale", torch.ones(0))       # per output column; empty: not calibrated
-        self.scales: dict[str, float] = {}                          # per quantity, as calibrate found them
+        self.register_buffer("spread_scale", torch.ones(0, 0))    # [solids, output columns]; empty: not calibrated
+        self.scales: dict[str, dict[str, float]] = {}               # solid -> quantity -> factor, as calibrate found them
 
     @property
     def normalizer(self):
@@ -59,53 +59,57 @@ class Ensemble(nn.Module):
     @torch.no_grad()
     def predict_with_spread(self, data: HeteroData) -> tuple[Tensor, Tensor]:
         r"""``(mean [N, C], standard deviation [N, C])`` over the members, the spread scaled
-        by :meth:`calibrate`'s factors where it ran."""
+        by :meth:`calibrate`'s factors (per solid and quantity) where it ran."""
         outputs = torch.stack([m.predict(data).double() for m in self.members])     # [K, N, C]
         spread = outputs.std(dim=0, correction=1)
         if self.calibrated:
-            spread = spread * self.spread_scale.to(spread)
+            spread = spread * self.spread_scale.to(spread)[data["deformable"].object_id]
         return outputs.mean(dim=0).float(), spread.float()
 
     @torch.no_grad()
     def calibrate(self, dataset, device: str = "cpu", coverage: float = 0.95, batch_size: int = 8) -> dict:
-        r"""Scales the spread per quantity so that on ``dataset`` (scenes with targets the
-        members did not train on: the validation runs) the share ``coverage`` of nodal
-        errors lies within :math:`2\sigma`; returns ``{quantity: scale}``."""
+        r"""Scales the spread per solid and quantity so that on ``dataset`` (scenes with
+        targets the members did not train on: the validation runs) the share ``coverage``
+        of each solid's nodal errors lies within :math:`2\sigma`; returns
+        ``{solid: {quantity: scale}}``."""
         if not 0 < coverage < 1:
             raise ValueError(f"Ensemble.calibrate: coverage must be in (0, 1), got {coverage!r}")
         if not len(dataset):
             raise ValueError("Ensemble.calibrate: the dataset to calibrate on holds no scenes")
         quantities = list(dataset.quantities)
-        self.spread_scale = torch.ones(0, device=self.spread_scale.device)
-        ratios: list[list[Tensor]] = [[] for _ in quantities]
+        solids = list(dataset.schema.deformable)
+        self.spread_scale = torch.ones(0, 0, device=self.spread_scale.device)
+        ratios: dict[tuple[int, int], list[Tensor]] = {}
         for data in DataLoader(dataset, batch_size=batch_size, shuffle=False):
             data = data.to(device)
             mean, spread = self.predict_with_spread(data)
-            target = data["deformable"].y
+            target, object_id = data["deformable"].y, data["deformable"].object_id
             for i, q in enumerate(quantities):
                 cols = list(q.columns)
                 error = (mean[:, cols].double() - target[:, cols].double()).norm(dim=1)
                 sigma = spread[:, cols].double().norm(dim=1)
-                ratios[i].append(torch.where(sigma > 0, error / (2 * sigma).clamp(min=1e-300),
-                                             torch.where(error > 0, torch.inf, 0.0)).cpu())
-        scale = torch.ones(1 + max(c for q in quantities for c in q.columns), dtype=torch.float64)
+                ratio = torch.where(sigma > 0, error / (2 * sigma).clamp(min=1e-300),
+                                    torch.where(error > 0, torch.inf, 0.0))
+                for o in range(len(solids)):
+                    ratios.setdefault((o, i), []).append(ratio[object_id == o].cpu())
+        scale = torch.ones(len(solids), 1 + max(c for q in quantities for c in q.columns), dtype=torch.float64)
         self.scales = {}
-        for q, values in zip(quantities, ratios):
+        for (o, i), values in ratios.items():
             values = torch.cat(values)
-            factor = float(torch.quantile(values[torch.isfinite(values)], coverage)) if bool(
-                torch.isfinite(values).any()) else 1.0
-            factor = factor if factor > 0 else 1.0                  # members that agree on a field nobody has
-            scale[list(q.columns)] = factor
-            self.scales[q.name] = factor
+            finite = values[torch.isfinite(values)]
+            factor = float(torch.quantile(finite, coverage)) if len(finite) else 1.0
+            factor = factor if factor > 0 else 1.0                  # members that agree on a field it lacks
+            scale[o, list(quantities[i].columns)] = factor
+            self.scales.setdefault(solids[o], {})[quantities[i].name] = factor
         self.spread_scale = scale.to(self.spread_scale.device)
-        return dict(self.scales)
+        return {solid: dict(q) for solid, q in self.scales.items()}
 
     @torch.no_grad()
     def predict(self, data: HeteroData) -> Tensor:
         return self.predict_with_spread(data)[0]
 
     def __repr__(self) -> str:
-        scales = ", ".join(f"{q} x{v:.3g}" for q, v in self.scales.items())
+        scales = ", ".join(f"{s} {q} x{v:.3g}" for s, qs in self.scales.items() for q, v in qs.items())
         return f"{self.__class__.__name__}({len(self.members)} members" + (f", spread {scales}" if scales else "") + ")"
 
 
@@ -122,8 +126,11 @@ def spearman(a: Tensor, b: Tensor) -> float:
 class Calibration:
     r"""Accumulates, per solid and quantity, whether each node's error lies within the
     predicted :math:`2\sigma` (for a vector quantity: the norm of the error against twice
-    the norm of the per-component spread), and each scene's pooled relative error and mean
-    spread; :meth:`result` gives ``{solid: {quantity: {"within_2sigma", "rank_correlation"}}}``."""
+    the norm of the per-component spread), and each scene's relative error
+    :math:`\|p - t\| / \|t\|` beside the relative error its spread predicts,
+    :math:`\|\sigma\| / \|p\|` (over the scene's nodes: what the ensemble can say of a
+    design without its result, on the same scale as the error it is ranked against);
+    :meth:`result` gives ``{solid: {quantity: {"within_2sigma", "rank_correlation"}}}``."""
 
     def __init__(self, solids: Sequence[str], quantities) -> None:
         self.solids, self.quantities = list(solids), list(quantities)
@@ -148,9 +155,9 @@ class Calibration:
                 self.inside[o, i] += float((error[mine] <= 2 * sigma[mine]).sum())
                 self.count[o, i] += float(mine.sum())
             sums = lambda v: torch.zeros(groups, dtype=torch.float64, device=v.device).index_add_(0, group, v)  # noqa: E731
-            size = sums(torch.ones_like(error))
+            predicted = pred[:, cols].double().norm(dim=1)
             error_rows.append((sums(error.square()) / sums(true.square()).clamp(min=1e-300)).sqrt())
-            spread_rows.append(sums(sigma) / size.clamp(min=1))
+            spread_rows.append((sums(sigma.square()) / sums(predicted.square()).clamp(min=1e-300)).sqrt())
         shape = (groups // num_objects, num_objects, len(self.quantities))
         self.errors.append(torch.stack(error_rows, dim=1).view(shape).cpu())
         self.spreads.append(torch.stack(spread_rows, dim=1).view(shape).cpu())
