@@ -275,23 +275,17 @@ class ReducedOrderModel:
             train_ref, val_ref = on_ref(fitted), on_ref(checked)
             n_ref = len(layout.reference)
             rom.fits[solid], rom.floor[solid] = {}, {}
-            for q in rom.quantities:
+            width = train_ref.shape[1] // n_ref
+            picks = {q.name: (np.arange(n_ref)[:, None] * width + np.asarray(list(q.columns))[None]).reshape(-1)
+                     for q in rom.quantities}
+            for q in rom.quantities:                # what the mapping alone loses, before any fit is paid for
                 cols = list(q.columns)
-                width = train_ref.shape[1] // n_ref
-                pick = (np.arange(n_ref)[:, None] * width + np.asarray(cols)[None]).reshape(-1)
                 if layout.shared:
                     rom.floor[solid][q.name] = 0.0
                 else:
                     back = [layout.onto_run(p, v.reshape(n_ref, -1)[:, cols]) for p, v in zip(checked.pos, val_ref)]
                     rom.floor[solid][q.name] = _relative(np.concatenate(back),
                                                          np.concatenate([y[:, cols] for y in checked.fields]))
-                if not np.square(train_ref[:, pick]).sum() > 0:
-                    continue                                   # none of this quantity (an elastic insert's PEEQ)
-                rom.fits[solid][q.name] = _fit_quantity(train_ref[:, pick], val_ref[:, pick], z_train, z_val,
-                                                        cols, modes, kernels)
-                if log:
-                    m = rom.fits[solid][q.name]
-                    log(f"ROM {solid} {q.name}: {m.modes} modes, {m.kernel} kernel, validation {m.validation:.3g}")
             lost = {q: v for q, v in rom.floor[solid].items() if v == v and v > MAX_MAPPING_LOSS}
             if lost:
                 worst = max(lost, key=lost.get)
@@ -300,6 +294,15 @@ class ReducedOrderModel:
                     f"{lost[worst]:.0%} of its {worst} (more than {MAX_MAPPING_LOSS:.0%})")
                 refused.floor = rom.floor                  # what the round trip lost, for a benchmark to report
                 raise refused
+            for q in rom.quantities:
+                pick = picks[q.name]
+                if not np.square(train_ref[:, pick]).sum() > 0:
+                    continue                                   # none of this quantity (an elastic insert's PEEQ)
+                rom.fits[solid][q.name] = _fit_quantity(train_ref[:, pick], val_ref[:, pick], z_train, z_val,
+                                                        list(q.columns), modes, kernels)
+                if log:
+                    m = rom.fits[solid][q.name]
+                    log(f"ROM {solid} {q.name}: {m.modes} modes, {m.kernel} kernel, validation {m.validation:.3g}")
         rom.fit_seconds = time.perf_counter() - start
         return rom
 
