@@ -33,6 +33,10 @@ def test_the_calculix_runs_read_in_millimetres_at_the_site_with_the_element_stre
     # displacement in metres inside, the deepest indentation about a millimetre
     assert 1e-4 < float(item["deformable"].y[:, :3].norm(dim=1).max()) < 5e-3
     assert float(item["deformable"].y[:, 3].abs().max()) > 0          # the von Mises stress, from cell data
+    # the block's modulus and yield stress from each run's deck, at every point, beside its coordinates
+    x = item["deformable"].x
+    assert x.shape[1] == 5 and float(x[0, 3]) in (70000.0, 210000.0) and 100 < float(x[0, 4]) < 500
+    assert torch.equal(x[:, 3:], x[:1, 3:].expand(len(x), 2))
 
 
 def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path, capsys):
@@ -109,6 +113,7 @@ def test_the_reference_regressor_trains_and_reports_the_test_runs(tmp_path, monk
 
 def test_a_manifest_gives_each_run_its_constants_from_its_design_file(tmp_path):
     text = (FAMILY / "runs.toml").read_text().replace('folders = "run_*"', f'folders = "{FAMILY}/run_*"')
+    text = "\n".join(line for line in text.splitlines() if not line.startswith(("deck =", "constants =")))
     with_yield = text.replace('targets = ["MISES"]', 'targets = ["MISES"]\nconstants = ["yield", "size"]')
     manifest = tmp_path / "runs.toml"
     manifest.write_text(with_yield)
