@@ -149,7 +149,8 @@ def test_ctrl_c_just_as_a_run_is_saved_waits_until_the_index_lists_it(tmp_path, 
 
     def save_then_ctrl_c(obj, path, *args, **kwargs):
         real_save(obj, path, *args, **kwargs)
-        if os.path.basename(path).startswith("run_000"):
+        # PyG's own saves go through a buffer (torch_geometric.io.fs, 2.8.1 on): only a path names a run
+        if isinstance(path, (str, os.PathLike)) and os.path.basename(path).startswith("run_000"):
             os.kill(os.getpid(), signal.SIGINT)          # between the run's file and the index
 
     monkeypatch.setattr(torch, "save", save_then_ctrl_c)
