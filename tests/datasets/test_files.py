@@ -154,8 +154,13 @@ def test_ctrl_c_just_as_a_run_is_saved_waits_until_the_index_lists_it(tmp_path, 
             os.kill(os.getpid(), signal.SIGINT)          # between the run's file and the index
 
     monkeypatch.setattr(torch, "save", save_then_ctrl_c)
-    with pytest.raises(KeyboardInterrupt):
-        FileRuns(manifest, "train", progress=False)
+    # Ctrl-C as a terminal delivers it: a shell's background job inherits SIGINT ignored
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            FileRuns(manifest, "train", progress=False)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     monkeypatch.setattr(torch, "save", real_save)
     read = count_reads(monkeypatch)
     FileRuns(manifest, "train", progress=False)
