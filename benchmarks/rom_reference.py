@@ -26,7 +26,7 @@ import time
 
 from torch_unisoma.config import load_config
 from torch_unisoma.datasets import make_dataset
-from torch_unisoma.training import NotApplicable, fit_rom, rom_row
+from torch_unisoma.training import NotApplicable, fit_rom, score_rom
 
 sys.path.insert(0, osp.dirname(osp.abspath(__file__)))     # the problems as learning_curves.py sets them up
 from learning_curves import problem_overrides  # noqa: E402
@@ -42,8 +42,7 @@ def measure(problem: str, manifest: str | None) -> dict:
     except NotApplicable as why:
         return {"problem": problem, "runs": counts, "applies": False, "note": str(why), "floor": why.floor,
                 "seconds": time.perf_counter() - start}
-    row = rom_row(train, validation, test, rom=rom)
-    return {"problem": problem, "runs": counts, "applies": True, **row}
+    return {"problem": problem, "runs": counts, "applies": True, **score_rom(rom, test)}
 
 
 def main() -> None:

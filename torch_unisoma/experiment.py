@@ -17,8 +17,7 @@ import torch
 from .config import dumps, train_config
 from .datasets import make_dataset
 from .training import (Ensemble, TrivialPredictor, Trainer, build_predictor, distributed, evaluate, evaluate_rollout,
-                       predictor_from_checkpoint, fit_rom, rom_row)
-from .training.rom import NotApplicable
+                       predictor_from_checkpoint, engineers_rom)
 from .training.checkpoint import ENSEMBLE_FILE, run_checkpoints
 from .training.clock import starvation
 from .training.threads import mean_threads
@@ -72,9 +71,10 @@ def _train_ensemble(config: dict, resume: bool, log: Callable[[str], None]) -> d
                          "(train.seed = 0, 1, ...) and give evaluate / predict each one's --checkpoint")
     if os.path.exists(out) and not os.path.isdir(out):
         raise ValueError(f"out {out!r} is a file, not a run folder: give the run another out")
-    members = []
+    members, folders = [], []
     for k in range(count):
         member = _member_config(config, k)
+        folders.append(member["out"])
         done = finished_run(member, log)
         if done is not None:
             log(f"ensemble member {k + 1} of {count} (seed {member['train']['seed']}): finished before, kept")
@@ -84,7 +84,7 @@ def _train_ensemble(config: dict, resume: bool, log: Callable[[str], None]) -> d
         log(f"ensemble member {k + 1} of {count} (seed {member['train']['seed']})"
             + (f", {budget:.0f} s of the budget" if budget is not None else ""))
         members.append(run_training(member, resume=resume, log=log))
-    paths = [run_checkpoints(_member_config(config, k)["out"]) for k in range(count)]
+    paths = [run_checkpoints(folder) for folder in folders]
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "config.json"), "w") as f:
         f.write(dumps(config))
@@ -111,8 +111,7 @@ def _train_ensemble(config: dict, resume: bool, log: Callable[[str], None]) -> d
     }
     result.update(run_evaluation(config, paths))
     # last.pt of every member, scored as an ensemble too: what the run ended with
-    last = run_evaluation(config, [os.path.join(_member_config(config, k)["out"], "last.pt") for k in range(count)],
-                          rom=False)
+    last = run_evaluation(config, [os.path.join(folder, "last.pt") for folder in folders], rom=False)
     result["last"] = {k: last[k] for k in ("metrics", "error", "median_metrics")}
     with open(os.path.join(out, "result.json"), "w") as f:
         json.dump(result, f, indent=2)
@@ -256,15 +255,8 @@ def _reference(config: dict, split: str, test_set=None) -> tuple:
     key = json.dumps([config["data"], split], sort_keys=True, default=str)
     if key not in _ROMS:
         test_set = test_set if test_set is not None else make_dataset(config, split)
-        train, validation = make_dataset(config, "train", progress=False), make_dataset(config, "eval", progress=False)
-        rom = None
-        if test_set.task == "longtime":
-            try:
-                rom = fit_rom(train, validation)
-            except NotApplicable as why:
-                _ROMS[key] = (None, {"note": f"the ROM does not apply: {why}"})
-        if key not in _ROMS:
-            _ROMS[key] = (rom, rom_row(train, validation, test_set, rom=rom))
+        _ROMS[key] = engineers_rom(make_dataset(config, "train", progress=False),
+                                   make_dataset(config, "eval", progress=False), test_set)
     return _ROMS[key]
 
 

@@ -5,7 +5,7 @@ from .evaluate import evaluate, evaluate_rollout
 from .losses import mse_loss, relative_l2_loss, scene_metrics
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
-from .rom import NotApplicable, ReducedOrderModel, fit_rom, rom_row
+from .rom import NotApplicable, ReducedOrderModel, engineers_rom, fit_rom, rom_row, score_rom
 from .rollout import rollout, rollout_rmse, rollout_steps
 from .setup import build_predictor, predictor_for
 from .train_config import TrainConfig
@@ -21,6 +21,8 @@ __all__ = [
     "NotApplicable",
     "rom_row",
     "fit_rom",
+    "score_rom",
+    "engineers_rom",
     "build_predictor",
     "predictor_for",
     "relative_l2_loss",

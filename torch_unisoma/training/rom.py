@@ -45,7 +45,8 @@ from torch_geometric.data import HeteroData
 from ..data.design import design_names, design_vector
 from .evaluate import evaluate
 
-__all__ = ["ReducedOrderModel", "NotApplicable", "MAX_MAPPING_LOSS", "fit_rom", "rom_row"]
+__all__ = ["ReducedOrderModel", "NotApplicable", "MAX_MAPPING_LOSS", "fit_rom", "score_rom", "engineers_rom",
+           "rom_row"]
 
 MAX_MAPPING_LOSS = 0.05          # the round trip onto the reference mesh may lose 5 % of a field
 _SHARED_TOLERANCE = 1e-3         # a shared mesh's node may move this much of the solid's box
@@ -349,20 +350,32 @@ def fit_rom(train, validation, log: Optional[Callable[[str], None]] = None) -> R
                                  log=log)
 
 
-def rom_row(train, validation, test, log: Optional[Callable[[str], None]] = None,
-            rom: Optional[ReducedOrderModel] = None) -> dict:
-    r"""The ``rom`` row of an evaluation: ``{"metrics", "error", "median_metrics",
-    "fit_seconds", "note"}`` scored on ``test`` as :func:`~torch_unisoma.training.evaluate`
-    scores a model, or ``{"note": why not}`` where the ROM does not apply. ``rom``: one
-    :func:`fit_rom` fitted already on ``train`` and ``validation``."""
-    if getattr(test, "task", "longtime") != "longtime":
-        return {"note": "a ROM predicts one frame per design: it has nothing to say on a rollout"}
-    if rom is None:
-        try:
-            rom = fit_rom(train, validation, log)
-        except NotApplicable as why:
-            return {"note": f"the ROM does not apply: {why}"}
+def score_rom(rom: ReducedOrderModel, test) -> dict:
+    r"""The ``rom`` row of a fitted ROM on ``test``: ``{"metrics", "error", "median_metrics",
+    "fit_seconds", "layout", "floor", "modes", "kernels", "inputs", "note"}``, scored as
+    :func:`~torch_unisoma.training.evaluate` scores a model."""
     result = evaluate(rom, test, "cpu")
     return {"metrics": result["metrics"], "error": result["error"], "median_metrics": result["median_metrics"],
             "fit_seconds": rom.fit_seconds, "layout": rom.layout, "floor": rom.floor, "modes": rom.modes,
             "kernels": rom.kernels, "inputs": rom.inputs, "note": rom.describe()}
+
+
+def engineers_rom(train, validation, test, log: Optional[Callable[[str], None]] = None
+                  ) -> tuple[Optional[ReducedOrderModel], dict]:
+    r"""The ROM fitted on ``train`` and chosen on ``validation``, with its row on ``test``
+    (:func:`score_rom`); ``(None, {"note": why not})`` where no ROM applies (a rollout, or
+    runs that cannot be put on common nodes)."""
+    if getattr(test, "task", "longtime") != "longtime":
+        return None, {"note": "a ROM predicts one frame per design: it has nothing to say on a rollout"}
+    try:
+        rom = fit_rom(train, validation, log)
+    except NotApplicable as why:
+        return None, {"note": f"the ROM does not apply: {why}"}
+    return rom, score_rom(rom, test)
+
+
+def rom_row(train, validation, test, log: Optional[Callable[[str], None]] = None) -> dict:
+    r"""The ``rom`` row of an evaluation (:func:`engineers_rom`'s row): the ROM's errors on
+    ``test`` as :func:`~torch_unisoma.training.evaluate` gives a model's, or
+    ``{"note": why not}`` where the ROM does not apply."""
+    return engineers_rom(train, validation, test, log)[1]
