@@ -154,7 +154,8 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     settings = train_config(config)
     if settings.every_increment:                 # before the normaliser's statistics are taken on it
         train_set = train_set.every_increment()
-    predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed)
+    predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed,
+                                spread_head=settings.spread_head)
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
     if main:  # only once data, model and settings are known to be good, so that a bad input leaves no run folder
         os.makedirs(out, exist_ok=True)

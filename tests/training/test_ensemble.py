@@ -144,3 +144,46 @@ def test_each_solid_gets_its_own_scale_where_their_errors_differ():
     data = scenes(1)[0]
     _, spread = ensemble.predict_with_spread(data)
     torch.testing.assert_close(spread[:100], torch.full((100, 1), 0.1 * scales["tube"]["stress"]), rtol=1e-5, atol=0)
+
+
+class Gaussian(nn.Module):
+    r"""A member with a spread head: it predicts the targets shifted by ``offset`` and
+    says it expects an error of ``sigma``."""
+    spread_head = True
+
+    def __init__(self, offset: float, sigma: float) -> None:
+        super().__init__()
+        self.offset, self.sigma = offset, sigma
+
+    def predict(self, data):
+        return data["deformable"].y + self.offset
+
+    def predict_gaussian(self, data):
+        y = data["deformable"].y
+        return y + self.offset, torch.full_like(y, self.sigma)
+
+
+def test_members_with_heads_add_what_each_expects_to_miss_to_how_much_they_disagree():
+    y = torch.randn(30, 2)
+    ensemble = Ensemble([Gaussian(-0.2, 0.3), Gaussian(0.2, 0.4)])
+    mean, spread = ensemble.predict_with_spread(Scene(y))
+    torch.testing.assert_close(mean, y)
+    expected = ((0.3 ** 2 + 0.4 ** 2) / 2 + torch.tensor([-0.2, 0.2]).var()) ** 0.5   # the law of total variance
+    torch.testing.assert_close(spread, torch.full_like(y, float(expected)))
+    # one member with a head is an ensemble of one: its own spread, no disagreement term
+    mean, spread = Ensemble([Gaussian(0.1, 0.25)]).predict_with_spread(Scene(y))
+    torch.testing.assert_close(spread, torch.full_like(y, 0.25))
+    torch.testing.assert_close(mean, y + 0.1)
+    # beside members without one, the head's variance counts as its share of the mean
+    mean, spread = Ensemble([Gaussian(0.0, 0.4), Offset(0.0)]).predict_with_spread(Scene(y))
+    torch.testing.assert_close(spread, torch.full_like(y, (0.4 ** 2 / 2) ** 0.5))
+
+
+def test_a_quantity_a_solid_does_not_have_has_no_spread_to_judge():
+    y = torch.rand(20, 2) + 0.5
+    y[10:, 1] = 0                                   # the insert (object 1) has no PEEQ
+    object_id = torch.arange(2).repeat_interleave(10)
+    calibration = Calibration(["tube", "insert"], [Quantity("stress", (0,)), Quantity("peeq", (1,))])
+    calibration.update(y + 0.1, torch.full_like(y, 0.1), y, object_id)
+    result = calibration.result()
+    assert set(result["tube"]) == {"stress", "peeq"} and set(result["insert"]) == {"stress"}

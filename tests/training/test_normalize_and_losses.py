@@ -83,3 +83,36 @@ def test_a_quantity_a_solid_has_none_of_gets_no_loss_term_nor_gradient():
     torch.testing.assert_close(without, alone + present)
     without.backward()
     assert pred.grad[3:, 3].abs().max() == 0 and pred.grad[:3, 3].abs().max() > 0
+
+
+def test_the_spread_loss_is_least_where_the_spread_is_the_size_of_the_error():
+    from torch_unisoma.training.losses import spread_from_raw, spread_loss
+    g = torch.Generator().manual_seed(0)
+    target = torch.randn(400, 2, generator=g)
+    error = torch.tensor([0.05, 0.5])                  # each column its own error size
+    pred = (target + error * torch.randn(400, 2, generator=g).sign()).requires_grad_()
+    raw = torch.zeros(1, 2, requires_grad=True)       # one spread per column, fitted by the loss alone
+    optimizer = torch.optim.Adam([raw], lr=0.05)
+    object_id = torch.zeros(400, dtype=torch.long)
+    quantities = [Quantity("a", (0,)), Quantity("b", (1,))]
+    for _ in range(600):
+        optimizer.zero_grad()
+        spread_loss(pred, raw.expand(400, 2), target, object_id, None, 1, quantities).backward()
+        optimizer.step()
+    torch.testing.assert_close(spread_from_raw(raw.detach())[0], error, rtol=0.02, atol=0)
+    assert pred.grad is None or not pred.grad.any()   # the spread never moves the prediction
+
+
+def test_the_spread_loss_leaves_out_a_quantity_the_solid_does_not_have():
+    from torch_unisoma.training.losses import spread_loss
+    target = torch.zeros(10, 2)
+    target[:, 0] = 1.0                                 # column 1: a PEEQ that is zero on this solid
+    physical = target.clone()
+    pred, object_id = target + 0.1, torch.zeros(10, dtype=torch.long)
+    quantities = [Quantity("stress", (0,)), Quantity("peeq", (1,))]
+    raw = torch.zeros(10, 2)
+    raw_wild = raw.clone()
+    raw_wild[:, 1] = -30.0                             # a spread on the missing quantity that would cost a lot
+    kept = spread_loss(pred, raw, target, object_id, None, 1, quantities, physical=physical)
+    assert spread_loss(pred, raw_wild, target, object_id, None, 1, quantities, physical=physical) == kept
+    assert spread_loss(pred, raw_wild, target, object_id, None, 1, quantities) > kept

@@ -59,6 +59,31 @@ def test_checkpoint_rebuilds_itself_and_refuses_another_schema(press, tmp_path):
         predictor_from_checkpoint(str(tmp_path / "best.pt"), schema=STAMP)
 
 
+def test_a_spread_head_trains_beside_the_prediction_and_its_checkpoint_says_how_sure_it_is(press, tmp_path):
+    from torch_unisoma.training import Ensemble
+    train, evaluation = press
+    predictor = build_predictor("unisoma", train, SMALL, seed=0, spread_head=True)
+    assert predictor.model.out_channels == 2 * train.out_channels
+    state = Trainer(predictor, train, evaluation, TrainConfig(epochs=3, spread_head=True, **CONFIG),
+                    out_dir=str(tmp_path)).train()
+    assert all(torch.isfinite(torch.tensor(state.history)))
+    rebuilt, payload = predictor_from_checkpoint(str(tmp_path / "last.pt"))
+    assert payload["spread_head"] and isinstance(rebuilt, Ensemble) and len(rebuilt.members) == 1
+    data = evaluation[0]
+    mean, spread = rebuilt.predict_with_spread(data)
+    torch.testing.assert_close(mean, predictor.predict(data))       # the prediction's columns only
+    assert mean.shape == spread.shape == data["deformable"].y.shape and bool((spread > 0).all())
+    scales = rebuilt.calibrate(evaluation)
+    assert set(scales["plate"]) == {q.name for q in train.quantities}
+    # a checkpoint without a head has no spread to give
+    plain = small(train)
+    with pytest.raises(ValueError, match="no spread head"):
+        plain.predict_gaussian(data)
+    with pytest.raises(ValueError, match="the model gives 8 output columns, but 4 target columns need 4"):
+        from torch_unisoma.training import Predictor
+        Predictor(predictor.model, predictor.normalizer)
+
+
 def test_a_checkpoint_refuses_data_with_other_mesh_edges_than_it_was_trained_on(press, tmp_path):
     from types import SimpleNamespace
 

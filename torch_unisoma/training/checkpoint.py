@@ -33,6 +33,7 @@ def save_checkpoint(path: str, predictor: Predictor, optimizer: Optional[torch.o
         "model": name,
         "config": model.config(),
         "normalizer": {"in_channels": norm.in_channels, "out_channels": norm.out_channels, "eps": norm.eps},
+        "spread_head": predictor.spread_head,
         "state_dict": predictor.state_dict(),
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
         "progress": progress,
@@ -124,7 +125,8 @@ def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[
                               dataset: Optional[Any] = None) -> tuple[Predictor, dict]:
     r"""Rebuilds the predictor saved in ``path``; several paths (a list, the seeds of one
     experiment) give an :class:`~torch_unisoma.training.ensemble.Ensemble` of them, with the
-    first one's payload; a run folder gives what it holds (:func:`run_checkpoints`). With ``schema``, a checkpoint of
+    first one's payload, and so does one checkpoint with a spread head (an ensemble of one,
+    which says how sure it is); a run folder gives what it holds (:func:`run_checkpoints`). With ``schema``, a checkpoint of
     another schema raises a ``ValueError`` naming both; ``dataset`` (one of
     :mod:`torch_unisoma.datasets`) checks its schema and that it builds the mesh
     edges the checkpoint was trained on (:func:`check_mesh_edges`), and warns when
@@ -133,10 +135,16 @@ def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[
         paths = list(path)
         if len(paths) == 1:
             return predictor_from_checkpoint(paths[0], map_location, schema, dataset)
-        built = [predictor_from_checkpoint(p, map_location, schema, dataset) for p in paths]
+        built = [_rebuild(p, map_location, schema, dataset) for p in paths]
         return Ensemble([predictor for predictor, _ in built]), built[0][1]
     if os.path.isdir(path):
         return predictor_from_checkpoint(run_checkpoints(path), map_location, schema, dataset)
+    predictor, payload = _rebuild(path, map_location, schema, dataset)
+    return (Ensemble([predictor]) if predictor.spread_head else predictor), payload
+
+
+def _rebuild(path, map_location: str, schema: Optional[SceneSchema], dataset: Optional[Any]) -> tuple[Predictor, dict]:
+    """The one predictor saved in the checkpoint file ``path``, checked as :func:`predictor_from_checkpoint` says."""
     payload = load_checkpoint(path, map_location)
     config = dict(payload["config"])
     saved = SceneSchema.from_dict(config.pop("schema"))
@@ -152,6 +160,6 @@ def predictor_from_checkpoint(path, map_location: str = "cpu", schema: Optional[
         raise ValueError(f"checkpoint {path!r} is for {saved!r}, but the data has {schema!r}")
     model = MODELS[payload["model"]](saved, **config)
     normalizer = SceneNormalizer(saved, **payload["normalizer"])
-    predictor = Predictor(model, normalizer)
+    predictor = Predictor(model, normalizer, spread_head=payload.get("spread_head", False))
     predictor.load_state_dict(payload["state_dict"])
     return predictor.to(map_location), payload

@@ -7,7 +7,17 @@ For members :math:`f_1, \dots, f_K` (the same data, other seeds),
     \bar{f}(x) = \frac{1}{K} \sum_k f_k(x), \qquad
     \sigma(x) = \sqrt{\frac{1}{K - 1} \sum_k \big(f_k(x) - \bar{f}(x)\big)^2}
 
-per node and column. Whether the spread can be trusted is measured on the test runs
+per node and column. Members with a spread head (``train.spread_head``, each
+:math:`f_k` with its own :math:`\sigma_k`: the error it expects of itself) are combined as
+one Gaussian mixture, by the law of total variance (Lakshminarayanan et al., 2017):
+
+.. math::
+    \sigma^2(x) = \frac{1}{K} \sum_k \sigma_k^2(x) + \frac{1}{K - 1} \sum_k \big(f_k(x) - \bar{f}(x)\big)^2
+
+(the second term left out for :math:`K = 1`): what each member expects to get wrong,
+plus how much they disagree. The members' disagreement alone misses the error they share,
+a bias from the same few runs; a head learns where its own errors are large (on the
+CalculiX family: a narrow, deep punch). Whether the spread can be trusted is measured on the test runs
 (:class:`Calibration`): the share of nodal errors within the predicted :math:`2\sigma`
 (for a well-calibrated Gaussian error, 0.95), and the rank correlation across runs
 between the predicted spread and the actual error (does a larger spread mark a worse
@@ -38,12 +48,13 @@ __all__ = ["Ensemble", "Calibration", "spearman"]
 class Ensemble(nn.Module):
     r"""Predicts with the mean of ``members`` (each a :class:`~torch_unisoma.training.Predictor`
     or anything with ``predict(data)``); :meth:`predict_with_spread` also gives their
-    standard deviation."""
+    standard deviation. One member is enough where it has a spread head."""
 
     def __init__(self, members: Sequence[nn.Module]) -> None:
         super().__init__()
-        if len(members) < 2:
-            raise ValueError(f"Ensemble: needs at least 2 members for a spread, got {len(members)}")
+        if len(members) < 2 and not all(getattr(m, "spread_head", False) for m in members):
+            raise ValueError(f"Ensemble: needs at least 2 members for a spread, or members with a spread head "
+                             f"(train.spread_head), got {len(members)} without")
         self.members = nn.ModuleList(members)
         self.register_buffer("spread_scale", torch.ones(0, 0))    # [solids, output columns]; empty: not calibrated
         self.scales: dict[str, dict[str, float]] = {}               # solid -> quantity -> factor, as calibrate found them
@@ -58,10 +69,21 @@ class Ensemble(nn.Module):
 
     @torch.no_grad()
     def predict_with_spread(self, data: HeteroData) -> tuple[Tensor, Tensor]:
-        r"""``(mean [N, C], standard deviation [N, C])`` over the members, the spread scaled
-        by :meth:`calibrate`'s factors (per solid and quantity) where it ran."""
-        outputs = torch.stack([m.predict(data).double() for m in self.members])     # [K, N, C]
-        spread = outputs.std(dim=0, correction=1)
+        r"""``(mean [N, C], standard deviation [N, C])`` over the members (with their own
+        spreads, where they have heads), the spread scaled by :meth:`calibrate`'s factors
+        (per solid and quantity) where it ran."""
+        means, variance = [], 0.0
+        for m in self.members:
+            if getattr(m, "spread_head", False):
+                mean, sigma = m.predict_gaussian(data)
+                variance = variance + sigma.double().square() / len(self.members)     # what each expects to miss
+            else:
+                mean = m.predict(data)
+            means.append(mean.double())
+        outputs = torch.stack(means)                                                  # [K, N, C]
+        if len(self.members) > 1:                                                     # and how much they disagree
+            variance = variance + outputs.var(dim=0, correction=1)
+        spread = variance.sqrt()
         if self.calibrated:
             spread = spread * self.spread_scale.to(spread)[data["deformable"].object_id]
         return outputs.mean(dim=0).float(), spread.float()
@@ -130,12 +152,15 @@ class Calibration:
     :math:`\|p - t\| / \|t\|` beside the relative error its spread predicts,
     :math:`\|\sigma\| / \|p\|` (over the scene's nodes: what the ensemble can say of a
     design without its result, on the same scale as the error it is ranked against);
-    :meth:`result` gives ``{solid: {quantity: {"within_2sigma", "rank_correlation"}}}``."""
+    :meth:`result` gives ``{solid: {quantity: {"within_2sigma", "rank_correlation"}}}``, leaving
+    out a quantity whose targets were zero on every node of the solid (the PEEQ of an elastic
+    insert: no error to judge, as :func:`~torch_unisoma.training.evaluate` leaves it out)."""
 
     def __init__(self, solids: Sequence[str], quantities) -> None:
         self.solids, self.quantities = list(solids), list(quantities)
         self.inside = torch.zeros(len(self.solids), len(self.quantities), dtype=torch.float64)
         self.count = torch.zeros_like(self.inside)
+        self.present = torch.zeros_like(self.inside, dtype=torch.bool)
         self.errors: list[Tensor] = []        # per scene [S, O, Q]
         self.spreads: list[Tensor] = []
 
@@ -154,6 +179,7 @@ class Calibration:
                 mine = object_id == o
                 self.inside[o, i] += float((error[mine] <= 2 * sigma[mine]).sum())
                 self.count[o, i] += float(mine.sum())
+                self.present[o, i] |= bool((true[mine] > 0).any())
             sums = lambda v: torch.zeros(groups, dtype=torch.float64, device=v.device).index_add_(0, group, v)  # noqa: E731
             predicted = pred[:, cols].double().norm(dim=1)
             error_rows.append((sums(error.square()) / sums(true.square()).clamp(min=1e-300)).sqrt())
@@ -168,5 +194,5 @@ class Calibration:
         for o, solid in enumerate(self.solids):
             out[solid] = {q.name: {"within_2sigma": float(self.inside[o, i] / self.count[o, i]),
                                    "rank_correlation": spearman(spreads[:, o, i], errors[:, o, i])}
-                          for i, q in enumerate(self.quantities) if self.count[o, i] > 0}
+                          for i, q in enumerate(self.quantities) if self.present[o, i]}
         return out

@@ -9,7 +9,7 @@ from torch import Tensor
 from ..ops import scatter_sum
 
 __all__ = ["group_index", "relative_l2_per_group", "relative_l2_loss", "present_quantities", "mse_loss",
-           "scene_metrics", "absolute_targets"]
+           "spread_from_raw", "spread_loss", "scene_metrics", "absolute_targets"]
 
 
 def group_index(object_id: Tensor, batch: Optional[Tensor], num_objects: int) -> tuple[Tensor, int]:
@@ -78,6 +78,42 @@ def present_quantities(values: Tensor, group: Tensor, num_groups: int, quantitie
 
 def mse_loss(pred: Tensor, target: Tensor) -> Tensor:
     return (pred.float() - target.float()).square().mean()
+
+
+SPREAD_FLOOR = 1e-4     # the smallest spread a head can say, in the split's standard deviations
+
+
+def spread_from_raw(raw: Tensor) -> Tensor:
+    r"""A spread head's standard deviation :math:`\sigma = \operatorname{softplus}(r) + 10^{-4}`
+    from its raw outputs :math:`r` (normalised units): positive, smooth, and floored so that
+    its likelihood cannot run to :math:`-\infty` on a node it predicts exactly."""
+    return torch.nn.functional.softplus(raw.float()) + SPREAD_FLOOR
+
+
+def spread_loss(pred: Tensor, raw: Tensor, target: Tensor, object_id: Tensor, batch: Optional[Tensor],
+                num_objects: int, quantities, physical: Optional[Tensor] = None) -> Tensor:
+    r"""The Gaussian negative log-likelihood of the prediction's own error under the spread head's
+    :math:`\sigma` (:func:`spread_from_raw`), per node and column, averaged:
+
+    .. math::
+        \mathcal{L}_\sigma = \frac{1}{N C} \sum_{n, c} \Big( \log \sigma_{nc}
+        + \frac{(p_{nc} - t_{nc})^2}{2 \sigma_{nc}^2} \Big)
+
+    minimised where :math:`\sigma` is the error's size. The prediction :math:`p` is detached:
+    the spread learns how far the prediction is off and never pulls the prediction towards
+    a smaller error where it claims a larger spread. ``physical`` leaves out the nodes of a
+    (scene, solid, quantity) whose targets are all zero, as :func:`relative_l2_loss` does."""
+    sigma = spread_from_raw(raw)
+    error = pred.detach().float() - target.float()
+    nll = sigma.log() + 0.5 * (error / sigma).square()                               # [N, C]
+    if physical is None:
+        return nll.mean()
+    group, num_groups = group_index(object_id, batch, num_objects)
+    present = present_quantities(physical, group, num_groups, quantities)[group]       # [N, Q]
+    weight = torch.zeros_like(nll)
+    for i, q in enumerate(quantities):
+        weight[:, list(q.columns)] = present[:, i:i + 1].to(weight.dtype)
+    return (nll * weight).sum() / weight.sum().clamp(min=1)
 
 
 def absolute_targets(values: Tensor, pos: Tensor) -> Tensor:

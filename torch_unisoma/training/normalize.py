@@ -145,6 +145,10 @@ class SceneNormalizer(nn.Module):
         """Model outputs (normalised) back to physical units."""
         return self._standardise("target", out, object_id, inverse=True)
 
+    def output_spread(self, sigma: Tensor, object_id: Tensor) -> Tensor:
+        """A standard deviation of normalised outputs in physical units."""
+        return sigma * self.target_std.to(sigma.dtype)[object_id]
+
     @property
     def mean_edge_length(self) -> Tensor:
         return self.edge_mean.mean()

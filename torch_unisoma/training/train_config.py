@@ -125,6 +125,11 @@ class TrainConfig:
             :class:`~torch_unisoma.training.ensemble.Ensemble` (the members' mean, their
             spread as its uncertainty), and ``evaluate`` / ``predict`` take the run
             folder as its checkpoint. ``1``: one model. (default: ``1``)
+        spread_head (bool): the model also predicts, per node and quantity, the size of its
+            own error (a standard deviation fitted by a Gaussian likelihood beside the loss:
+            :func:`~torch_unisoma.training.losses.spread_loss`), so that one checkpoint says
+            how sure it is, and an ensemble adds it to its members' disagreement
+            (:class:`~torch_unisoma.training.ensemble.Ensemble`). (default: ``False``)
     """
 
     recipe: str = "small-data"
@@ -154,6 +159,7 @@ class TrainConfig:
     balance_points: bool = False
     select_on: Optional[list] = None
     ensemble: int = 1
+    spread_head: bool = False
 
     def __post_init__(self) -> None:
         if self.recipe not in RECIPES:
@@ -216,7 +222,7 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be a number of seconds > 0 or None (unset), got {value!r}"
     if name == "optimizer" and value not in OPTIMIZERS:
         return f"must be one of {sorted(OPTIMIZERS)}, got {value!r}"
-    if name in ("flush_denormal", "bf16", "progress", "balance_points") and not isinstance(value, bool):
+    if name in ("flush_denormal", "bf16", "progress", "balance_points", "spread_head") and not isinstance(value, bool):
         return f"must be true or false, got {value!r}"
     if name == "device":
         return _device_problem(value)

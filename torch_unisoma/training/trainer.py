@@ -24,7 +24,7 @@ from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_ch
 from .clock import RunClock
 from .ema import WeightAverage
 from .evaluate import evaluate, evaluate_rollout
-from .losses import mse_loss, relative_l2_loss
+from .losses import mse_loss, relative_l2_loss, spread_loss
 from .predictor import Predictor
 from .selection import SELECTION_RULE, check_select_on, displacement_words, selected_error, smoothed
 from .state import TrainState
@@ -154,10 +154,19 @@ class Trainer:
         with torch.autocast(device_type=self.config.device.split(":")[0], dtype=torch.bfloat16,
                             enabled=self.config.bf16):
             out = self.network(data)
+        spread = None
+        if self.predictor.spread_head:          # the prediction's columns, then the spread's
+            out, spread = out.split(target.size(1), dim=1)
+        batch = getattr(store, "batch", None)
         if self.task == "rollout":
-            return mse_loss(out, target)
-        return relative_l2_loss(out, target, store.object_id, getattr(store, "batch", None),
-                                self.schema.num_deformable, self.quantities, physical=store.y)
+            loss = mse_loss(out, target)
+        else:
+            loss = relative_l2_loss(out, target, store.object_id, batch, self.schema.num_deformable,
+                                    self.quantities, physical=store.y)
+        if spread is not None:
+            loss = loss + spread_loss(out, spread, target, store.object_id, batch, self.schema.num_deformable,
+                                      self.quantities, physical=store.y)
+        return loss
 
     def step(self, data, generator: Optional[torch.Generator] = None, batch: Optional[int] = None) -> float:
         r"""One optimisation step on the batch ``data`` (already on the device) at the
