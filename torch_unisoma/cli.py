@@ -85,6 +85,7 @@ def _train(args: argparse.Namespace) -> int:
         _print_metrics(rows, result["split"])
         if best:
             print(result["selection"])
+        _print_uncertainty(result)        # train.spread_head: one checkpoint says how sure it is
         _print_rom(result)
     return 0
 
@@ -98,14 +99,14 @@ def _references(result: dict) -> list[tuple[str, dict]]:
 
 
 def _print_uncertainty(result: dict) -> None:
-    r"""How far an ensemble's spread can be trusted, per solid and quantity."""
+    r"""How far the predicted spread (an ensemble's, or a spread head's) can be trusted, per solid and quantity."""
     scales = result.get("spread_scale")
     if result.get("uncertainty"):
-        print("the members' spread scaled on the validation runs so that 95 % of each solid's nodal errors lie within "
+        print("the spread scaled on the validation runs so that 95 % of each solid's nodal errors lie within "
               "2σ there: "
               + ", ".join(f"{solid} {q} ×{v:.3g}" for solid, qs in scales.items() for q, v in qs.items())
               if scales else
-              "the members' raw spread (no validation runs to scale it on)")
+              "the raw spread (no validation runs to scale it on)")
     for solid, quantities in (result.get("uncertainty") or {}).items():
         for name, c in quantities.items():
             print(f"{solid} {name}: {100 * c['within_2sigma']:.1f} % of the nodal errors within the predicted 2σ "
@@ -289,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote, "
                    "or a run folder (a train.ensemble run's: its members); given again (--checkpoint s0/best.pt "
                    "--checkpoint s1/best.pt: the seeds of one experiment) an ensemble: their mean, and their "
-                   "spread as std_* in --vtu")
+                   "spread as std_* in --vtu (as one checkpoint trained with train.spread_head does)")
     p.add_argument("--split", default="test", choices=["train", "eval", "test"], help="default: test")
     p.add_argument("--json", help="also write the metrics here")
     p.add_argument("--vtu", metavar="DIR", help="also write predictions, targets and errors as VTU files here "
@@ -314,7 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "solid's input frame and each tool's motion are read, no results needed")
     p.add_argument("--checkpoint", required=True, action="append", help="a best.pt or last.pt that train wrote, "
                    "or a run folder (a train.ensemble run's: its members); given again, an ensemble, which writes "
-                   "its spread (std_*) and prints how sure it is of each design")
+                   "its spread (std_*) and prints how sure it is of each design (as one checkpoint trained with "
+                   "train.spread_head does)")
     p.add_argument("--vtu", metavar="DIR", required=True, help="where the predictions go (VTU, ParaView)")
     p.add_argument("--task", choices=["longtime", "rollout"], help="default: the configuration's data.task")
     p.set_defaults(run=_predict)

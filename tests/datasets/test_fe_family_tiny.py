@@ -80,6 +80,24 @@ def test_train_evaluate_and_predict_a_calculix_family_from_its_manifest(tmp_path
     assert "ensemble of 2" in capsys.readouterr().out
 
 
+def test_one_checkpoint_with_a_spread_head_says_how_sure_it_is(tmp_path, capsys):
+    cfg = config(tmp_path)
+    pathlib.Path(cfg).write_text(pathlib.Path(cfg).read_text() + "spread_head = true\n")
+    assert main(["train", "--config", cfg]) == 0
+    printed = capsys.readouterr().out
+    assert "of the nodal errors within the predicted 2σ" in printed and "the spread scaled on the validation" in printed
+    best = str(tmp_path / "run" / "best.pt")
+    assert main(["evaluate", "--config", cfg, "--checkpoint", best, "--json", str(tmp_path / "m.json"),
+                 "--vtu", str(tmp_path / "vtu")]) == 0
+    result = json.loads((tmp_path / "m.json").read_text())
+    assert set(result["uncertainty"]["block"]) == {"displacement", "MISES"}
+    vtu = next(p for p in sorted((tmp_path / "vtu").iterdir()) if p.name.endswith("_block.vtu"))
+    mesh = meshio.read(str(vtu))
+    spread = mesh.point_data["std_displacement"]
+    assert spread.shape == (196, 1) and (spread > 0).all()             # a spread on every node, from one model
+    assert "std_MISES" in mesh.cell_data
+
+
 def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(tmp_path):
     family, reference = benchmark_module("fe_family"), benchmark_module("fe_reference")
     runs = FileRuns(str(FAMILY / "runs.toml"), split="train", progress=False, root=str(tmp_path))

@@ -88,10 +88,11 @@ def _check_quantities(quantities: Sequence[Quantity], width: int) -> None:
 def _on_cells(cells: Sequence[tuple[str, np.ndarray]], fields: Mapping[str, np.ndarray],
               quantities: Sequence[str]) -> dict[str, list[np.ndarray]]:
     r"""Cell copies of the quantities' fields: each cell takes the mean of its nodes'
-    values (prediction and target), and ``error_*`` is the norm of their difference."""
+    values (prediction, target and spread; the mean of the nodes' spreads bounds the
+    spread of their mean from above), and ``error_*`` is the norm of their difference."""
     out: dict[str, list[np.ndarray]] = {}
     for name in quantities:
-        for kind in ("prediction", "target"):
+        for kind in ("prediction", "target", "std"):
             if f"{kind}_{name}" in fields:
                 values = fields[f"{kind}_{name}"]
                 out[f"{kind}_{name}"] = [values[index.reshape(len(index), -1)].mean(axis=1) for _, index in cells]
@@ -144,8 +145,8 @@ def export_scene(data: HeteroData, schema: SceneSchema, directory: str, predicti
             original points and cells, matched through ``data['deformable'].node_id``.
             A quantity that the file stores as cell data (its targets were averaged
             onto the points) is written on the cells too, under the same names: each
-            cell the mean of its nodes' prediction and target, ``error_*`` the norm of
-            their difference.
+            cell the mean of its nodes' prediction, target and spread, ``error_*`` the
+            norm of their difference.
         length_quantities (list[str], optional): quantities that are lengths,
             divided by the scene's length scale to go back to file units.
         spread (Tensor, optional): an ensemble's standard deviation [N, C] beside its

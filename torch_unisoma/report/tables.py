@@ -102,12 +102,13 @@ def _uncertainty_lines(rows: list[dict], units: Optional[str]) -> list[str]:
     if not sure:
         return []
     columns = [(s, q) for s, quantities in sure[0][1]["uncertainty"].items() for q in quantities]
-    lines = ["", "How sure: an ensemble's members' spread (scaled per quantity on the validation runs, so that 95 % "
-             "of their nodal errors lie within 2σ there) against its test errors. *within 2σ* is the share of "
+    lines = ["", "How sure: the predicted spread (the members' disagreement, plus each member's own expected "
+             "error where it has a spread head; scaled per solid and quantity on the validation runs, so that 95 % "
+             "of their nodal errors lie within 2σ there) against the test errors. *within 2σ* is the share of "
              "nodal errors inside twice the predicted standard deviation (a calibrated Gaussian spread gives "
              "0.95; far below it the spread is overconfident), *rank* the rank correlation, across test "
-             "scenes, of the mean predicted spread and the actual error (1: the spread orders the scenes "
-             "by how wrong they are).", "",
+             "scenes, of the relative error the spread predicts (its norm over the predicted field's) and the "
+             "actual relative error (1: the spread orders the scenes by how wrong they are).", "",
              "| " + " | ".join(["model"] + [f"{_header(s, q, units)} within 2σ / rank" for s, q in columns]) + " |",
              "|" + "---|" * (1 + len(columns))]
     for label, r in sure:
