@@ -1,6 +1,8 @@
 r"""A model together with its normaliser: what is trained, saved and evaluated."""
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
@@ -51,9 +53,17 @@ class Predictor(nn.Module):
         then the spread's raw columns (:func:`~torch_unisoma.training.losses.spread_from_raw`)."""
         return self.model(self.normalizer.inputs(data))
 
+    def split(self, out: Tensor) -> tuple[Tensor, Optional[Tensor]]:
+        r"""``forward``'s outputs as (the prediction ``[N_d, C]``, the spread's raw columns
+        ``[N_d, C]`` or ``None`` without a head): the one place that knows their layout."""
+        if not self.spread_head:
+            return out, None
+        prediction, raw = out.split(self.normalizer.out_channels, dim=1)
+        return prediction, raw
+
     @torch.no_grad()
     def predict(self, data: HeteroData) -> Tensor:
-        out = self.forward(data).float()[:, :self.normalizer.out_channels]
+        out, _ = self.split(self.forward(data).float())
         return self.normalizer.outputs(out, data["deformable"].object_id)
 
     @torch.no_grad()
@@ -63,8 +73,7 @@ class Predictor(nn.Module):
         if not self.spread_head:
             raise ValueError("Predictor.predict_gaussian: this predictor has no spread head "
                              "(train it with train.spread_head = true)")
-        out = self.forward(data).float()
-        mean, raw = out.split(self.normalizer.out_channels, dim=1)
+        mean, raw = self.split(self.forward(data).float())
         object_id = data["deformable"].object_id
         return self.normalizer.outputs(mean, object_id), self.normalizer.output_spread(spread_from_raw(raw), object_id)
 

@@ -129,7 +129,11 @@ class TrainConfig:
             own error (a standard deviation fitted by a Gaussian likelihood beside the loss:
             :func:`~torch_unisoma.training.losses.spread_loss`), so that one checkpoint says
             how sure it is, and an ensemble adds it to its members' disagreement
-            (:class:`~torch_unisoma.training.ensemble.Ensemble`). (default: ``False``)
+            (:class:`~torch_unisoma.training.ensemble.Ensemble`). The head is part of the
+            model, built by ``build_predictor(..., spread_head=True)``, which a run
+            configuration's training calls with this setting; a
+            :class:`~torch_unisoma.training.Trainer` trains the head its predictor has.
+            (default: ``False``)
     """
 
     recipe: str = "small-data"

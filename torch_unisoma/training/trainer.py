@@ -153,10 +153,7 @@ class Trainer:
             target = norm.targets(y, store.object_id)
         with torch.autocast(device_type=self.config.device.split(":")[0], dtype=torch.bfloat16,
                             enabled=self.config.bf16):
-            out = self.network(data)
-        spread = None
-        if self.predictor.spread_head:          # the prediction's columns, then the spread's
-            out, spread = out.split(target.size(1), dim=1)
+            out, spread = self.predictor.split(self.network(data))     # spread: None without a head
         batch = getattr(store, "batch", None)
         if self.task == "rollout":
             loss = mse_loss(out, target)
