@@ -2,7 +2,7 @@ r"""Normalisation, losses, metrics, the trainer, rollout and checkpoints."""
 from .checkpoint import load_checkpoint, predictor_from_checkpoint, save_checkpoint
 from .ensemble import Calibration, Ensemble
 from .evaluate import evaluate, evaluate_rollout
-from .losses import mse_loss, relative_l2_loss, scene_metrics
+from .losses import mse_loss, relative_l2_loss, scene_metrics, spread_from_raw, spread_loss
 from .normalize import SceneNormalizer
 from .predictor import Predictor, TrivialPredictor
 from .rom import NotApplicable, ReducedOrderModel, engineers_rom, fit_rom, rom_row, score_rom
@@ -26,6 +26,8 @@ __all__ = [
     "build_predictor",
     "predictor_for",
     "relative_l2_loss",
+    "spread_loss",
+    "spread_from_raw",
     "mse_loss",
     "scene_metrics",
     "evaluate",

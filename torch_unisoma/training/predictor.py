@@ -21,7 +21,7 @@ class Predictor(nn.Module):
     With ``spread_head``, the model is built twice as wide as the targets: its first
     :math:`C` output columns are the prediction, the next :math:`C` a standard deviation
     :math:`\sigma` per node and column that the trainer fits to the prediction's own
-    error by a Gaussian likelihood (:func:`~torch_unisoma.training.losses.spread_loss`;
+    error by a Gaussian likelihood (:func:`~torch_unisoma.training.spread_loss`;
     Lakshminarayanan et al., 2017, https://arxiv.org/abs/1612.01474). One checkpoint then
     says how sure it is (:meth:`predict_gaussian`).
 
@@ -50,7 +50,7 @@ class Predictor(nn.Module):
 
     def forward(self, data: HeteroData) -> Tensor:
         r"""Normalised outputs ``[N_d, C]``; with a spread head ``[N_d, 2C]``, the prediction
-        then the spread's raw columns (:func:`~torch_unisoma.training.losses.spread_from_raw`)."""
+        then the spread's raw columns (:func:`~torch_unisoma.training.spread_from_raw`)."""
         return self.model(self.normalizer.inputs(data))
 
     def split(self, out: Tensor) -> tuple[Tensor, Optional[Tensor]]:

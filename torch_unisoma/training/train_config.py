@@ -127,7 +127,7 @@ class TrainConfig:
             folder as its checkpoint. ``1``: one model. (default: ``1``)
         spread_head (bool): the model also predicts, per node and quantity, the size of its
             own error (a standard deviation fitted by a Gaussian likelihood beside the loss:
-            :func:`~torch_unisoma.training.losses.spread_loss`), so that one checkpoint says
+            :func:`~torch_unisoma.training.spread_loss`), so that one checkpoint says
             how sure it is, and an ensemble adds it to its members' disagreement
             (:class:`~torch_unisoma.training.ensemble.Ensemble`). The head is part of the
             model, built by ``build_predictor(..., spread_head=True)``, which a run
