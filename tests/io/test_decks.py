@@ -43,3 +43,23 @@ def test_each_material_gives_its_modulus_yield_and_hardening_and_each_section_it
     path.write_text(DECK.replace("210000.0, 0.3", ""))
     with pytest.raises(ValueError, match=r"line 6: \*ELASTIC needs numbers"):
         read_materials(str(path))
+
+
+def test_a_material_in_an_included_file_is_read_in_place_and_a_missing_or_circular_include_is_named(tmp_path):
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "metals.inp").write_text("*MATERIAL, NAME=AL\n*ELASTIC\n70000., 0.33\n"
+                                                 "*PLASTIC\n120., 0.\n")
+    (tmp_path / "job.inp").write_text('*HEADING\n*INCLUDE, INPUT="lib/metals.inp"\n'
+                                      "*SOLID SECTION, ELSET=BLOCK, MATERIAL=AL\n*STEP\n*END STEP\n")
+    materials, sections = read_materials(str(tmp_path / "job.inp"))
+    assert materials == {"AL": {"young": 70000.0, "poisson": 0.33, "yield": 120.0, "hardening": 0.0}}
+    assert sections == {"BLOCK": "AL"}
+    (tmp_path / "lib" / "metals.inp").write_text("*MATERIAL, NAME=AL\n*ELASTIC\n\n*STEP\n")
+    with pytest.raises(ValueError, match=r"metals.inp', line 2: \*ELASTIC needs numbers"):
+        read_materials(str(tmp_path / "job.inp"))                    # the line of the file that holds it
+    (tmp_path / "job.inp").write_text("*INCLUDE, INPUT=missing.inp\n")
+    with pytest.raises(FileNotFoundError, match="line 1: \\*INCLUDE names 'missing.inp'"):
+        read_materials(str(tmp_path / "job.inp"))
+    (tmp_path / "job.inp").write_text("*INCLUDE, INPUT=job.inp\n")
+    with pytest.raises(ValueError, match="includes itself"):
+        read_materials(str(tmp_path / "job.inp"))

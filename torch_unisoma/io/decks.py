@@ -9,10 +9,12 @@ and is capped by the yield stress. Each material gives:
 - ``yield``: the stress of the first ``*PLASTIC`` row;
 - ``hardening``: the slope between its first two rows (0 for perfect plasticity);
 
-a constant the deck does not define (an elastic material's yield) is absent.
+a constant the deck does not define (an elastic material's yield) is absent. Files the deck
+pulls in with ``*INCLUDE, INPUT=…`` (a material library, the sections) are read in place.
 """
 from __future__ import annotations
 
+import os.path as osp
 from typing import Optional
 
 from .abaqus import _keyword, _params
@@ -38,11 +40,32 @@ def _rows(lines: list[str], start: int) -> list[list[float]]:
     return rows
 
 
+def _lines(path: str, within: tuple = ()) -> list[tuple[str, str, int]]:
+    r"""``(line, file, number)`` of the deck at ``path`` with each ``*INCLUDE, INPUT=…``
+    replaced by the lines of the file it names (relative to the including file)."""
+    if osp.abspath(path) in within:
+        raise ValueError(f"{path!r} includes itself (through {list(within)})")
+    with open(path, errors="replace") as f:
+        text = f.read().splitlines()
+    out = []
+    for number, line in enumerate(text, start=1):
+        if _keyword(line) != "INCLUDE":
+            out.append((line, path, number))
+            continue
+        name = _params(line).get("INPUT", "").strip().strip("'\"")
+        included = osp.join(osp.dirname(path), name)
+        if not name or not osp.isfile(included):
+            raise FileNotFoundError(f"{path!r}, line {number}: *INCLUDE names {name!r}, which does not exist "
+                                    f"beside the deck")
+        out.extend(_lines(included, within + (osp.abspath(path),)))
+    return out
+
+
 def read_materials(path: str) -> tuple[dict[str, dict[str, float]], dict[str, str]]:
     r"""``({material: {constant: value}}, {element set: material})`` of the deck at
     ``path`` (names upper-cased, as the solvers compare them)."""
-    with open(path, errors="replace") as f:
-        lines = f.read().splitlines()
+    numbered = _lines(path)
+    lines = [line for line, _, _ in numbered]
     materials: dict[str, dict[str, float]] = {}
     sections: dict[str, str] = {}
     current: Optional[str] = None
@@ -70,7 +93,8 @@ def read_materials(path: str) -> tuple[dict[str, dict[str, float]], dict[str, st
                 if word.endswith("SECTION") and "MATERIAL" in params:
                     sections[params.get("ELSET", "").upper()] = params["MATERIAL"].upper()
         except (IndexError, ValueError):
-            raise ValueError(f"{path!r}, line {i + 1}: *{word} needs numbers on the line after it") from None
+            _, where, number = numbered[i]
+            raise ValueError(f"{where!r}, line {number}: *{word} needs numbers on the line after it") from None
     return materials, sections
 
 
