@@ -28,7 +28,7 @@ def main() -> None:
     for name, bf16 in (("fp32", False), ("bf16", True)):
         config = copy.deepcopy(base)
         config["out"] = os.path.join(args.runs, name)
-        config["train"].update(bf16=bf16, budget=args.budget, epochs=10**6)
+        config["train"].update(bf16=bf16, budget=args.budget)
         results[name] = run_training(config, resume=True, log=lambda m: None)
         r = results[name]
         print(f"{name}: {r['steps']} steps, {r['step_ms']:.1f} ms/step, test {r['metrics']}", flush=True)

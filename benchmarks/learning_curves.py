@@ -88,7 +88,7 @@ def run_config(base: list[str], recipe: str, seed: int, budget: float, out: str,
     return load_config(overrides=base + [
         "model.name=unisoma", f"train.recipe={recipe}", f"train.seed={seed}", f"train.budget={budget}",
         f"train.eval_interval={budget / POINTS}", f"train.select_on={json.dumps(list(select_on))}",
-        "train.epochs=1000000", "train.progress=false", f"out={os.path.join(out, recipe, f'seed{seed}')}"]
+        "train.progress=false", f"out={os.path.join(out, recipe, f'seed{seed}')}"]
         + list(extra))
 
 

@@ -73,7 +73,7 @@ def ours(pickles: str, budget: float, out: str, seed: int) -> dict:
         "data.source=paper", "data.scene=deforming_plate", f"data.root={pickles!r}", "data.task=longtime",
         "train.recipe=paper", "train.batch_size=1", "train.lr=3e-4", "train.min_lr_ratio=0.1",
         "train.optimizer=adam",
-        "train.weight_decay=1e-5", f"train.budget={budget}", "train.epochs=1000000", f"train.seed={seed}",
+        "train.weight_decay=1e-5", f"train.budget={budget}", f"train.seed={seed}",
         "train.progress=false", f"out={out!r}"])
     result = run_training(config, log=lambda message: None)
     return {"code": "torch_unisoma", "budget": budget, "wall_seconds": result["wall_seconds"],

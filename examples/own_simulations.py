@@ -106,11 +106,11 @@ def main() -> int:
         f.write(MANIFEST.format(eval=[names[-2]] if args.smoke else 0.125, test=[names[-1]] if args.smoke else 0.125))
     config = os.path.join(folder, "run.toml")
     model = 'hidden_channels = 16\nnum_slices = 4\nheads = 2\n' if args.smoke else ""
-    with open(config, "w") as f:
+    with open(config, "w") as f:           # without epochs (a smoke run's 2) the budget alone ends the run
         f.write(f'out = "{os.path.abspath(args.out)}"\n[data]\nsource = "files"\n'
                 f'manifest = "{os.path.join(folder, "runs.toml")}"\n'
                 f'[model]\nname = "unisoma"\n{model}'
-                f'[train]\nepochs = {2 if args.smoke else 10**6}\nbudget = {2.0 if args.smoke else args.budget}\n'
+                f'[train]\n{"epochs = 2" if args.smoke else ""}\nbudget = {2.0 if args.smoke else args.budget}\n'
                 f'batch_size = 2\nprogress = false\n')
     out = os.path.abspath(args.out)
     cli("train", "--config", config)

@@ -21,7 +21,7 @@ Sections and keys (unknown keys are errors that name the key)::
     [model]
     name = "unisoma"             # or "meshgraphnet", "graphsage", "transolver"; other keys are its constructor kwargs
     [train]                      # the fields of torch_unisoma.training.TrainConfig
-    epochs = 100
+    budget = 600                 # wall-clock seconds; unset, 100 epochs (``epochs``)
 
 Relative paths in a file (``out``, ``data.root``, ``data.manifest``, ``data.cache``)
 are relative to that file's folder; given as flags or ``--set``, to the current

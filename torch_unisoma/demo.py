@@ -55,7 +55,7 @@ def run_demo(out: str = "runs/demo", budget: float = 50.0, config: Optional[dict
                 cfg["train"]["eval_interval"] = float(budget) / DEMO_POINTS
             if cfg["train"]["eval_items"] is None:
                 cfg["train"]["eval_items"] = DEMO_EVAL_ITEMS
-            cfg["train"]["epochs"] = max(cfg["train"]["epochs"], 10**6)
+            cfg["train"]["epochs"] = None              # the budget alone ends each run
             done = finished_run(cfg, log)              # a finished run of an interrupted demo
             if done is not None:
                 results.append(dict(done, seed=int(seed)))

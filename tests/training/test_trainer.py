@@ -418,3 +418,19 @@ def test_eval_interval_draws_the_curve_within_an_epoch_and_best_pt_knows_its_ste
 def test_eval_interval_must_be_a_positive_number_of_seconds():
     with pytest.raises(ValueError, match="eval_interval must be a number of seconds > 0"):
         TrainConfig(eval_interval=0)
+
+
+def test_under_a_budget_unset_epochs_do_not_end_the_run_and_given_ones_do(press):
+    assert TrainConfig().epoch_limit == 100 and TrainConfig(budget=60).epoch_limit == float("inf")
+    train, _ = press
+    one = train[:1]                                              # one step an epoch
+
+    def run(**settings):
+        trainer = Trainer(small(train), one, config=TrainConfig(**dict(CONFIG, batch_size=1), **settings))
+        trainer.step = lambda *a, **k: 0.0                       # an instant step: only the limits count
+        return trainer.train()
+
+    assert run().epoch == 100                                    # no budget: 100 epochs
+    assert run(epochs=3, budget=30).epoch == 3                   # both given: whichever comes first
+    state = run(budget=2.0)                                      # minutes given mean the minutes
+    assert state.epoch > 100 and state.wall_seconds >= 1.9

@@ -3,6 +3,7 @@ and the check of every setting (which the configuration file's checks word their
 with too)."""
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass, fields
 from typing import Optional, Union
@@ -43,7 +44,9 @@ class TrainConfig:
             authors' recipe: batch 1, lr 3e-4, no warmup, no clipping, the target frame
             only), for parity and the paper's tables. A setting given explicitly wins.
             (default: ``'small-data'``)
-        epochs (int): passes over the training split. (default: ``100``)
+        epochs (int, optional): passes over the training split. Unset: ``100``, or, under a
+            ``budget``, as many as it allows (the budget alone ends the run); given with a
+            budget, the run ends at whichever comes first. (default: ``None``)
         batch_size (int, optional): scenes per step. (default: the recipe's)
         lr (float, optional): peak learning rate; cosine-annealed to
             ``lr * min_lr_ratio``. (default: the recipe's)
@@ -137,7 +140,7 @@ class TrainConfig:
     """
 
     recipe: str = "small-data"
-    epochs: int = 100
+    epochs: Optional[int] = None
     batch_size: Optional[int] = None
     lr: Optional[float] = None
     min_lr_ratio: float = 0.1
@@ -179,6 +182,14 @@ class TrainConfig:
             if problem:
                 raise ValueError(f"TrainConfig: {f.name} {problem}")
 
+    @property
+    def epoch_limit(self) -> float:
+        r"""The epochs the run may take: ``epochs``, or when unset 100 without a budget and
+        no limit under one (a user who gives minutes means the minutes)."""
+        if self.epochs is not None:
+            return self.epochs
+        return math.inf if self.budget else 100
+
 
 OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
 
@@ -192,7 +203,7 @@ def train_setting_problem(name: str, value) -> Optional[str]:
     the configuration's checks word their errors with it too."""
     if name == "recipe" and value not in RECIPES:
         return f"must be one of {sorted(RECIPES)}, got {value!r}"
-    if name in ("batch_size", "lr", "warmup", "every_increment", "augment", "ema") and value is None:
+    if name in ("epochs", "batch_size", "lr", "warmup", "every_increment", "augment", "ema") and value is None:
         return None                               # unset: the recipe's
     if name == "clip" and value == 0 and not isinstance(value, bool):
         return None                               # no clipping

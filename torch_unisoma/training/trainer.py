@@ -121,7 +121,7 @@ class Trainer:
     # -- schedule -------------------------------------------------------------------
     def progress(self) -> float:
         """Fraction of the run done, by steps or, with a budget, by wall-clock."""
-        total = self.config.epochs * self.steps_per_epoch
+        total = self.config.epoch_limit * self.steps_per_epoch
         fraction = self.state.step / max(total, 1)
         if self.config.budget:
             fraction = max(fraction, self.state.wall_seconds / self.config.budget)
@@ -197,7 +197,7 @@ class Trainer:
 
     # -- the loop --------------------------------------------------------------------
     def train(self) -> TrainState:
-        r"""Runs the loop to ``config.epochs`` (or the budget). Ctrl-C or SIGTERM stops it
+        r"""Runs the loop to ``config.epoch_limit`` (or the budget). Ctrl-C or SIGTERM stops it
         after the step under way, saves that step in ``last.pt`` and raises
         :class:`TrainingInterrupted`; :meth:`resume` then continues from that very step
         (a second Ctrl-C stops at once)."""
@@ -249,7 +249,7 @@ class Trainer:
             else None
         bar = self._progress_bar()
         self._saved_at = self._evaluated_at = self.clock.wall()
-        while self.state.epoch < self.config.epochs and not self._out_of_budget():
+        while self.state.epoch < self.config.epoch_limit and not self._out_of_budget():
             batches = self._epoch_batches()
             losses = self.state.epoch_losses
             for b, data in enumerate(DataLoader(self.train_set, batch_sampler=batches[self.state.batch:]),
@@ -271,7 +271,7 @@ class Trainer:
     def _progress_bar(self):
         r"""One bar for the run: steps when epoch-bound, wall-clock seconds under a budget."""
         c = self.config
-        self._bar_total = c.budget if c.budget else c.epochs * self.steps_per_epoch
+        self._bar_total = c.budget if c.budget else c.epoch_limit * self.steps_per_epoch
         return tqdm(total=self._bar_total,
                     initial=min(self._bar_total, self.state.wall_seconds if c.budget else self.state.step),
                     desc="training", unit="s" if c.budget else "step",
@@ -331,7 +331,7 @@ class Trainer:
         self.state.epoch += 1
         self.state.batch, self.state.epoch_losses = 0, []
         self.state.history.append(sum(losses) / max(len(losses), 1))
-        last_epoch = self.state.epoch >= self.config.epochs or self._out_of_budget()
+        last_epoch = self.state.epoch >= self.config.epoch_limit or self._out_of_budget()
         if self.main and self.eval_set is not None and (self.state.epoch % self.config.eval_every == 0 or last_epoch):
             self._evaluate(f"epoch {self.state.epoch}", [self.state.history[-1]])
         self.clock.update()
