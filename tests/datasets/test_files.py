@@ -92,13 +92,16 @@ def test_time_series_forms_give_the_same_scenes(tmp_path, form):
         torch.testing.assert_close(a["load"].x, b["load"].x)
 
 
-def test_processed_per_run_and_only_the_changed_run_again(tmp_path, monkeypatch):
+def test_processed_per_run_and_only_the_changed_run_again(tmp_path, monkeypatch, capsys):
     manifest = write_runs(str(tmp_path), 4, 3)
     first = FileRuns(manifest, "train", progress=False)
     processed = first.processed_dir
     assert sorted(f for f in os.listdir(processed) if f.startswith("run_")) == [f"run_{i:03d}.pt" for i in range(4)]
     read = count_reads(monkeypatch)
     assert len(FileRuns(manifest, "eval", progress=False)) == 1 and read == []         # all from processed/
+    capsys.readouterr()
+    FileRuns(manifest, "test")                      # nothing to read: no "reading runs" bar in the log
+    assert read == [] and "reading runs" not in capsys.readouterr().err
     # another split of the same runs reads nothing again either
     text = open(manifest).read()
     open(manifest, "w").write(text.replace('eval = ["run_002"]', 'eval = ["run_001"]'))

@@ -222,7 +222,7 @@ class FileRuns(SceneDataset):
         todo = [(name, folder) for name, folder in zip(self._names, self._runs)
                 if runs.get(name, {}).get("key") != keys[name] or not osp.exists(self._run_path(name))]
         index = {"format": _FORMAT, "manifest": self.manifest["path"], "runs": runs}
-        for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not self.progress):
+        for name, folder in tqdm(todo, desc="reading runs", unit="run", disable=not (self.progress and todo)):
             item = read_run(self.manifest, name, folder)
             # after every run, its file and the index that lists it: Ctrl-C waits for both,
             # so an interruption loses at most the run being read
