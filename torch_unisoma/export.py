@@ -64,8 +64,10 @@ def _predict(predictor, data) -> tuple:
     return predictor.predict(data).cpu(), None
 
 
-def _confidence_line(name: str, spread, data, solids, quantities, units: str) -> str:
-    r"""How sure an ensemble is of one design: each quantity's largest and mean spread per solid."""
+def _confidence_line(name: str, prediction, spread, data, solids, quantities, units: str) -> str:
+    r"""How sure the predictor is of one design: each quantity's largest and mean 2σ per
+    solid, in the file's units (displacements) or the field's, and as a share of the
+    quantity's largest predicted value (which needs no unit)."""
     store = data["deformable"]
     scale = float(data.length_scale) if getattr(data, "length_scale", None) is not None else 1.0
     parts = []
@@ -73,11 +75,13 @@ def _confidence_line(name: str, spread, data, solids, quantities, units: str) ->
         mine = store.object_id.cpu() == o
         for q in quantities:
             sigma = spread[mine][:, list(q.columns)].double().norm(dim=1)
+            peak = float(prediction[mine][:, list(q.columns)].double().norm(dim=1).max())
             unit = f" {units}" if q.name == "displacement" else ""
             factor = 1.0 / scale if q.name == "displacement" else 1.0
+            share = f"{200 * float(sigma.max()) / peak:.0f} % of its largest predicted value; " if peak > 0 else ""
             parts.append(f"{solid} {q.name} ±{2 * float(sigma.max()) * factor:.3g}{unit} at most "
-                         f"(2σ; mean ±{2 * float(sigma.mean()) * factor:.3g}{unit})")
-    return f"design {name!r}: the ensemble's spread: " + "; ".join(parts)
+                         f"({share}mean ±{2 * float(sigma.mean()) * factor:.3g}{unit}; 2σ)")
+    return f"design {name!r}, how sure: " + "; ".join(parts)
 
 
 def _write_rollout(directory: str, name: str, schema, frame: Callable[[int], object], steps, quantities,
@@ -216,7 +220,7 @@ def predict_designs(config: dict, checkpoint: str, folders: Sequence[str], direc
             written += export_scene(data.cpu(), schema, directory, prediction, quantities, stem=name, meshes=meshes,
                                     spread=spread)
             if spread is not None and log is not None:
-                log(_confidence_line(name, spread, data.cpu(), schema.deformable, quantities,
+                log(_confidence_line(name, prediction, spread, data.cpu(), schema.deformable, quantities,
                                      unit_name(float(manifest["runs"]["length_scale"]))))
             known = _known_errors(manifest, name, folder, data, prediction, quantities)
             if known is not None:

@@ -3,6 +3,7 @@ r"""A tiny copy of the CalculiX family (``benchmarks/fe_family.py --runs 4 --mes
 written back through the manifest with no Python of the user's."""
 import json
 import pathlib
+import re
 
 import meshio
 import numpy as np
@@ -96,6 +97,17 @@ def test_one_checkpoint_with_a_spread_head_says_how_sure_it_is(tmp_path, capsys)
     spread = mesh.point_data["std_displacement"]
     assert spread.shape == (196, 1) and (spread > 0).all()             # a spread on every node, from one model
     assert "std_MISES" in mesh.cell_data
+    # predict says, per design, how sure it is: the line's largest 2σ is the written field's
+    capsys.readouterr()
+    assert main(["predict", "--config", cfg, "--checkpoint", best, str(FAMILY / "run_003"),
+                 "--vtu", str(tmp_path / "new")]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("design 'run_003', how sure:"))
+    written = meshio.read(str(tmp_path / "new" / "run_003_block.vtu")).point_data
+    largest = float(re.search(r"block displacement ±([0-9.e+-]+) mm at most \((\d+) % of its largest", line)[1])
+    two_sigma = 2 * np.abs(written["std_displacement"]).max()
+    assert largest == pytest.approx(two_sigma, rel=5e-3)                   # printed to 3 digits
+    share = 100 * two_sigma / np.linalg.norm(written["prediction_displacement"], axis=1).max()
+    assert f"({share:.0f} % of its largest predicted value" in line and "block MISES ±" in line
 
 
 def test_the_reference_regressor_marks_the_nodes_the_deck_moves_with_the_punch(tmp_path):
