@@ -44,6 +44,10 @@ frame.onload = () => setTimeout(() => {{
     math: doc.querySelectorAll("mjx-container").length,
     math_errors: doc.querySelectorAll("mjx-merror").length,
     raw_math: doc.querySelectorAll(".math:not(:has(mjx-container))").length,
+    // a display formula that scrolls up and down in its box (a bar beside it) reads badly
+    math_scrolls: [...doc.querySelectorAll(".math-wrapper")].filter(w =>
+      !["hidden", "visible"].includes(frame.contentWindow.getComputedStyle(w).overflowY)
+      && w.scrollHeight > w.clientHeight + 1).length,
     images: [...doc.images].map(i => [i.getAttribute("src"), i.complete && i.naturalWidth > 0]),
     text: doc.body.innerText.slice(0, 200000),
   }};
@@ -105,6 +109,8 @@ def check(site: str, screenshots: str | None = None) -> list[str]:
             if result["math_errors"] or result["raw_math"]:
                 failures.append(f"{name}: {result['math_errors']} MathJax errors, {result['raw_math']} formulas "
                                 "left as TeX")
+            if result["math_scrolls"]:
+                failures.append(f"{name}: {result['math_scrolls']} display formulas scroll within their box")
             if images and not result["images"]:
                 failures.append(f"{name}: no image")
             failures += [f"{name}: image {src} did not load" for src, ok in result["images"] if not ok]
