@@ -46,6 +46,14 @@ def test_random_scenes_example_runs(tmp_path):
     assert "step   1" in done.stdout
 
 
+def test_overrides_listed_after_one_set_are_named_with_the_way_to_give_them(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--set", "train.epochs=2", "train.seed=1", "out='x'"])
+    said = capsys.readouterr().err
+    assert exit_.value.code == 2 and "unrecognized arguments: train.seed=1 out='x'" in said
+    assert "each override takes its own --set: --set train.seed=1 --set out='x'" in said
+
+
 @pytest.mark.parametrize("command", ["evaluate", "rollout", "predict"])
 def test_commands_on_a_checkpoint_refuse_training_flags_they_would_ignore(command, capsys):
     # the checkpoint rebuilds its own model: --epochs or --model there would silently do nothing

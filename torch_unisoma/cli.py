@@ -347,8 +347,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+    r"""The arguments; overrides listed after one ``--set`` (as ``--set a=1 b=2``) are named
+    with the way to give them, not as bare unrecognised arguments."""
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if rest:
+        overrides = [r for r in rest if "=" in r and not r.startswith("-")]
+        hint = f" (each override takes its own --set: {' '.join('--set ' + r for r in overrides)})" if overrides else ""
+        parser.error(f"unrecognized arguments: {' '.join(rest)}{hint}")
+    return args
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = _parse(argv)
     try:
         return args.run(args)
     except KeyboardInterrupt as error:
