@@ -74,12 +74,13 @@ def _confidence_line(name: str, prediction, spread, data, solids, quantities, un
     for o, solid in enumerate(solids):
         mine = store.object_id.cpu() == o
         for q in quantities:
-            sigma = spread[mine][:, list(q.columns)].double().norm(dim=1)
-            peak = float(prediction[mine][:, list(q.columns)].double().norm(dim=1).max())
+            cols = list(q.columns)
+            sigma = spread[mine][:, cols].double().norm(dim=1)
+            largest, peak = 2 * float(sigma.max()), float(prediction[mine][:, cols].double().norm(dim=1).max())
             unit = f" {units}" if q.name == "displacement" else ""
             factor = 1.0 / scale if q.name == "displacement" else 1.0
-            share = f"{200 * float(sigma.max()) / peak:.0f} % of its largest predicted value; " if peak > 0 else ""
-            parts.append(f"{solid} {q.name} ±{2 * float(sigma.max()) * factor:.3g}{unit} at most "
+            share = f"{100 * largest / peak:.0f} % of its largest predicted value; " if peak > 0 else ""
+            parts.append(f"{solid} {q.name} ±{largest * factor:.3g}{unit} at most "
                          f"({share}mean ±{2 * float(sigma.mean()) * factor:.3g}{unit}; 2σ)")
     return f"design {name!r}, how sure: " + "; ".join(parts)
 

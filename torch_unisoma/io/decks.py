@@ -43,7 +43,8 @@ def _rows(lines: list[str], start: int) -> list[list[float]]:
 def _lines(path: str, within: tuple = ()) -> list[tuple[str, str, int]]:
     r"""``(line, file, number)`` of the deck at ``path`` with each ``*INCLUDE, INPUT=…``
     replaced by the lines of the file it names (relative to the including file)."""
-    if osp.abspath(path) in within:
+    here = osp.abspath(path)
+    if here in within:
         raise ValueError(f"{path!r} includes itself (through {list(within)})")
     with open(path, errors="replace") as f:
         text = f.read().splitlines()
@@ -57,7 +58,7 @@ def _lines(path: str, within: tuple = ()) -> list[tuple[str, str, int]]:
         if not name or not osp.isfile(included):
             raise FileNotFoundError(f"{path!r}, line {number}: *INCLUDE names {name!r}, which does not exist "
                                     f"beside the deck")
-        out.extend(_lines(included, within + (osp.abspath(path),)))
+        out.extend(_lines(included, within + (here,)))
     return out
 
 

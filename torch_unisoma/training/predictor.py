@@ -58,7 +58,7 @@ class Predictor(nn.Module):
         ``[N_d, C]`` or ``None`` without a head): the one place that knows their layout."""
         if not self.spread_head:
             return out, None
-        prediction, raw = out.split(self.normalizer.out_channels, dim=1)
+        prediction, raw = out.split(self.normalizer.out_channels, dim=1)      # [N_d, C] each
         return prediction, raw
 
     @torch.no_grad()
