@@ -107,8 +107,7 @@ def _train_ensemble(config: dict, resume: bool, log: Callable[[str], None]) -> d
         "config": config,
         "code": code_fingerprint(),
         "members": [{"seed": m["seed"], "steps": m["steps"], "metrics": m["metrics"],
-                     "median_metrics": m["median_metrics"], "trained_on_runs": m.get("trained_on_runs")}
-                    for m in members],
+                     "median_metrics": m["median_metrics"]} for m in members],
     }
     result.update(run_evaluation(config, paths))
     # last.pt of every member, scored as an ensemble too: what the run ended with
@@ -155,12 +154,6 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
     settings = train_config(config)
     if settings.every_increment:                 # before the normaliser's statistics are taken on it
         train_set = train_set.every_increment()
-    if settings.bootstrap:                       # each seed (ensemble member) its own resample of the runs
-        runs = len(set(train_set.item_runs()))
-        train_set = train_set.resample_runs(settings.seed)
-        if main:
-            log(f"train.bootstrap: {runs} runs drawn with replacement (seed {settings.seed}), "
-                f"{len(set(train_set.item_runs()))} distinct")
     predictor = build_predictor(config["model"]["name"], train_set, _model_kwargs(config), seed=settings.seed,
                                 spread_head=settings.spread_head)
     trainer = Trainer(predictor, train_set, eval_set, settings, out_dir=out, log=log if main else (lambda m: None))
@@ -202,8 +195,6 @@ def _run_training(config: dict, resume: bool, log: Callable[[str], None], hold: 
         "curve": state.curve,
         "world_size": world_size,
         "seed": settings.seed,
-        # train.bootstrap: the runs (their indices in the training split) this model saw, with repeats
-        "trained_on_runs": train_set.item_runs() if settings.bootstrap else None,
         "config": config,        # what the report groups seeds of one experiment by
         "code": code_fingerprint(),   # which version of the package trained it (finished_run)
     }

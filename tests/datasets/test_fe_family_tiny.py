@@ -182,7 +182,6 @@ def test_an_ensemble_run_trains_its_members_in_one_budget_and_is_its_own_checkpo
     # the members differ (their seeds), and the ensemble is not one of them
     first, second = (m["metrics"]["block"]["displacement"] for m in result["members"])
     assert first != second
-    assert all(m["trained_on_runs"] is None for m in result["members"])      # every member saw every run
     # a rerun keeps the finished members rather than training them again
     capsys.readouterr()
     assert main(["train", "--config", cfg, "--set", "train.ensemble=2", "--resume"]) == 0
@@ -200,16 +199,3 @@ def test_the_rom_benchmark_says_where_the_rom_applies_and_how_good_it_is(tmp_pat
     assert figures["applies"] and figures["layout"] == {"block": "shared"}
     assert figures["runs"] == {"train": 2, "eval": 1, "test": 1}
     assert 0 < figures["metrics"]["block"]["displacement"] < 2
-
-
-def test_bootstrapped_members_each_train_on_a_resample_of_the_runs_drawn_by_their_seed(tmp_path, capsys):
-    cfg = config(tmp_path)
-    assert main(["train", "--config", cfg, "--set", "train.ensemble=3", "--set", "train.bootstrap=true"]) == 0
-    printed = capsys.readouterr().out
-    assert printed.count("train.bootstrap: 2 runs drawn with replacement") == 3
-    result = json.loads((tmp_path / "run" / "result.json").read_text())
-    drawn = [m["trained_on_runs"] for m in result["members"]]
-    assert all(len(runs) == 2 and set(runs) <= {0, 1} for runs in drawn)
-    runs = FileRuns(str(FAMILY / "runs.toml"), split="train", progress=False, root=str(tmp_path / "p"))
-    assert drawn == [runs.resample_runs(seed).item_runs() for seed in (0, 1, 2)]      # each member's own seed
-    assert "uncertainty" in result

@@ -1,7 +1,5 @@
 r"""Recipes (what unset training settings default to), every increment as a sample,
 and scenes turned as a whole."""
-from collections import Counter
-
 import pytest
 import torch
 from torch_geometric.loader import DataLoader
@@ -104,28 +102,3 @@ def test_a_mirrored_scene_keeps_every_distance_and_flips_the_horizontal_displace
     a, b = batch["deformable"].pos.double(), drawn["deformable"].pos.double()
     torch.testing.assert_close(torch.cdist(a[first], a[first]), torch.cdist(b[first], b[first]), atol=1e-6, rtol=0)
     assert set(AUGMENTS) == {"rotate_z", "mirror_xy", "rotate_mirror_z"}
-
-
-def test_a_bootstrap_resample_draws_whole_runs_with_replacement_by_its_seed(tmp_path):
-    manifest = write_runs(str(tmp_path), 10, 3)
-    train = FileRuns(manifest, "train", progress=False)
-    assert len(train) == 8 and train.item_runs() == list(range(8))        # one item per run: its target frame
-    a, b, c = (train.resample_runs(seed) for seed in (0, 0, 1))
-    assert len(a) == len(train) and a.item_runs() == b.item_runs() != c.item_runs()     # its seed decides
-    drawn = Counter(a.item_runs())
-    assert max(drawn.values()) > 1 and len(drawn) < 8                       # drawn with replacement: some missed
-    for k, run in enumerate(a.item_runs()):                                 # the runs' own items, unchanged
-        assert torch.equal(a[k]["deformable"].y, train[run]["deformable"].y)
-    assert train.item_runs() == list(range(8))                              # the dataset itself untouched
-    # a run drawn brings every item it has: its increments, or its transitions
-    every = train.every_increment().resample_runs(0)
-    assert Counter(every.item_runs()) == {run: 2 * n for run, n in drawn.items()}       # frames 1 and 2
-    rollout = FileRuns(manifest, "train", task="rollout", progress=False).resample_runs(0)
-    assert Counter(rollout.item_runs()) == {run: 2 * n for run, n in drawn.items()}     # 0 -> 1, 1 -> 2
-    assert all(int(rollout[k].trajectory) == run for k, run in enumerate(rollout.item_runs()))
-
-
-def test_bootstrap_is_a_switch():
-    assert TrainConfig().bootstrap is False and TrainConfig(bootstrap=True).bootstrap
-    with pytest.raises(ValueError, match="bootstrap must be true or false, got 1"):
-        TrainConfig(bootstrap=1)

@@ -112,28 +112,6 @@ class SceneDataset(Dataset):
         other._index()
         return other
 
-    def resample_runs(self, seed: int) -> "SceneDataset":
-        r"""A bootstrap resample of this split's runs (bagging; Breiman, 1996): as many runs
-        as it holds, drawn with replacement by ``seed``, each with every item it has here
-        (its increments, or its transitions for a rollout). Ensemble members trained on
-        resamples of their own (``train.bootstrap``) have each missed some of the runs,
-        so they disagree more about a design that few runs resemble, which members that all
-        saw the same runs agree on. A view of this dataset: the items are not copied."""
-        runs = self.item_runs()                                              # run of each item, in order
-        distinct = sorted(set(runs))
-        generator = torch.Generator().manual_seed(int(seed))
-        drawn = torch.randint(len(distinct), (len(distinct),), generator=generator).tolist()
-        positions: dict[int, list[int]] = {}
-        for position, run in enumerate(runs):
-            positions.setdefault(run, []).append(position)
-        return self.index_select([p for d in drawn for p in positions[distinct[d]]])
-
-    def item_runs(self) -> list[int]:
-        """The run (trajectory) of each item of this dataset (after any ``index_select``)."""
-        if self._items is not None:
-            return [int(self._items[i].trajectory) for i in self.indices()]
-        return [bisect.bisect_right(self._starts, i) - 1 for i in self.indices()]
-
     def _loaded_frames(self, sample: dict) -> list[int]:
         r"""The frames :math:`k \geq 1` that :meth:`every_increment` makes items of: those at
         which every solid that the target frame moves has moved at least

@@ -137,12 +137,6 @@ class TrainConfig:
             configuration's training calls with this setting; a
             :class:`~torch_unisoma.training.Trainer` trains the head its predictor has.
             (default: ``False``)
-        bootstrap (bool): train on a bootstrap resample of the training runs (as many, drawn
-            with replacement by ``seed``: each run missed with chance about 1/e), so that the
-            seeds of an ensemble differ in the runs they saw as well as in their start, and
-            disagree more where the runs are few
-            (:meth:`~torch_unisoma.datasets.SceneDataset.resample_runs`). For ensembles on
-            tens of runs; one model trained so sees fewer distinct runs. (default: ``False``)
     """
 
     recipe: str = "small-data"
@@ -173,7 +167,6 @@ class TrainConfig:
     select_on: Optional[list] = None
     ensemble: int = 1
     spread_head: bool = False
-    bootstrap: bool = False
 
     def __post_init__(self) -> None:
         if self.recipe not in RECIPES:
@@ -244,8 +237,7 @@ def train_setting_problem(name: str, value) -> Optional[str]:
         return f"must be a number of seconds > 0 or None (unset), got {value!r}"
     if name == "optimizer" and value not in OPTIMIZERS:
         return f"must be one of {sorted(OPTIMIZERS)}, got {value!r}"
-    if name in ("flush_denormal", "bf16", "progress", "balance_points", "spread_head",
-                "bootstrap") and not isinstance(value, bool):
+    if name in ("flush_denormal", "bf16", "progress", "balance_points", "spread_head") and not isinstance(value, bool):
         return f"must be true or false, got {value!r}"
     if name == "device":
         return _device_problem(value)
