@@ -45,13 +45,12 @@ import os.path as osp
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from torch_unisoma.datasets import make_dataset
-from torch_unisoma.training import fit_rom, predictor_from_checkpoint
+from torch_unisoma.training import Ensemble, fit_rom, predictor_from_checkpoint
 from torch_unisoma.training.ensemble import spearman
-from torch_unisoma.training.losses import SPREAD_FLOOR
+from torch_unisoma.training.losses import spread_from_raw
 
 LAMBDAS = (0.1, 0.01, 0.0)       # the refit's pull towards the trained weights
 
@@ -74,7 +73,7 @@ def refit_spread(features: Tensor, residual: Tensor, weight: Tensor, bias: Tenso
     w, b = w0.clone().requires_grad_(True), bias.detach().clone().requires_grad_(True)
     opt = torch.optim.Adam([w, b], lr=lr)
     for _ in range(steps):
-        sigma = F.softplus(features @ w.T + b) + SPREAD_FLOOR
+        sigma = spread_from_raw(features @ w.T + b)
         loss = (sigma.log() + 0.5 * (residual / sigma).square()).mean() + lam * (w - w0).square().sum()
         opt.zero_grad()
         loss.backward()
@@ -107,8 +106,9 @@ def rom_spread(rom, scene) -> Tensor:
 
 
 class _Heads:
-    r"""Each member's prediction, its head's spread, and the features its head's last layer
-    reads (a forward hook on the model's last linear layer, ``2C`` wide)."""
+    r"""Each member's prediction and its head's spread in physical units
+    (:meth:`~torch_unisoma.training.Predictor.predict_gaussian`'s), and the features its head's
+    last layer reads (a forward hook on the model's last linear layer, ``2C`` wide)."""
 
     def __init__(self, member) -> None:
         self.member = member
@@ -128,9 +128,10 @@ class _Heads:
         finally:
             hook.remove()
         object_id = scene["deformable"].object_id
-        mean, raw = out[:, :self.columns], out[:, self.columns:]
-        scale = self.member.normalizer.target_std[object_id]
-        return {"h": seen["h"], "raw": raw, "scale": scale, "mean": self.member.normalizer.outputs(mean, object_id)}
+        mean, raw = self.member.split(out)
+        normalizer = self.member.normalizer
+        return {"h": seen["h"], "scale": normalizer.target_std[object_id], "mean": normalizer.outputs(mean, object_id),
+                "sigma": normalizer.output_spread(spread_from_raw(raw), object_id)}
 
 
 def measure(run: str, wide: str | None) -> dict:
@@ -147,8 +148,8 @@ def measure(run: str, wide: str | None) -> dict:
         sets["wide"] = make_dataset(wider, "test", progress=False)
     quantities = {q.name: list(q.columns) for q in sets["test"].quantities}
     ensemble, _ = predictor_from_checkpoint(seeds, dataset=sets["test"])
-    snapshots, _ = predictor_from_checkpoint(seeds + [s.replace("best.pt", "last.pt") for s in seeds],
-                                             dataset=sets["test"])
+    lasts, _ = predictor_from_checkpoint([s.replace("best.pt", "last.pt") for s in seeds], dataset=sets["test"])
+    snapshots = Ensemble([*ensemble.members, *lasts.members])
     heads = [_Heads(m) for m in ensemble.members]
     rom = fit_rom(sets["train"], sets["eval"])
     z_train = rom._design(list(sets["train"]))
@@ -174,7 +175,6 @@ def measure(run: str, wide: str | None) -> dict:
         spreads = {name: {c: [] for c in quantities} for name in
                    ["mixture", "disagreement", "heads", *[f"heads refit on validation, λ={lam:g}" for lam in LAMBDAS],
                     "best + last", "ROM's GP spread", "Unisoma - ROM", "design distance", "latent distance"]}
-        errors = {c: [] for c in quantities}
         member_errors = {c: [] for c in quantities}
         absolute = {c: {"error": [], "spread": [], "size": []} for c in quantities}
         for scene in ds:
@@ -183,10 +183,9 @@ def measure(run: str, wide: str | None) -> dict:
             means = torch.stack([r["mean"].double() for r in runs])                    # [K, N, C]
             mean = means.mean(dim=0)
             disagreement = means.var(dim=0, correction=1)
-            head_var = torch.stack([(F.softplus(r["raw"]) + SPREAD_FLOOR).double().square() * r["scale"].square()
-                                    for r in runs]).mean(dim=0)
-            refit_var = {lam: torch.stack([(F.softplus(r["h"] @ w.T + b) + SPREAD_FLOOR).double().square()
-                                           * r["scale"].square() for r, (w, b) in zip(runs, refits[lam])]).mean(dim=0)
+            head_var = torch.stack([r["sigma"].double().square() for r in runs]).mean(dim=0)
+            refit_var = {lam: torch.stack([(spread_from_raw(r["h"] @ w.T + b) * r["scale"]).double().square()
+                                           for r, (w, b) in zip(runs, refits[lam])]).mean(dim=0)
                          for lam in LAMBDAS}
             snap_mean, snap_sigma = snapshots.predict_with_spread(scene)
             rom_mean, rom_sigma = rom.predict(scene).double(), rom_spread(rom, scene)
@@ -197,10 +196,9 @@ def measure(run: str, wide: str | None) -> dict:
             for name, cols in quantities.items():
                 norm = mean[:, cols].square().sum().sqrt()
                 relative = lambda var: float(var[:, cols].sum().sqrt() / norm)          # noqa: E731  ||σ|| / ||p||
-                errors[name].append(float((mean[:, cols] - y[:, cols]).norm() / y[:, cols].norm()))
                 member_errors[name].append([float((m[:, cols] - y[:, cols]).norm() / y[:, cols].norm())
                                             for m in means])
-                s = spreads
+                s = spreads              # one list per candidate, quantity
                 s["mixture"][name].append(relative(head_var + disagreement))
                 s["disagreement"][name].append(relative(disagreement))
                 s["heads"][name].append(relative(head_var))
@@ -217,8 +215,8 @@ def measure(run: str, wide: str | None) -> dict:
                 absolute[name]["size"].append(float(y[:, cols].norm()))
         figures = {}
         for name in quantities:
-            error = torch.tensor(errors[name])
             a = {k: torch.tensor(v) for k, v in absolute[name].items()}
+            error = a["error"] / a["size"]                                                # each run's relative error
             figures[name] = {
                 "runs": len(error), "error": float((a["error"].square().sum() / a["size"].square().sum()).sqrt()),
                 "rank correlation with the error": {c: spearman(torch.tensor(v[name]), error) for c, v in spreads.items()},
