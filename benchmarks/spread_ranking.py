@@ -17,6 +17,12 @@ scene can give before its result is known:
 - ``best + last``: each seed's ``last.pt`` as a further member (six);
 - ``ROM's GP spread``: the engineer's reduced-order model's own predictive standard
   deviation, mapped from its modes to the nodes; ``Unisoma - ROM``: how far the two differ;
+- ``symmetry disagreement``: how far each member's prediction changes when the whole scene
+  is turned by quarter turns about the vertical axis and mirrored (:data:`SYMMETRIES`: rigid
+  maps that change no physics, of the kind ``train.augment`` trains on), each prediction
+  mapped back; the variance over the maps, averaged over the members. A member trained on
+  turned scenes is not equivariant by construction, and where it has seen too little it is
+  least so;
 - ``design distance``: the mean distance to the three nearest training designs (the ROM's
   standardised design vector); ``latent distance``: the same in what each member's head
   reads, averaged over the scene's nodes (standardised over the training runs), summed over
@@ -49,10 +55,36 @@ from torch import Tensor
 
 from torch_unisoma.datasets import make_dataset
 from torch_unisoma.training import Ensemble, fit_rom, predictor_from_checkpoint
+from torch_unisoma.training.augment import map_about_z
 from torch_unisoma.training.ensemble import spearman
 from torch_unisoma.training.losses import spread_from_raw
 
 LAMBDAS = (0.1, 0.01, 0.0)       # the refit's pull towards the trained weights
+
+
+def _symmetries() -> list[Tensor]:
+    r"""The eight orthogonal 2 x 2 maps of a square: four quarter turns, each with and
+    without a mirror in :math:`y`."""
+    turn = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=torch.float64)
+    mirror = torch.diag(torch.tensor([1.0, -1.0], dtype=torch.float64))
+    keep = torch.eye(2, dtype=torch.float64)
+    return [torch.linalg.matrix_power(turn, q) @ m for q in range(4) for m in (keep, mirror)]
+
+
+SYMMETRIES = _symmetries()
+
+
+def symmetry_spread(predict, scene, maps=SYMMETRIES) -> Tensor:
+    r"""The variance [N, C] over ``maps`` of ``predict`` (a scene to its prediction [N, C],
+    displacement first, in physical units) on ``scene`` mapped about the vertical axis
+    (:func:`~torch_unisoma.training.augment.map_about_z`), each prediction's displacement
+    mapped back: zero for a predictor equivariant under every map."""
+    back = []
+    for m in maps:
+        p = predict(map_about_z(scene, m[None])).double().clone()       # [N, C], in the mapped frame
+        p[:, :2] = p[:, :2] @ m                                           # row form of m^T v: the scene's frame
+        back.append(p)
+    return torch.stack(back).var(dim=0, correction=1)
 
 
 def seed_agreement(errors: Tensor) -> float:
@@ -174,7 +206,7 @@ def measure(run: str, wide: str | None) -> dict:
         ds = sets[split]
         spreads = {name: {c: [] for c in quantities} for name in
                    ["mixture", "disagreement", "heads", *[f"heads refit on validation, λ={lam:g}" for lam in LAMBDAS],
-                    "best + last", "ROM's GP spread", "Unisoma - ROM", "design distance", "latent distance"]}
+                    "best + last", "symmetry disagreement", "ROM's GP spread", "Unisoma - ROM", "design distance", "latent distance"]}
         member_errors = {c: [] for c in quantities}
         absolute = {c: {"error": [], "spread": [], "size": []} for c in quantities}
         for scene in ds:
@@ -188,6 +220,7 @@ def measure(run: str, wide: str | None) -> dict:
                                            for r, (w, b) in zip(runs, refits[lam])]).mean(dim=0)
                          for lam in LAMBDAS}
             snap_mean, snap_sigma = snapshots.predict_with_spread(scene)
+            symmetry = torch.stack([symmetry_spread(lambda sc: h.run(sc)["mean"], scene) for h in heads]).mean(dim=0)
             rom_mean, rom_sigma = rom.predict(scene).double(), rom_spread(rom, scene)
             z = rom._design([scene])[0]
             distance = float(np.sort(np.linalg.norm(z_train - z, axis=1))[:3].mean())
@@ -206,6 +239,7 @@ def measure(run: str, wide: str | None) -> dict:
                     s[f"heads refit on validation, λ={lam:g}"][name].append(relative(refit_var[lam] + disagreement))
                 s["best + last"][name].append(float(snap_sigma[:, cols].double().norm()
                                                     / snap_mean[:, cols].double().norm()))
+                s["symmetry disagreement"][name].append(relative(symmetry))
                 s["ROM's GP spread"][name].append(relative(rom_sigma.square()))
                 s["Unisoma - ROM"][name].append(relative((mean - rom_mean).square()))
                 s["design distance"][name].append(distance)

@@ -50,6 +50,22 @@ def test_the_rom_is_surer_at_its_training_designs_than_far_from_them():
     assert spread.norm() > 3 * near.norm()
 
 
+def test_the_symmetry_spread_is_zero_for_an_equivariant_predictor_and_not_for_one_fixed_in_its_frame():
+    scene = scenes(1, 0)[0]
+    assert len(ranking.SYMMETRIES) == 8 and len({tuple(m.flatten().tolist()) for m in ranking.SYMMETRIES}) == 8
+    for m in ranking.SYMMETRIES:                                      # each an orthogonal map
+        assert torch.allclose(m @ m.T, torch.eye(2, dtype=m.dtype))
+    # the targets are what an exact predictor gives: they turn with the scene, so they map back unchanged
+    exact = ranking.symmetry_spread(lambda s: s["deformable"].y, scene)
+    assert exact.shape == scene["deformable"].y.shape and exact.abs().max() < 1e-10
+    # one that answers in its own frame: the horizontal displacement averages out over the maps
+    fixed = scene["deformable"].y.clone()
+    fixed[:, :2] = torch.tensor([1.0, 0.0])
+    spread = ranking.symmetry_spread(lambda s: fixed, scene)
+    assert torch.allclose(spread[:, :2], torch.full_like(spread[:, :2], 4 / 7, dtype=torch.float64))
+    assert spread[:, 2:].abs().max() < 1e-10                          # heights and scalars do not turn
+
+
 def test_the_benchmark_scores_every_candidate_on_a_trained_ensemble(tmp_path, monkeypatch):
     pytest.importorskip("sklearn")
     curves = benchmark_module("learning_curves")
@@ -67,6 +83,6 @@ def test_the_benchmark_scores_every_candidate_on_a_trained_ensemble(tmp_path, mo
             f = figures["splits"][split][quantity]
             assert f["runs"] == 1 and math.isfinite(f["error"])
             assert set(f["rank correlation with the error"]) >= {"mixture", "heads", "ROM's GP spread", "best + last",
-                                                                 "latent distance"}
+                                                                 "symmetry disagreement", "latent distance"}
             # one test run: no ranking to judge, and the benchmark says so rather than inventing one
             assert all(math.isnan(r) for r in f["rank correlation with the error"].values())
