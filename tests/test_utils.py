@@ -1,9 +1,12 @@
-r"""atomic_path: a file is written whole or not at all."""
+r"""The shared helpers: a file written whole or not at all, a run folder held by one process at a time,
+and Ctrl-C turned into a stop after the step under way."""
 import os
+import signal
 
 import pytest
 
 from torch_unisoma.utils import atomic_path
+from torch_unisoma.utils.signals import StopAfterStep
 
 
 def test_a_failed_write_leaves_neither_the_file_nor_its_temporary(tmp_path):
@@ -41,3 +44,18 @@ def test_a_run_folder_is_held_by_one_process_at_a_time(tmp_path):
         holder.communicate("\n", timeout=60)          # the holder lets go and exits
     with run_lock(str(tmp_path)):                     # released with its process
         pass
+
+
+def test_a_signal_asks_to_stop_after_the_step_and_a_second_stops_at_once():
+    before = signal.getsignal(signal.SIGINT)
+    heard = []
+    stop = StopAfterStep(heard.append)
+    with stop:
+        assert not stop.requested and stop.signum == signal.SIGTERM
+        signal.raise_signal(signal.SIGTERM)
+        assert stop.requested and (stop.name, stop.signum, heard) == ("SIGTERM", signal.SIGTERM, ["SIGTERM"])
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is before                   # the handlers put back
+    with stop:                                                          # a second block starts unasked
+        assert not stop.requested

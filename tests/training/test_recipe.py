@@ -1,5 +1,5 @@
 r"""Recipes (what unset training settings default to), every increment as a sample,
-and scenes turned as a whole."""
+scenes turned as a whole, and the rollout's jittered positions."""
 import pytest
 import torch
 from torch_geometric.loader import DataLoader
@@ -7,7 +7,8 @@ from torch_geometric.loader import DataLoader
 from cae_runs import write_runs
 from torch_unisoma.datasets import FileRuns, Quantity
 from torch_unisoma.training import TrainConfig
-from torch_unisoma.training.augment import AUGMENTS, check_turnable, map_about_z, turn_about_z, turn_and_mirror
+from torch_unisoma.training.augment import (AUGMENTS, check_turnable, jitter_positions, map_about_z, turn_about_z,
+                                            turn_and_mirror)
 from torch_unisoma.training.train_config import RECIPES
 
 
@@ -102,3 +103,23 @@ def test_a_mirrored_scene_keeps_every_distance_and_flips_the_horizontal_displace
     a, b = batch["deformable"].pos.double(), drawn["deformable"].pos.double()
     torch.testing.assert_close(torch.cdist(a[first], a[first]), torch.cdist(b[first], b[first]), atol=1e-6, rtol=0)
     assert set(AUGMENTS) == {"rotate_z", "mirror_xy", "rotate_mirror_z"}
+
+
+def test_jittered_positions_still_reach_the_true_next_positions(tmp_path):
+    train = FileRuns(write_runs(str(tmp_path), 4, 3), "train", progress=False)
+    data = train[0]
+    store = data["deformable"]
+    scale = torch.tensor([1.0, 2.0, 0.0]).expand(store.num_nodes, 3)     # no noise in z
+    out = jitter_positions(data, 0.1, scale, torch.Generator().manual_seed(0))
+    moved = out["deformable"].pos - store.pos
+    assert moved[:, :2].abs().min() > 0 and torch.equal(moved[:, 2], torch.zeros_like(moved[:, 2]))
+    assert 1.5 < float(moved[:, 1].std() / moved[:, 0].std()) < 2.5       # the noise follows each axis' scale
+    torch.testing.assert_close(out["deformable"].x[:, :3], store.x[:, :3] + moved)
+    torch.testing.assert_close(out["deformable"].x[:, 3:], store.x[:, 3:])
+    # the displacement target corrected by as much: jittered position + target = true position + target
+    torch.testing.assert_close(out["deformable"].pos + out["deformable"].y[:, :3], store.pos + store.y[:, :3])
+    torch.testing.assert_close(out["deformable"].y[:, 3:], store.y[:, 3:])
+    assert train[0]["deformable"].pos.equal(store.pos)                    # the original untouched
+    # one seed, one draw: a resumed run jitters as the uninterrupted one did
+    again = jitter_positions(data, 0.1, scale, torch.Generator().manual_seed(0))
+    assert torch.equal(again["deformable"].pos, out["deformable"].pos)

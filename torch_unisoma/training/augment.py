@@ -1,4 +1,4 @@
-r"""Training scenes turned or mirrored as a whole about the vertical axis.
+r"""Training scenes turned or mirrored as a whole about the vertical axis, or jittered.
 
 Turning every solid, tool, load and displacement of a scene together is a rigid
 motion: the physics does not change, so the turned scene is as true a sample as
@@ -14,6 +14,9 @@ loads' motion (``load.x[:, 3:6]``) and the displacement targets (``y[:, :3]``).
 Other inputs and targets are taken as scalars (a stress's von Mises value, a
 PEEQ), and mesh edges by their lengths: :func:`check_turnable` refuses wider
 fields, which would need rotating too.
+
+The rollout trains on positions jittered by a little noise (:func:`jitter_positions`),
+with the target corrected so that it still reaches the true next positions.
 """
 from __future__ import annotations
 
@@ -26,7 +29,8 @@ from torch_geometric.data import HeteroData
 
 from ..data.scene import num_scenes
 
-__all__ = ["turn_about_z", "mirror_xy", "turn_and_mirror", "map_about_z", "check_turnable", "AUGMENTS"]
+__all__ = ["turn_about_z", "mirror_xy", "turn_and_mirror", "map_about_z", "check_turnable", "jitter_positions",
+           "AUGMENTS"]
 
 
 def check_turnable(quantities, edge_width: Optional[int]) -> None:
@@ -112,6 +116,26 @@ def map_about_z(data: HeteroData, matrices: torch.Tensor) -> HeteroData:
             y = source.y.clone()
             y[:, :3] = _apply(source.y[:, :3].double(), m).to(y.dtype)
             target.y = y
+    return out
+
+
+def jitter_positions(data: HeteroData, noise_std: float, scale: torch.Tensor,
+                     generator: Optional[torch.Generator] = None) -> HeteroData:
+    r"""``data`` with Gaussian noise on its deformable points' positions (``x[:, :3]`` and
+    ``pos``): ``noise_std`` in normalised units, times ``scale`` [N, 3] (each point's
+    position std), and the next-step displacement target ``y[:, :3]`` corrected by as much,
+    so that it still reaches the true next positions (the rollout's training noise). New
+    stores; the original's tensors untouched."""
+    store = data["deformable"]
+    noise = torch.randn(store.x.size(0), 3, generator=generator).to(store.x.device) * noise_std
+    physical = noise * scale
+    out = copy.copy(data)
+    jittered = out["deformable"]
+    jittered.x = torch.cat([store.x[:, :3] + physical, store.x[:, 3:]], dim=1)
+    jittered.pos = store.pos + physical
+    y = store.y.clone()
+    y[:, :3] = y[:, :3] - physical
+    jittered.y = y
     return out
 
 

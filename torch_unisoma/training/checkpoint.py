@@ -17,7 +17,7 @@ from .predictor import Predictor
 from ..utils.atomic import atomic_path
 
 __all__ = ["save_checkpoint", "load_checkpoint", "predictor_from_checkpoint", "check_same_model",
-           "check_mesh_edges", "mesh_edges_k", "run_checkpoints", "ENSEMBLE_FILE", "CHECKPOINT_FORMAT"]
+           "check_mesh_edges", "mesh_edges_k", "dataset_record", "run_checkpoints", "ENSEMBLE_FILE", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
 
@@ -84,6 +84,19 @@ def mesh_edges_k(dataset) -> Optional[int]:
     edges (``dataset.mesh_edges``), ``None`` where it builds none."""
     edges = getattr(dataset, "mesh_edges", None)
     return edges.k if edges is not None else None
+
+
+def dataset_record(dataset) -> dict:
+    r"""What a checkpoint keeps of the set it was trained on, so that it predicts without
+    it: the output columns' names (to write a prediction out), the mesh edges' ``k``
+    (evaluation and prediction must build them alike) and which targets a user's files
+    store on cells (predictions of new designs go there too)."""
+    record = {"quantities": [(q.name, list(q.columns)) for q in getattr(dataset, "quantities", ())]}
+    if hasattr(dataset, "mesh_edges"):
+        record["k"] = mesh_edges_k(dataset)
+    if hasattr(dataset, "cell_fields"):
+        record["cell_fields"] = dataset.cell_fields
+    return record
 
 
 def _edges(k: Optional[int]) -> str:

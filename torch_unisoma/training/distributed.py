@@ -20,7 +20,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import Sampler
 
-__all__ = ["setup", "teardown", "world", "is_main", "all_reduce_sum", "GlobalBatchSampler", "barrier",
+__all__ = ["setup", "teardown", "world", "is_main", "all_reduce_sum", "GlobalBatchSampler", "item_sizes", "barrier",
            "named_failures"]
 
 
@@ -86,6 +86,15 @@ def all_reduce_sum(tensor: torch.Tensor) -> torch.Tensor:
         out = out.cuda()
     dist.all_reduce(out)
     return out.to(tensor.device)
+
+
+def item_sizes(dataset) -> list[int]:
+    """Points per item (deformable + rigid + load), for balancing ranks."""
+    sizes = []
+    for i in range(len(dataset)):
+        data = dataset[i]
+        sizes.append(sum(int(data[t].num_nodes) for t in data.node_types))
+    return sizes
 
 
 class GlobalBatchSampler(Sampler[list[int]]):

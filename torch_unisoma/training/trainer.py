@@ -4,11 +4,9 @@ epochs, best and last checkpoints, resume, and a wall-clock budget."""
 from __future__ import annotations
 
 import contextlib
-import copy
 import math
 import os
 import signal
-import threading
 import time
 from dataclasses import asdict
 from typing import Callable, Optional, Sequence
@@ -19,8 +17,9 @@ from tqdm.auto import tqdm
 
 from . import distributed
 from ..data.validate import MESH_EDGE
-from .augment import AUGMENTS, check_turnable
-from .checkpoint import check_same_model, load_checkpoint, mesh_edges_k, save_checkpoint
+from ..utils.signals import StopAfterStep
+from .augment import AUGMENTS, check_turnable, jitter_positions
+from .checkpoint import check_same_model, dataset_record, load_checkpoint, save_checkpoint
 from .clock import RunClock
 from .ema import WeightAverage
 from .evaluate import evaluate, evaluate_rollout
@@ -32,15 +31,6 @@ from .threads import ThreadGovernor
 from .train_config import OPTIMIZERS, TrainConfig
 
 __all__ = ["TrainConfig", "Trainer", "NonFiniteLossError", "TrainingInterrupted", "SELECTION_RULE"]
-
-
-def _item_sizes(dataset) -> list[int]:
-    """Points per item (deformable + rigid + load), for balancing ranks."""
-    sizes = []
-    for i in range(len(dataset)):
-        data = dataset[i]
-        sizes.append(sum(int(data[t].num_nodes) for t in data.node_types))
-    return sizes
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -96,13 +86,15 @@ class Trainer:
         self.out_dir = out_dir
         self.log = log or (lambda message: None)
         self.state = TrainState()
+        self._stop = StopAfterStep(lambda name: self.log(f"{name}: saving after this step (again to stop at once)"))
+        self._stop_agreed = False           # under DDP: whether a signal reached any rank
         # wall-clock of the last step and the last evaluation, and their sum as the ranks agreed it
         self._step_wall = self._eval_wall = self._ahead = 0.0
         self.rank, self.world_size = distributed.world()
         self.main = self.rank == 0
         self.sampler = distributed.GlobalBatchSampler(
             len(train_set), config.batch_size, self.world_size, self.rank, config.seed,
-            sizes=_item_sizes(train_set) if config.balance_points and self.world_size > 1 else None)
+            sizes=distributed.item_sizes(train_set) if config.balance_points and self.world_size > 1 else None)
         self.network = self.predictor
         if self.world_size > 1:
             from torch.nn.parallel import DistributedDataParallel
@@ -140,17 +132,11 @@ class Trainer:
         norm = self.predictor.normalizer
         if self.config.augment != "none":
             data = AUGMENTS[self.config.augment](data, generator)
+        if self.task == "rollout" and self.config.noise_std > 0:
+            scale = norm.deformable_std[data["deformable"].object_id, :3]
+            data = jitter_positions(data, self.config.noise_std, scale, generator)
         store = data["deformable"]
         target = norm.targets(store.y, store.object_id)
-        if self.task == "rollout" and self.config.noise_std > 0:
-            noise = torch.randn(store.x.size(0), 3, generator=generator).to(store.x.device) * self.config.noise_std
-            physical = noise * norm.deformable_std[store.object_id, :3]
-            data = copy.copy(data)         # new stores, same tensors: only x and pos are replaced below
-            data["deformable"].x = torch.cat([store.x[:, :3] + physical, store.x[:, 3:]], dim=1)
-            data["deformable"].pos = store.pos + physical
-            y = store.y.clone()
-            y[:, :3] = y[:, :3] - physical
-            target = norm.targets(y, store.object_id)
         with torch.autocast(device_type=self.config.device.split(":")[0], dtype=torch.bfloat16,
                             enabled=self.config.bf16):
             out, spread = self.predictor.split(self.network(data))     # spread: None without a head
@@ -204,38 +190,21 @@ class Trainer:
         # set_flush_denormal is process-wide and returns only whether the CPU supports it:
         # it is switched on for the loop and back off (torch's default) after it
         flush = self.config.flush_denormal and self.config.device == "cpu" and torch.set_flush_denormal(True)
-        restore = self._catch_signals()
         threads = torch.get_num_threads()          # the thread count is process-wide too: put back after
         if self.config.threads != "auto":
             torch.set_num_threads(int(self.config.threads))
+        self._stop_agreed = False
         try:
-            return self._train()
+            with self._stop:
+                return self._train()
         finally:
-            restore()
             torch.set_num_threads(threads)
             if flush:
                 torch.set_flush_denormal(False)
 
-    def _catch_signals(self) -> Callable[[], None]:
-        """Turns Ctrl-C and SIGTERM into a stop after the current step; returns what undoes it."""
-        self._signal: Optional[str] = None
-        self._signum = signal.SIGTERM         # what a stop asked for by another rank reports
-        self._stop_agreed = False
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-
-        def stop_after_this_step(signum, frame) -> None:
-            if self._signal is not None:          # asked twice: stop now
-                raise KeyboardInterrupt
-            self._signal, self._signum = signal.Signals(signum).name, signum
-            self.log(f"{self._signal}: saving after this step (again to stop at once)")
-
-        previous = {s: signal.signal(s, stop_after_this_step) for s in (signal.SIGINT, signal.SIGTERM)}
-        return lambda: [signal.signal(s, handler) for s, handler in previous.items()]
-
     def _stopping(self) -> bool:
         # under DDP every rank must stop at the same step: only the agreed flag counts
-        return self._stop_agreed if self.world_size > 1 else self._signal is not None
+        return self._stop_agreed if self.world_size > 1 else self._stop.requested
 
     def _noise(self, epoch: int, batch: int) -> torch.Generator:
         """The rollout noise of one step, seeded by (seed, epoch, batch, rank), so that a
@@ -367,7 +336,7 @@ class Trainer:
         if self.world_size == 1:
             self.state.wall_seconds, self._ahead = seconds, ahead
             return
-        value = torch.tensor([seconds if self.main else 0.0, float(self._signal is not None),
+        value = torch.tensor([seconds if self.main else 0.0, float(self._stop.requested),
                               ahead if self.main else 0.0], dtype=torch.float64)
         value = distributed.all_reduce_sum(value)
         self.state.wall_seconds = float(value[0]) if self.config.budget else seconds
@@ -380,11 +349,11 @@ class Trainer:
         distributed.barrier()
         s = self.state
         raise TrainingInterrupted(
-            f"training stopped by {self._signal or 'a signal to another rank'} at epoch {s.epoch + 1}, "
+            f"training stopped by {self._stop.name or 'a signal to another rank'} at epoch {s.epoch + 1}, "
             f"batch {s.batch} of {batches} (step {s.step}); "
             + (f"{self._path('last.pt')} holds that step: continue from it with train --resume (the demo: "
                f"the same command again; the API: Trainer.resume())"
-               if self.out_dir else "no out_dir, so nothing was saved"), self._signum)
+               if self.out_dir else "no out_dir, so nothing was saved"), self._stop.signum)
 
     def _out_of_budget(self) -> bool:
         r"""Whether the budget is spent, or would be by the next step and the evaluation
@@ -410,12 +379,6 @@ class Trainer:
         path = self._path(name)
         if path is None or not self.main:
             return
-        # the output columns' names, so that a prediction without a dataset can be written out
-        quantities = [(q.name, list(q.columns)) for q in getattr(self.train_set, "quantities", ())]
-        # and the mesh edges it was trained on, which evaluation and prediction must build alike
-        edges = {"k": mesh_edges_k(self.train_set)} if hasattr(self.train_set, "mesh_edges") else {}
-        # and which targets your own files store on cells, so that predictions of new designs go there too
-        cells = {"cell_fields": self.train_set.cell_fields} if hasattr(self.train_set, "cell_fields") else {}
         # with train.ema the checkpoint's weights are the average (what evaluation scored), and
         # the optimizer's own weights go beside it, for resuming
         trained = {} if self.average is None else {
@@ -423,7 +386,7 @@ class Trainer:
             "average": self.average.state_dict()}
         with self._averaged():
             save_checkpoint(path, self.predictor, self.optimizer, state=asdict(self.state),
-                            config=asdict(self.config), task=self.task, quantities=quantities, **edges, **cells,
+                            config=asdict(self.config), task=self.task, **dataset_record(self.train_set),
                             **trained)
 
     def _averaged(self):
