@@ -87,7 +87,6 @@ class Trainer:
         self.log = log or (lambda message: None)
         self.state = TrainState()
         self._stop = StopAfterStep(lambda name: self.log(f"{name}: saving after this step (again to stop at once)"))
-        self._stop_agreed = False           # under DDP: whether a signal reached any rank
         # wall-clock of the last step and the last evaluation, and their sum as the ranks agreed it
         self._step_wall = self._eval_wall = self._ahead = 0.0
         self.rank, self.world_size = distributed.world()
@@ -132,6 +131,7 @@ class Trainer:
         norm = self.predictor.normalizer
         if self.config.augment != "none":
             data = AUGMENTS[self.config.augment](data, generator)
+        physical = data["deformable"].y        # as recorded, before the jitter: which quantities each solid has
         if self.task == "rollout" and self.config.noise_std > 0:
             scale = norm.deformable_std[data["deformable"].object_id, :3]
             data = jitter_positions(data, self.config.noise_std, scale, generator)
@@ -145,10 +145,10 @@ class Trainer:
             loss = mse_loss(out, target)
         else:
             loss = relative_l2_loss(out, target, store.object_id, batch, self.schema.num_deformable,
-                                    self.quantities, physical=store.y)
+                                    self.quantities, physical=physical)
         if spread is not None:
             loss = loss + spread_loss(out, spread, target, store.object_id, batch, self.schema.num_deformable,
-                                      self.quantities, physical=store.y)
+                                      self.quantities, physical=physical)
         return loss
 
     def step(self, data, generator: Optional[torch.Generator] = None, batch: Optional[int] = None) -> float:
@@ -193,7 +193,7 @@ class Trainer:
         threads = torch.get_num_threads()          # the thread count is process-wide too: put back after
         if self.config.threads != "auto":
             torch.set_num_threads(int(self.config.threads))
-        self._stop_agreed = False
+        self._stop_agreed = False           # under DDP: whether a signal reached any rank
         try:
             with self._stop:
                 return self._train()
