@@ -1,6 +1,7 @@
 r"""report: runs grouped into experiments (seeds of one setting together, other settings
 apart and labelled), and runs on different data refused."""
 import json
+import warnings
 
 import pytest
 import torch
@@ -158,7 +159,11 @@ def test_error_map_draws_a_visible_displacement_as_it_is_and_without_length_scal
     target, model = error_map_panels(data, {"m": torch.zeros(3, 4)})
     assert target["factor"] == 1 and torch.allclose(model["points"], data["deformable"].pos)
     assert model["colour"].tolist() == pytest.approx([0.5, 0.2, 0.0])
-    path = plot_error_maps([data, data], {"m": [torch.zeros(3, 4)] * 2}, None, str(tmp_path / "map.png"), units="m")
+    # the points lie on one line: the axes of zero width are drawn without a singular limit
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = plot_error_maps([data, data], {"m": [torch.zeros(3, 4)] * 2}, None, str(tmp_path / "map.png"),
+                               units="m")
     assert (tmp_path / "map.png").stat().st_size > 1000 and path.endswith("map.png")
 
 

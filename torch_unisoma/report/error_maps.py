@@ -76,6 +76,8 @@ def plot_error_maps(scenes: Sequence, predictions: dict[str, Sequence[torch.Tens
         every = torch.cat([p["points"] for p in panels])
         low, high = every.amin(0), every.amax(0)
         extent = (high - low).clamp(min=1e-3 * float((high - low).max()) or 1.0)
+        # limits from the clamped extent too: a flat or linear solid has an axis of zero width
+        low, high = (low + high) / 2 - extent / 2, (low + high) / 2 + extent / 2
         for j, panel in enumerate(panels):
             ax = fig.add_subplot(len(scenes), len(panels), i * len(panels) + j + 1, projection="3d")
             ax.set_xlim(float(low[0]), float(high[0]))
