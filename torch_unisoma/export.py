@@ -15,7 +15,8 @@ from .data.quantity import Quantity
 from .data.units import unit_name
 from .datasets import make_dataset
 from .datasets.manifest import read_manifest
-from .datasets.run_reader import original_meshes, read_run, target_frame, with_file_frame
+from .datasets.run_files import original_meshes, with_file_frame
+from .datasets.run_reader import read_run, target_frame
 from .datasets.scenes import scene_from_frames, trajectory_length
 from .experiment import calibrated_spread
 from .io import default_quantities, export_scene, write_pvd

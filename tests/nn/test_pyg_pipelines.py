@@ -7,7 +7,6 @@ import torch
 from helpers import benchmark_module
 from torch_unisoma.nn import (AdaptiveAllocation, ContactModule, DeformationModule, EdgeAugmentedSlice, FFN, FastPath,
                               SliceAttention, SliceDecoder, TokenAttention, UnisomaProcessor)
-from torch_unisoma.ops import knn_graph
 
 
 # --- stacking: PyG's GIN example with SliceAttention in the conv's place -----------------

@@ -81,7 +81,8 @@ from ..utils.atomic import atomic_path
 from ..utils.signals import interrupts_deferred
 from .base import SPLITS, SceneDataset, load_processed
 from .manifest import processing_key, read_manifest, run_folders, split_runs
-from .run_reader import original_meshes, read_run, target_frame, with_file_frame
+from .run_files import original_meshes, with_file_frame
+from .run_reader import read_run, target_frame
 from ..data.quantity import Quantity
 
 __all__ = ["FileRuns"]

@@ -17,9 +17,7 @@ from typing import Iterator, Optional, Sequence
 
 import numpy as np
 import torch
-from torch_geometric.data import HeteroData
 
-from ..data.schema import SceneSchema
 from ..data.validate import validate_scene
 from ..io.solids import SolidMesh
 from ..io.tools import read_tool
@@ -29,7 +27,7 @@ from .manifest import per_frame_files
 from ..data.quantity import Quantity
 from .scenes import scene_from_frames, trajectory_length
 
-__all__ = ["read_run", "target_frame", "with_file_frame", "original_meshes"]
+__all__ = ["read_run", "target_frame"]
 
 @contextlib.contextmanager
 def _file(path: str) -> Iterator[None]:
@@ -362,29 +360,6 @@ def target_frame(manifest: dict, sample: dict) -> int:
         raise ValueError(f"run {sample['name']!r}: samples.target_frame = {setting} is not one of its frames after "
                          f"the input frame {numbers[0]} ({numbers[1]}..{numbers[-1]})")
     return numbers.index(setting)
-
-
-def with_file_frame(data: HeteroData, sample: dict, manifest: dict) -> HeteroData:
-    r"""``data`` with what export needs to go back to the files: each point's index in
-    its file (``node_id``), the run's ``origin`` and the manifest's ``length_scale``."""
-    data["deformable"].node_id = torch.cat(sample["node_id"])
-    data.origin = sample["origin"].view(1, 3)
-    data.length_scale = torch.tensor([float(manifest["runs"]["length_scale"])], dtype=torch.float64)
-    return data
-
-
-def original_meshes(meshes: dict, sample: dict, schema: SceneSchema,
-                    cell_fields: Optional[dict] = None) -> dict[str, SolidMesh]:
-    r"""Per deformable solid, its original mesh as :func:`read_run` kept it (``item["meshes"]``);
-    ``cell_fields`` (solid → names, as a checkpoint keeps them) says which targets are
-    cell data where the files cannot (a new design has no results)."""
-    out = {}
-    for solid, m in meshes.items():
-        cells = [(kind, index.numpy()) for kind, index in m["cells"]]
-        used = sample["node_id"][schema.deformable.index(solid)].numpy()
-        names = cell_fields.get(solid, ()) if cell_fields is not None else m.get("cell_fields", ())
-        out[solid] = SolidMesh(m["path"], m["points"].numpy(), cells, used=used, cell_fields=tuple(names))
-    return out
 
 
 def _check(manifest: dict, item: dict, design: bool = False) -> None:

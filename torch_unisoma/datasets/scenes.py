@@ -24,7 +24,6 @@ import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
-from ..data.quantity import Quantity
 from ..data.scene import make_scene
 from ..data.schema import SceneSchema
 from ..transforms.knn import ObjectKNNGraph

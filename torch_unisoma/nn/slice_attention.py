@@ -2,7 +2,6 @@ from __future__ import annotations
 
 from typing import Optional
 
-import torch
 from torch import Tensor, nn
 
 from ..utils.checks import check_dtypes, check_edges_within, check_positive_ints
